@@ -1,0 +1,102 @@
+"""The event log: the record of a run, one JSON object per line (``events.jsonl``).
+
+Both engines write it and everything downstream (summary, observer's
+``record``, ``report``, ``replay``) reads it. Every line holds ``seq`` (0, 1,
+2, ... in write order), ``t_s`` (seconds since the run started: wall time for
+the zenoh engine, simulated time for the sim engine), ``kind`` and the kind's
+fields. Points are ``[x, y, z]`` in the world frame.
+
+=============  ==============================================================
+kind           fields
+=============  ==============================================================
+run_start      ``run_id``, ``config`` (the resolved run configuration),
+               ``positions`` (initial, index = robot_id)
+join           ``robot_id``
+look           ``robot_id``, ``msg_id``, ``pos`` (the robot at that instant),
+               ``snapshot`` (the positions served, in the order served)
+decision       ``robot_id``, ``msg_id``, ``look_msg_id``, ``case``,
+               ``destination``, ``null_move``
+move_start     ``robot_id``, ``msg_id``, ``from``, ``to`` (requested),
+               ``stop_at`` (where it will really stop), ``requested_distance``,
+               ``actual_distance``, ``truncated``
+move_end       ``robot_id``, ``msg_id``, ``pos``, ``distance``
+crash          ``robot_id``, ``pos``, ``cause`` (``plan`` or ``killed``),
+               ``mid_move``
+rejected       ``robot_id`` (or null), ``code``, ``reason``
+gathered       ``point``
+run_end        ``reason`` (``gathered``, ``time_limit``, ``stopped``)
+=============  ==============================================================
+
+A writer flushes every line as it goes, so a killed process loses at most the
+line it was writing; the reader skips a torn last line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from gather3d.errors import ConfigError
+
+EVENT_KINDS = frozenset(
+    {"run_start", "join", "look", "decision", "move_start", "move_end", "crash", "rejected", "gathered", "run_end"}
+)
+EVENTS_FILE = "events.jsonl"
+
+Event = dict[str, Any]
+
+
+class EventLogWriter:
+    """Appends events to a JSON Lines file, numbering and flushing each one."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file: IO[str] = path.open("a", encoding="utf-8")
+        self._seq = 0
+
+    def write(self, kind: str, *, t_s: float, **fields: Any) -> Event:
+        """Append one event and flush it; returns the event as written."""
+        if kind not in EVENT_KINDS:
+            raise ValueError(f"unknown event kind {kind!r}")
+        if not math.isfinite(t_s):
+            raise ValueError(f"event time must be finite, got {t_s!r}")
+        event: Event = {"seq": self._seq, "t_s": t_s, "kind": kind, **fields}
+        self._file.write(json.dumps(event, separators=(",", ":"), allow_nan=False) + "\n")
+        self._file.flush()
+        self._seq += 1
+        return event
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+    def __enter__(self) -> EventLogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_events(path: Path) -> Iterator[Event]:
+    """Events of a log in order. A torn last line (a killed writer) is skipped;
+    a malformed line elsewhere raises ConfigError naming the file and line."""
+    if not path.exists():
+        raise ConfigError(f"no event log at {path}")
+    with path.open(encoding="utf-8") as f:
+        lines = f.readlines()
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            event = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if lineno == len(lines) and not line.endswith("\n"):
+                return
+            raise ConfigError(f"{path}:{lineno}: not a JSON event ({exc.msg})") from None
+        if not isinstance(event, dict) or event.get("kind") not in EVENT_KINDS:
+            raise ConfigError(f"{path}:{lineno}: not a gather3d event")
+        yield event

@@ -1,0 +1,236 @@
+"""Geometry the Gathering3D rule needs, frame-free: every function works in the
+frame of its input (any frame whose Z axis points up) and returns results in it.
+
+Arrays are ``float64`` of shape ``(n, 3)`` for points in space and ``(n, 2)`` for
+points of a horizontal plane (their X and Y). Lengths compared with a tolerance
+take an absolute ``eps`` from :mod:`gather3d.tolerance`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+# The minimum enclosing circle's inside test forgives this much relative
+# rounding: it is numerical hygiene for the incremental algorithm, not a
+# decision tolerance (those live in gather3d.tolerance).
+_MEC_SLACK = 1e-12
+
+# Below this many points the input order is random enough for Welzl's
+# expected-linear bound; above, a fixed shuffle protects against sorted input.
+_SHUFFLE_FROM = 16
+
+
+@dataclass(frozen=True)
+class Circle2:
+    """A circle of a horizontal plane: centre (X, Y) and radius, in the input's unit."""
+
+    centre_x: float
+    centre_y: float
+    radius: float
+
+    def distances(self, xy: Array) -> Array:
+        """Distance of each point of ``xy`` (shape ``(n, 2)``) from the centre."""
+        return np.hypot(xy[:, 0] - self.centre_x, xy[:, 1] - self.centre_y)
+
+
+def _circle_two(ax: float, ay: float, bx: float, by: float) -> tuple[float, float, float]:
+    cx, cy = (ax + bx) / 2.0, (ay + by) / 2.0
+    return cx, cy, math.hypot(ax - cx, ay - cy)
+
+
+def _circle_three(
+    ax: float, ay: float, bx: float, by: float, cx: float, cy: float
+) -> tuple[float, float, float] | None:
+    """Circumcircle of three points, or None when they are (numerically) collinear."""
+    bxr, byr = bx - ax, by - ay
+    cxr, cyr = cx - ax, cy - ay
+    d = 2.0 * (bxr * cyr - byr * cxr)
+    if d == 0.0:
+        return None
+    b2 = bxr * bxr + byr * byr
+    c2 = cxr * cxr + cyr * cyr
+    ux = (cyr * b2 - byr * c2) / d
+    uy = (bxr * c2 - cxr * b2) / d
+    r = math.hypot(ux, uy)
+    if not math.isfinite(r):
+        return None
+    return ax + ux, ay + uy, r
+
+
+def circumcircle(a: Array, b: Array, c: Array) -> Circle2 | None:
+    """The circle through three horizontal points, or None if they are collinear."""
+    res = _circle_three(float(a[0]), float(a[1]), float(b[0]), float(b[1]), float(c[0]), float(c[1]))
+    return None if res is None else Circle2(*res)
+
+
+def min_enclosing_circle(xy: Array) -> Circle2:
+    """Smallest circle containing every point of ``xy`` (shape ``(n, 2)``, n >= 1).
+
+    Welzl's randomised incremental algorithm in its iterative form: expected
+    O(n). The shuffle is a fixed function of ``n``, so the result is a pure
+    function of the input.
+    """
+    n = len(xy)
+    if n == 0:
+        raise ValueError("min_enclosing_circle needs at least one point")
+    if n > _SHUFFLE_FROM:
+        xy = xy[np.random.default_rng(n).permutation(n)]
+    pts: list[tuple[float, float]] = [(float(x), float(y)) for x, y in xy]
+
+    def outside(p: tuple[float, float], c: tuple[float, float, float]) -> bool:
+        return math.hypot(p[0] - c[0], p[1] - c[1]) > c[2] * (1.0 + _MEC_SLACK)
+
+    c = (pts[0][0], pts[0][1], 0.0)
+    for i in range(1, n):
+        p = pts[i]
+        if not outside(p, c):
+            continue
+        c = (p[0], p[1], 0.0)
+        for j in range(i):
+            q = pts[j]
+            if not outside(q, c):
+                continue
+            c = _circle_two(p[0], p[1], q[0], q[1])
+            for k in range(j):
+                s = pts[k]
+                if not outside(s, c):
+                    continue
+                three = _circle_three(p[0], p[1], q[0], q[1], s[0], s[1])
+                if three is None:
+                    # Collinear: the circle on the farthest pair of the three.
+                    pairs = [(p, q), (p, s), (q, s)]
+                    far = max(pairs, key=lambda ab: math.hypot(ab[0][0] - ab[1][0], ab[0][1] - ab[1][1]))
+                    three = _circle_two(far[0][0], far[0][1], far[1][0], far[1][1])
+                c = three
+    return Circle2(*c)
+
+
+def _line_deviation(xy: Array, a: Array, b: Array) -> Array:
+    """Distance of each point of ``xy`` from the line through ``a`` and ``b`` (a != b)."""
+    d = b - a
+    rel = xy - a
+    dev = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / math.hypot(float(d[0]), float(d[1]))
+    return np.asarray(dev, dtype=np.float64)
+
+
+def _extreme_pair(xy: Array) -> tuple[int, int]:
+    """Indices of two far-apart points: the farthest from the centroid, then the farthest from it.
+
+    Frame-independent up to ties, and well conditioned as a base for line and circle tests.
+    """
+    centre = xy.mean(axis=0)
+    i = int(np.argmax(np.hypot(*(xy - centre).T)))
+    j = int(np.argmax(np.hypot(*(xy - xy[i]).T)))
+    return i, j
+
+
+def collinear(xy: Array, *, eps: float) -> bool:
+    """True when every point of ``xy`` lies within ``eps`` of one line (or all coincide)."""
+    if len(xy) <= 2:
+        return True
+    i, j = _extreme_pair(xy)
+    if math.hypot(*(xy[j] - xy[i])) <= eps:
+        return True
+    return bool(np.all(_line_deviation(xy, xy[i], xy[j]) <= eps))
+
+
+def cocircle(xy: Array, *, eps: float) -> Circle2 | None:
+    """The circle through every point of ``xy`` within ``eps``, or None if there is none.
+
+    Needs at least three points that are not collinear (within ``eps``). The
+    circle is the circumcircle of a well-conditioned triple (two far-apart
+    points and the point farthest from their line), so robots in different
+    frames pick the same circle up to rounding. Any three non-collinear
+    points are co-circular.
+    """
+    if len(xy) < 3 or collinear(xy, eps=eps):
+        return None
+    i, j = _extreme_pair(xy)
+    k = int(np.argmax(_line_deviation(xy, xy[i], xy[j])))
+    circle = circumcircle(xy[i], xy[j], xy[k])
+    if circle is None:
+        return None
+    if np.all(np.abs(circle.distances(xy) - circle.radius) <= eps):
+        return circle
+    return None
+
+
+def snapshot_scale(points: Array) -> float:
+    """The tolerance scale of a snapshot: hypot(height spread, horizontal MEC diameter).
+
+    See :mod:`gather3d.tolerance` for why this measure.
+    """
+    if len(points) == 0:
+        return 0.0
+    z = points[:, 2]
+    z_extent = float(z.max() - z.min())
+    mec = min_enclosing_circle(points[:, :2])
+    return math.hypot(z_extent, 2.0 * mec.radius)
+
+
+def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, int]:
+    """Merge points closer than ``eps`` (transitively) into one, as a robot without
+    multiplicity detection sees them.
+
+    Each group becomes its mean, except the group holding ``points[keep]`` (the
+    observing robot), which becomes exactly ``points[keep]`` so that "stay
+    where I am" stays exact. Returns the merged points, in order of first
+    appearance, and the index of ``keep``'s group among them.
+    """
+    n = len(points)
+    parent = list(range(n))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    # Sweep along X: only points whose X differ by at most eps can coincide.
+    order = np.argsort(points[:, 0], kind="stable")
+    xs = points[order, 0]
+    for pos in range(n - 1):
+        a = int(order[pos])
+        nxt = pos + 1
+        while nxt < n and xs[nxt] - xs[pos] <= eps:
+            b = int(order[nxt])
+            if float(np.linalg.norm(points[a] - points[b])) <= eps:
+                ra, rb = root(a), root(b)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
+            nxt += 1
+
+    roots = [root(a) for a in range(n)]
+    if len(set(roots)) == n:
+        return points, keep
+    group_of: dict[int, int] = {}
+    members: list[list[int]] = []
+    for a, r in enumerate(roots):
+        if r not in group_of:
+            group_of[r] = len(members)
+            members.append([])
+        members[group_of[r]].append(a)
+    merged = np.array([points[m].mean(axis=0) for m in members], dtype=np.float64)
+    keep_group = group_of[roots[keep]]
+    merged[keep_group] = points[keep]
+    return merged, keep_group
+
+
+def horizontal_planes(points: Array, *, eps: float) -> list[NDArray[np.intp]]:
+    """Indices of the points on each horizontal plane, from the top plane downwards.
+
+    Heights are sorted and cut wherever two successive heights differ by more
+    than ``eps``; each plane's indices are in input order.
+    """
+    if len(points) == 0:
+        return []
+    order = np.argsort(-points[:, 2], kind="stable")
+    z = points[order, 2]
+    cuts = np.nonzero(z[:-1] - z[1:] > eps)[0] + 1
+    return [np.sort(part) for part in np.split(order, cuts)]

@@ -1,0 +1,124 @@
+"""The wire protocol: msgpack maps carrying ``"v"`` (schema version) and ``"type"``.
+
+Every message is a map with string keys. Points travel as lists of three floats
+in world axes. ``decode`` checks the version, the type and every field it
+reads, and raises :class:`ProtocolError` (with a short reason) on anything
+malformed: bad msgpack, wrong version, unknown type, missing or mistyped
+fields, NaN, infinite or absurdly large coordinates. Receivers answer such a
+message with an :func:`error` reply and count it; it changes nothing.
+
+Types (direction; fields besides ``v`` and ``type``):
+
+- ``look`` (robot -> world vision queryable): ``robot_id``, ``msg_id``.
+- ``snapshot`` (reply): ``msg_id``, ``t_s`` (world time of the snapshot),
+  ``points_rel`` (the positions seen, relative to the asking robot, in world
+  axes: the robot learns neither its global position nor any identity;
+  ``[0, 0, 0]`` is the robot itself).
+- ``move`` (robot -> world move queryable): ``robot_id``, ``msg_id``,
+  ``look_msg_id`` (the Look it was computed from), ``displacement`` (world
+  axes, relative to the robot; ``[0, 0, 0]`` is a null move, still a whole
+  cycle), ``case`` (the rule's case, for the event log).
+- ``move_ack`` (reply): ``msg_id``, ``accepted`` (always true: refusals are ``error``).
+- ``move_end`` (world -> robot, published): ``robot_id``, ``msg_id``.
+- ``decision`` (robot -> observers, telemetry): ``robot_id``, ``msg_id``,
+  ``decision`` (see :func:`decision_to_wire`, in world coordinates).
+- ``control`` (orchestrator <-> world and robots): ``command`` (``start``,
+  ``status``, ``stop``) and, in replies, whatever the command reports.
+- ``state`` (world -> observers, published): ``seq``, ``t_s``, ``positions``,
+  ``moving``, ``alive``, ``cycles``, ``gathered``.
+- ``error`` (reply to anything refused): ``code``, ``reason``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import msgpack
+
+from gather3d.errors import ProtocolError
+
+SCHEMA_VERSION = 1
+MAX_COORDINATE = 1e12
+"""Coordinates (world units) larger than this are refused as absurd."""
+
+TYPES = frozenset({"look", "snapshot", "move", "move_ack", "move_end", "decision", "control", "state", "error"})
+
+Message = dict[str, Any]
+
+
+def encode(msg_type: str, **fields: Any) -> bytes:
+    """A message of type ``msg_type`` as msgpack bytes."""
+    if msg_type not in TYPES:
+        raise ProtocolError(f"unknown message type {msg_type!r}")
+    body: Message = {"v": SCHEMA_VERSION, "type": msg_type, **fields}
+    return bytes(msgpack.packb(body, use_bin_type=True))
+
+
+def decode(data: bytes, *, expect: str | Sequence[str] | None = None) -> Message:
+    """Decode and check the envelope of a message; ``expect`` limits the accepted types."""
+    try:
+        msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as exc:
+        raise ProtocolError(f"bad msgpack: {exc}") from None
+    if not isinstance(msg, dict):
+        raise ProtocolError("message is not a map")
+    if msg.get("v") != SCHEMA_VERSION:
+        raise ProtocolError(f"schema version {msg.get('v')!r} is not {SCHEMA_VERSION}")
+    msg_type = msg.get("type")
+    if msg_type not in TYPES:
+        raise ProtocolError(f"unknown message type {msg_type!r}")
+    if expect is not None:
+        allowed = (expect,) if isinstance(expect, str) else tuple(expect)
+        if msg_type not in allowed:
+            raise ProtocolError(f"expected {'/'.join(allowed)}, got {msg_type}")
+    return msg
+
+
+def error(code: str, reason: str) -> bytes:
+    """An ``error`` reply."""
+    return encode("error", code=code, reason=reason)
+
+
+def field_int(msg: Mapping[str, Any], name: str, *, minimum: int = 0) -> int:
+    """An integer field >= ``minimum`` (booleans are not integers here)."""
+    value = msg.get(name)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ProtocolError(f"field {name!r} must be an int >= {minimum}, got {value!r}")
+    return value
+
+
+def field_str(msg: Mapping[str, Any], name: str) -> str:
+    value = msg.get(name)
+    if not isinstance(value, str):
+        raise ProtocolError(f"field {name!r} must be a string, got {value!r}")
+    return value
+
+
+def check_point(value: Any, *, name: str = "point") -> tuple[float, float, float]:
+    """A finite, not absurdly large 3D point from a list of three numbers."""
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise ProtocolError(f"{name} must be a list of 3 numbers, got {value!r}")
+    out: list[float] = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ProtocolError(f"{name} must hold numbers, got {v!r}")
+        f = float(v)
+        if not math.isfinite(f):
+            raise ProtocolError(f"{name} holds a non-finite coordinate {f!r}")
+        if abs(f) > MAX_COORDINATE:
+            raise ProtocolError(f"{name} holds an absurd coordinate {f!r} (limit {MAX_COORDINATE:g})")
+        out.append(f)
+    return out[0], out[1], out[2]
+
+
+def field_point(msg: Mapping[str, Any], name: str) -> tuple[float, float, float]:
+    return check_point(msg.get(name), name=f"field {name!r}")
+
+
+def field_points(msg: Mapping[str, Any], name: str) -> list[tuple[float, float, float]]:
+    value = msg.get(name)
+    if not isinstance(value, list):
+        raise ProtocolError(f"field {name!r} must be a list of points, got {type(value).__name__}")
+    return [check_point(p, name=f"field {name!r}[{i}]") for i, p in enumerate(value)]

@@ -1,0 +1,51 @@
+"""The ``gather3d`` command line: one sub-command per module of this package.
+
+Each command module exposes ``add_parser(subparsers)`` (which registers its
+arguments and sets ``func``) and a function ``func(args) -> int``. Errors that
+gather3d raises on purpose print one line on stderr and exit with status 2;
+Ctrl-C exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from gather3d import __version__
+from gather3d.errors import Gather3dError
+from orchestrator import decide_cmd
+
+COMMANDS = [decide_cmd]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gather3d",
+        description="Emulate oblivious asynchronous robots gathering in 3D (Bhagat, Gan Chaudhuri, Mukhopadhyaya).",
+    )
+    parser.add_argument("--version", action="version", version=f"gather3d {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (repeat for debug)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in COMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return int(args.func(args))
+    except Gather3dError as exc:
+        print(f"gather3d {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"gather3d {args.command}: interrupted", file=sys.stderr)
+        return 130
