@@ -1,9 +1,9 @@
 """The exception tree of gather3d.
 
-    Gather3dError
-     +-- ConfigError      bad configuration, scenario, option or input file
-     +-- ProtocolError    a message that cannot be decoded or is not allowed
-     +-- TransportError   Zenoh could not be opened, reached or answered in time
+Gather3dError
+ +-- ConfigError      bad configuration, scenario, option or input file
+ +-- ProtocolError    a message that cannot be decoded or is not allowed
+ +-- TransportError   Zenoh could not be opened, reached or answered in time
 """
 
 from __future__ import annotations

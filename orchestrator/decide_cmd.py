@@ -38,7 +38,9 @@ def add_parser(sub: Any) -> None:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     p.add_argument("--explain", action="store_true", help="print the reasons for a person instead of JSON")
-    p.add_argument("--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)")
+    p.add_argument(
+        "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
+    )
     p.set_defaults(func=run)
 
 

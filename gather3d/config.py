@@ -1,0 +1,147 @@
+"""The resolved configuration of one run: everything needed to run it again.
+
+Written by the orchestrator as ``config.json`` in the run directory and read by
+the world (and the sim engine). Lengths are world units, times seconds.
+Construction validates every field and raises :class:`ConfigError` naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gather3d.errors import ConfigError
+from gather3d.keys import RunKeys
+
+TRUNCATIONS = ("rigid", "random", "min")
+
+
+def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
+    ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
+    if not ok:
+        raise ConfigError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
+
+
+def _range(name: str, value: tuple[float, float], *, allow_zero: bool = True) -> None:
+    lo, hi = value
+    _positive(f"{name}[0]", lo, allow_zero=allow_zero)
+    _positive(f"{name}[1]", hi, allow_zero=allow_zero)
+    if lo > hi:
+        raise ConfigError(f"{name} must be (low, high) with low <= high, got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CrashSpec:
+    """Robot ``robot_id`` crashes ``at_s`` seconds after the start, or after gathering if ``after_gathering``."""
+
+    robot_id: int
+    at_s: float
+    after_gathering: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.robot_id, bool) or not isinstance(self.robot_id, int) or self.robot_id < 0:
+            raise ConfigError(f"crash robot_id must be an int >= 0, got {self.robot_id!r}")
+        _positive("crash at_s", self.at_s, allow_zero=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClockSpec:
+    """Ranges from which each robot draws its own clock (from its own seed).
+
+    ``drift`` multiplies every wait of a robot (one factor per robot); the
+    waits between Look and Compute, Compute and Move, and the idle time after a
+    move are drawn uniformly from their ranges for every cycle.
+    """
+
+    drift: tuple[float, float] = (0.5, 2.0)
+    look_to_compute_s: tuple[float, float] = (0.0, 0.02)
+    compute_to_move_s: tuple[float, float] = (0.0, 0.02)
+    idle_s: tuple[float, float] = (0.0, 0.05)
+
+    def __post_init__(self) -> None:
+        _range("clock.drift", self.drift, allow_zero=False)
+        _range("clock.look_to_compute_s", self.look_to_compute_s)
+        _range("clock.compute_to_move_s", self.compute_to_move_s)
+        _range("clock.idle_s", self.idle_s)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """One run, resolved: robot k starts at ``positions[k]``."""
+
+    run_id: str
+    seed: int
+    positions: tuple[tuple[float, float, float], ...]
+    delta: float
+    truncation: str = "rigid"
+    speed: float = 1.0
+    crashes: tuple[CrashSpec, ...] = ()
+    time_limit_s: float = 60.0
+    clock: ClockSpec = field(default_factory=ClockSpec)
+    unit_range: tuple[float, float] = (0.1, 10.0)
+    scenario: str = "custom"
+    algorithm: str = "gathering3d"
+
+    def __post_init__(self) -> None:
+        RunKeys(self.run_id)  # validates the id
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be an int >= 0, got {self.seed!r}")
+        if len(self.positions) == 0:
+            raise ConfigError("positions must hold at least one robot")
+        for k, p in enumerate(self.positions):
+            if len(p) != 3 or not all(isinstance(v, int | float) and math.isfinite(v) for v in p):
+                raise ConfigError(f"positions[{k}] must be 3 finite numbers, got {p!r}")
+        _positive("delta", self.delta)
+        if self.truncation not in TRUNCATIONS:
+            raise ConfigError(f"truncation must be one of {', '.join(TRUNCATIONS)}, got {self.truncation!r}")
+        _positive("speed", self.speed)
+        _positive("time_limit_s", self.time_limit_s)
+        _range("unit_range", self.unit_range, allow_zero=False)
+        for c in self.crashes:
+            if c.robot_id >= len(self.positions):
+                raise ConfigError(f"crash robot_id {c.robot_id} is not a robot (there are {len(self.positions)})")
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.positions)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (lists for tuples), as written to ``config.json``."""
+        return json.loads(json.dumps(asdict(self)))  # type: ignore[no-any-return]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
+        """Inverse of :meth:`to_dict`; unknown or missing fields raise ConfigError."""
+        if not isinstance(data, dict):
+            raise ConfigError("run config must be an object")
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown run config field(s): {', '.join(unknown)}")
+        try:
+            d = dict(data)
+            d["positions"] = tuple(tuple(float(v) for v in p) for p in d["positions"])
+            d["crashes"] = tuple(CrashSpec(**c) for c in d.get("crashes", ()))
+            if "clock" in d:
+                d["clock"] = ClockSpec(**{k: tuple(v) for k, v in d["clock"].items()})
+            if "unit_range" in d:
+                d["unit_range"] = tuple(d["unit_range"])
+            return cls(**d)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"run config: {exc}") from None
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+
+    @classmethod
+    def load(cls, path: Path) -> RunConfig:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"no run config at {path}") from None
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+        return cls.from_dict(data)
