@@ -7,6 +7,7 @@ can share one router without seeing each other.
     gather3d/run/<run_id>/world/move            queryable (world): a robot's Move request
     gather3d/run/<run_id>/world/control         queryable (world): start, status, stop
     gather3d/run/<run_id>/world/state           publication (world): ground truth, for observers
+    gather3d/run/<run_id>/world/events          publication (world): every event-log line, live
     gather3d/run/<run_id>/world/alive           liveliness token of the world
     gather3d/run/<run_id>/robot/<id>/alive      liveliness token of robot <id>
     gather3d/run/<run_id>/robot/<id>/move_end   publication (world -> robot <id>): its move ended
@@ -52,6 +53,10 @@ class RunKeys:
     @property
     def world_state(self) -> str:
         return f"{self.prefix}/world/state"
+
+    @property
+    def world_events(self) -> str:
+        return f"{self.prefix}/world/events"
 
     @property
     def world_alive(self) -> str:

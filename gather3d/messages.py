@@ -26,6 +26,8 @@ Types (direction; fields besides ``v`` and ``type``):
   ``status``, ``stop``) and, in replies, whatever the command reports.
 - ``state`` (world -> observers, published): ``seq``, ``t_s``, ``positions``,
   ``moving``, ``alive``, ``cycles``, ``gathered``.
+- ``event`` (world -> observers, published): ``event`` (one event-log line, see
+  :mod:`gather3d.eventlog`).
 - ``error`` (reply to anything refused): ``code``, ``reason``.
 """
 
@@ -43,7 +45,9 @@ SCHEMA_VERSION = 1
 MAX_COORDINATE = 1e12
 """Coordinates (world units) larger than this are refused as absurd."""
 
-TYPES = frozenset({"look", "snapshot", "move", "move_ack", "move_end", "decision", "control", "state", "error"})
+TYPES = frozenset(
+    {"look", "snapshot", "move", "move_ack", "move_end", "decision", "control", "state", "event", "error"}
+)
 
 Message = dict[str, Any]
 
