@@ -9,6 +9,7 @@ can share one router without seeing each other.
     gather3d/run/<run_id>/world/state           publication (world): ground truth, for observers
     gather3d/run/<run_id>/world/events          publication (world): every event-log line, live
     gather3d/run/<run_id>/world/alive           liveliness token of the world
+    gather3d/run/<run_id>/observer/alive        liveliness token of the observer (subscribed, recording open)
     gather3d/run/<run_id>/robot/<id>/alive      liveliness token of robot <id>
     gather3d/run/<run_id>/robot/<id>/move_end   publication (world -> robot <id>): its move ended
     gather3d/run/<run_id>/robot/<id>/decision   publication (robot <id>): decision telemetry
@@ -61,6 +62,10 @@ class RunKeys:
     @property
     def world_alive(self) -> str:
         return f"{self.prefix}/world/alive"
+
+    @property
+    def observer_alive(self) -> str:
+        return f"{self.prefix}/observer/alive"
 
     @property
     def control(self) -> str:
