@@ -1,0 +1,84 @@
+"""``python -m robot_agent``: one robot process (see :mod:`robot_agent.agent`).
+
+Exit status 0 after a stop (control ``stop``, the world gone, SIGINT or
+SIGTERM), 2 on a bad configuration or an unreachable router.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+from gather3d.config import RunConfig
+from gather3d.errors import Gather3dError
+from gather3d.keys import RunKeys
+from gather3d.rule import RULES
+from robot_agent.agent import RobotAgent
+from robot_agent.clock import RobotClock, draw_frame, robot_rng
+from robot_agent.zenoh_link import ZenohWorldLink
+from transport.session import add_session_args, open_session, spec_from_args
+
+log = logging.getLogger("robot_agent")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m robot_agent", description="One oblivious robot of a gather3d run.")
+    p.add_argument("--config", type=Path, required=True, help="the run's config.json")
+    p.add_argument("--robot-id", type=int, required=True, help="this robot's index in the run")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_session_args(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format=f"%(asctime)s robot {args.robot_id} %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        config = RunConfig.load(args.config)
+        if not 0 <= args.robot_id < config.n_robots:
+            raise Gather3dError(f"--robot-id {args.robot_id} is not a robot of this run (0..{config.n_robots - 1})")
+        if config.algorithm not in RULES:
+            raise Gather3dError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
+        # The robot reads the run's physics and its own seed from the config;
+        # it never reads config.positions (it must not know where it is).
+        rng = robot_rng(config, args.robot_id)
+        frame = draw_frame(rng, config)
+        clock = RobotClock(rng, config.clock)
+        session = open_session(spec_from_args(args))
+    except Gather3dError as exc:
+        print(f"robot_agent: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        link = ZenohWorldLink(session, keys=RunKeys(config.run_id), robot_id=args.robot_id, stop=stop)
+        try:
+            agent = RobotAgent(
+                args.robot_id, frame=frame, clock=clock, rule=RULES[config.algorithm], link=link, speed=config.speed
+            )
+            stats = agent.run()
+            log.info("stopped: %s", stats)
+        finally:
+            link.close()
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

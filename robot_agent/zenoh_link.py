@@ -1,0 +1,198 @@
+"""The robot's :class:`~robot_agent.link.WorldLink` over Zenoh (docs/protocol.md).
+
+Declares, in this order: the ``control`` subscriber (start, stop), the
+``move_end`` subscriber on the robot's own key, a liveliness subscriber on the
+world's token (the world gone means stop), the telemetry publisher, and last
+the robot's liveliness token, which tells the orchestrator it is ready.
+Callbacks run on Zenoh threads and only set events; the loop runs on the
+caller's thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from gather3d import messages
+from gather3d.errors import ProtocolError
+from gather3d.keys import RunKeys
+from robot_agent.link import Accepted, LookReply, MoveReply, NoReply, Refused, Snapshot
+
+log = logging.getLogger(__name__)
+
+_KEEP_MOVE_ENDS = 16
+
+
+def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refused | NoReply:
+    """The first reply of a ``session.get``: the decoded ``expect`` message, a refusal, or nothing."""
+    for reply in replies:
+        ok = reply.ok
+        payload = ok.payload if ok is not None else reply.err.payload
+        data = payload.to_bytes()
+        try:
+            msg = messages.decode(data, expect=(expect, "error"))
+        except ProtocolError as exc:
+            text = data[:80].decode("utf-8", "replace")
+            return NoReply(f"undecodable reply ({exc}): {text}")
+        if msg["type"] == "error":
+            return Refused(code=str(msg.get("code")), reason=str(msg.get("reason")))
+        return msg
+    return NoReply("no reply")
+
+
+class ZenohWorldLink:
+    """Robot ``robot_id`` of the run ``keys``, on an open session (the caller closes it)."""
+
+    def __init__(self, session: zenoh.Session, *, keys: RunKeys, robot_id: int, stop: threading.Event) -> None:
+        self._session = session
+        self._keys = keys
+        self._robot_id = robot_id
+        self._stop = stop
+        self._started = threading.Event()
+        self._cond = threading.Condition()
+        self._ended: OrderedDict[int, None] = OrderedDict()
+        self.world_seen = threading.Event()
+        self._subs = [
+            session.declare_subscriber(keys.control, self._on_control),
+            session.declare_subscriber(keys.move_end(robot_id), self._on_move_end),
+            session.liveliness().declare_subscriber(keys.world_alive, self._on_world_alive, history=True),
+        ]
+        self._telemetry = session.declare_publisher(
+            keys.telemetry(robot_id), congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._token = session.liveliness().declare_token(keys.robot_alive(robot_id))
+
+    # -- callbacks (Zenoh threads) -------------------------------------------------
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), expect="control")
+        except ProtocolError as exc:
+            log.warning("robot %d: ignoring bad control message: %s", self._robot_id, exc)
+            return
+        command = msg.get("command")
+        if command == "start":
+            self._started.set()
+        elif command == "stop":
+            self.request_stop()
+
+    def _on_move_end(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), expect="move_end")
+            msg_id = messages.field_int(msg, "msg_id")
+        except ProtocolError as exc:
+            log.warning("robot %d: ignoring bad move_end: %s", self._robot_id, exc)
+            return
+        with self._cond:
+            self._ended[msg_id] = None
+            while len(self._ended) > _KEEP_MOVE_ENDS:
+                self._ended.popitem(last=False)
+            self._cond.notify_all()
+
+    def _on_world_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            log.info("robot %d: the world is gone; stopping", self._robot_id)
+            self.request_stop()
+        else:
+            self.world_seen.set()
+
+    # -- WorldLink -----------------------------------------------------------------
+    def request_stop(self) -> None:
+        self._stop.set()
+        self._started.set()  # wake a robot waiting for the start
+        with self._cond:
+            self._cond.notify_all()
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop.is_set()
+
+    def sleep(self, duration_s: float) -> None:
+        if duration_s > 0.0:
+            self._stop.wait(duration_s)
+
+    def wait_start(self, timeout_s: float) -> bool:
+        if self._started.wait(timeout_s):
+            return not self._stop.is_set()
+        # A start published before our subscription reached the router is lost:
+        # ask the world whether the run has started.
+        reply = self._control_status(timeout_s=timeout_s)
+        if isinstance(reply, dict) and reply.get("started") is True:
+            self._started.set()
+        return self._started.is_set() and not self._stop.is_set()
+
+    def _control_status(self, *, timeout_s: float) -> messages.Message | Refused | NoReply:
+        try:
+            replies = self._session.get(
+                self._keys.world_control, payload=messages.encode("control", command="status"), timeout=timeout_s
+            )
+            return _first_reply(replies, expect="control")
+        except zenoh.ZError as exc:
+            return NoReply(f"status query failed: {exc}")
+
+    def look(self, *, msg_id: int, timeout_s: float) -> LookReply:
+        payload = messages.encode("look", robot_id=self._robot_id, msg_id=msg_id)
+        try:
+            got = _first_reply(
+                self._session.get(self._keys.vision, payload=payload, timeout=timeout_s), expect="snapshot"
+            )
+        except zenoh.ZError as exc:
+            return NoReply(f"look failed: {exc}")
+        if isinstance(got, Refused | NoReply):
+            return got
+        try:
+            points = messages.field_points(got, "points_rel")
+        except ProtocolError as exc:
+            return NoReply(f"bad snapshot: {exc}")
+        return Snapshot(msg_id=msg_id, points_rel=np.array(points, dtype=np.float64).reshape(-1, 3))
+
+    def move(
+        self, *, msg_id: int, look_msg_id: int, displacement: tuple[float, float, float], case: str, timeout_s: float
+    ) -> MoveReply:
+        payload = messages.encode(
+            "move",
+            robot_id=self._robot_id,
+            msg_id=msg_id,
+            look_msg_id=look_msg_id,
+            displacement=list(displacement),
+            case=case,
+        )
+        try:
+            got = _first_reply(
+                self._session.get(self._keys.move, payload=payload, timeout=timeout_s), expect="move_ack"
+            )
+        except zenoh.ZError as exc:
+            return NoReply(f"move failed: {exc}")
+        if isinstance(got, Refused | NoReply):
+            return got
+        return Accepted(msg_id=msg_id)
+
+    def wait_move_end(self, *, msg_id: int, timeout_s: float) -> bool:
+        with self._cond:
+            self._cond.wait_for(lambda: msg_id in self._ended or self._stop.is_set(), timeout=timeout_s)
+            return msg_id in self._ended
+
+    def publish_decision(self, *, msg_id: int, look_msg_id: int, decision: dict[str, Any]) -> None:
+        self._telemetry.put(
+            messages.encode(
+                "decision",
+                robot_id=self._robot_id,
+                msg_id=msg_id,
+                look_msg_id=look_msg_id,
+                frame="world_axes_at_robot",
+                decision=decision,
+            )
+        )
+
+    def close(self) -> None:
+        """Undeclare the token first (the robot is leaving), then everything else."""
+        entities: list[Any] = [self._token, self._telemetry, *self._subs]
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except zenoh.ZError as exc:  # the session may already be closing
+                log.debug("undeclare: %s", exc)
