@@ -1,0 +1,561 @@
+"""The world's rules as a pure model: ground truth, motion, delta truncation, contact, crashes, gathering.
+
+One implementation serves both engines: the zenoh world process (wall time, a
+lock around the model) and the seeded sim engine (simulated time). Nothing
+here reads a clock, does I/O or knows about Zenoh: every action takes the
+time ``t_s`` (seconds since the run started) and every change is returned as
+data (:class:`MoveStart`, :class:`MoveEnd`, :class:`Crash`, :class:`Gathered`)
+for the caller to log and publish. All points are in the world frame.
+
+Time only goes forward. Before any action at ``t_s`` the caller must have
+called :meth:`WorldModel.complete_due` with ``t_s`` (or later), so that moves
+and planned crashes due before ``t_s`` have happened in their order; actions
+check this and raise :class:`RuntimeError` otherwise.
+
+Randomness (truncation draws, snapshot shuffles) comes from generators seeded
+from the run's seed on streams no robot uses (robot k uses ``[seed, k]``).
+See ``docs/world.md`` for the rules in prose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gather3d.config import TRUNCATIONS, CrashSpec, RunConfig
+from gather3d.errors import ProtocolError
+from gather3d.geometry import snapshot_scale
+from gather3d.tolerance import REL_TOL
+
+Array = NDArray[np.float64]
+Point = tuple[float, float, float]
+
+_STREAM_TAG = 0x57_4F_52_44  # "WORD": keeps world streams apart from robots' [seed, k]
+_TRUNCATION_STREAM = 1
+_SHUFFLE_STREAM = 2
+
+
+class Refused(ProtocolError):
+    """A request the rules do not allow; ``code`` is the error code of the reply
+    (``unknown_robot``, ``crashed``, ``moving``)."""
+
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(reason)
+        self.code = code
+        self.reason = reason
+
+
+@dataclass(frozen=True, kw_only=True)
+class Look:
+    """What robot ``robot_id`` sees at ``t_s``: every robot's position, shuffled.
+
+    ``snapshot_in_world`` has one row per robot (crashed ones included, moving
+    ones where they are) in an order drawn afresh for every Look, so row order
+    leaks no identity; ``pos_in_world`` is the asker's own position (one of the rows).
+    """
+
+    robot_id: int
+    msg_id: int
+    t_s: float
+    pos_in_world: Point
+    snapshot_in_world: Array
+
+
+@dataclass(frozen=True, kw_only=True)
+class MoveStart:
+    """A move request accepted at ``t_s``; it ends at ``t_end_s`` at ``stop_at`` unless the robot crashes.
+
+    ``to`` is the requested destination, ``stop_at`` where the truncation policy
+    stops it; a null move has ``to == stop_at == from_`` and ``t_end_s == t_s``.
+    """
+
+    robot_id: int
+    msg_id: int
+    t_s: float
+    from_: Point
+    to: Point
+    stop_at: Point
+    requested_distance: float
+    actual_distance: float
+    truncated: bool
+    null_move: bool
+    t_end_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class MoveEnd:
+    """Robot ``robot_id``'s move ``msg_id`` ended at ``t_s`` at ``pos`` after ``distance``.
+
+    ``snapped`` is True when the stop point was within the contact tolerance of a
+    static robot and ``pos`` was set exactly onto that robot's position.
+    """
+
+    robot_id: int
+    msg_id: int
+    t_s: float
+    pos: Point
+    distance: float
+    snapped: bool
+    null_move: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class Crash:
+    """Robot ``robot_id`` crashed at ``t_s`` at ``pos`` (``cause`` ``plan`` or ``killed``).
+
+    ``move_msg_id`` is the move it was making (``mid_move``), else None.
+    """
+
+    robot_id: int
+    t_s: float
+    pos: Point
+    cause: Literal["plan", "killed"]
+    mid_move: bool
+    move_msg_id: int | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Gathered:
+    """The gathering judgement became true at ``t_s`` with every live robot at ``point``."""
+
+    t_s: float
+    point: Point
+
+
+Outcome = MoveEnd | Crash | Gathered
+
+
+def _pt(a: Array) -> Point:
+    return float(a[0]), float(a[1]), float(a[2])
+
+
+def contact_tolerance(initial_positions: Array) -> float:
+    """The world's contact tolerance: ``REL_TOL`` times the initial configuration's scale.
+
+    The scale is :func:`gather3d.geometry.snapshot_scale` of the initial positions
+    (between their diameter and twice it), the measure the robots' own
+    tolerances use, so contact and the robots' "same point" agree in order of size.
+    """
+    return REL_TOL * snapshot_scale(np.asarray(initial_positions, dtype=np.float64))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _PlannedCrash:
+    robot_id: int
+    at_s: float
+    after_gathering: bool
+
+
+class WorldModel:
+    """Ground truth of one run: positions, motions, crashes, cycles and the gathering judgement.
+
+    Robot k starts at ``initial_positions[k]``, static, alive, not joined. A
+    move of requested length L from a robot's position travels
+    ``truncated_length(L)`` at ``speed`` world units per second along the
+    straight line to its destination (see :meth:`begin_move`).
+    """
+
+    def __init__(
+        self,
+        initial_positions: Array,
+        *,
+        delta: float,
+        truncation: str,
+        speed: float,
+        seed: int,
+        crashes: tuple[CrashSpec, ...] = (),
+    ) -> None:
+        pos = np.array(initial_positions, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) == 0 or not np.all(np.isfinite(pos)):
+            raise ValueError(f"initial positions must be a finite (n, 3) array with n >= 1, got shape {pos.shape}")
+        if truncation not in TRUNCATIONS:
+            raise ValueError(f"truncation must be one of {', '.join(TRUNCATIONS)}, got {truncation!r}")
+        if not (math.isfinite(delta) and delta > 0.0) or not (math.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"delta and speed must be finite and > 0, got {delta!r}, {speed!r}")
+        n = len(pos)
+        self.n_robots = n
+        self.delta = float(delta)
+        self.truncation = truncation
+        self.speed = float(speed)
+        self.contact_tol = contact_tolerance(pos)
+        self._trunc_rng = np.random.default_rng([seed, _STREAM_TAG, _TRUNCATION_STREAM])
+        self._shuffle_rng = np.random.default_rng([seed, _STREAM_TAG, _SHUFFLE_STREAM])
+        self.initial_positions = pos.copy()
+        self.initial_positions.setflags(write=False)
+        # Static position, or the start of the current move.
+        self._pos = pos
+        self._stop = pos.copy()
+        self._t0 = np.zeros(n)
+        self._t1 = np.zeros(n)
+        self._moving = np.zeros(n, dtype=bool)
+        self._move_msg = np.full(n, -1, dtype=np.int64)
+        self._move_null = np.zeros(n, dtype=bool)
+        self._move_look_epoch = np.full(n, -1, dtype=np.int64)
+        self._alive = np.ones(n, dtype=bool)
+        self._joined = np.zeros(n, dtype=bool)
+        self._cycles = np.zeros(n, dtype=np.int64)
+        self._truncated_moves = 0
+        # Epoch: bumped whenever any robot's position changes; a Look records the
+        # epoch it saw, so "the Look came after the configuration arose" is
+        # "the Look's epoch is the current epoch" (no ties between equal times).
+        self._epoch = 0
+        self._last_look: dict[int, tuple[int, int]] = {}  # robot_id -> (msg_id, epoch)
+        self._null_epoch = np.full(n, -1, dtype=np.int64)  # epoch of the Look of the last null cycle
+        self._now = -math.inf
+        self._started = False
+        self._plan = [
+            _PlannedCrash(robot_id=c.robot_id, at_s=c.at_s, after_gathering=c.after_gathering) for c in crashes
+        ]
+        for c in self._plan:
+            if not 0 <= c.robot_id < n:
+                raise ValueError(f"crash plan names robot {c.robot_id}, there are {n}")
+        self._armed: list[tuple[float, int]] = []  # (due t_s, robot_id), kept sorted
+        self._gathered_points: list[Point] = []
+        self._first_gathered_t: float | None = None
+
+    @classmethod
+    def from_config(cls, config: RunConfig) -> WorldModel:
+        """The model of a run: positions, delta, truncation, speed, crash plan and seed from ``config``."""
+        return cls(
+            np.array(config.positions, dtype=np.float64),
+            delta=config.delta,
+            truncation=config.truncation,
+            speed=config.speed,
+            seed=config.seed,
+            crashes=config.crashes,
+        )
+
+    # ----------------------------------------------------------------- queries
+
+    @property
+    def now_s(self) -> float:
+        """The latest time the model has been brought to (``-inf`` before any)."""
+        return self._now
+
+    @property
+    def started(self) -> bool:
+        return self._started
+
+    @property
+    def alive(self) -> NDArray[np.bool_]:
+        return self._alive.copy()
+
+    @property
+    def moving(self) -> NDArray[np.bool_]:
+        return self._moving.copy()
+
+    @property
+    def joined(self) -> NDArray[np.bool_]:
+        return self._joined.copy()
+
+    @property
+    def cycles(self) -> NDArray[np.int64]:
+        """Completed cycles per robot (a cycle completes when its move ends, null moves at once)."""
+        return self._cycles.copy()
+
+    @property
+    def truncated_moves(self) -> int:
+        return self._truncated_moves
+
+    @property
+    def pending_crashes(self) -> int:
+        """Planned crashes not yet happened (armed or waiting for the start or for gathering)."""
+        return len(self._plan) + len(self._armed)
+
+    @property
+    def gathered_points(self) -> list[Point]:
+        """Every point at which the swarm was judged gathered, in order."""
+        return list(self._gathered_points)
+
+    def positions_at(self, t_s: float) -> Array:
+        """Every robot's position at ``t_s`` (shape ``(n, 3)``), moving robots interpolated.
+
+        A moving robot is on the segment from its start to its stop point, at
+        ``speed * (t_s - start)`` from the start (its stop point from its end time on).
+        """
+        pos = self._pos.copy()
+        m = np.nonzero(self._moving)[0]
+        if len(m):
+            dur = self._t1[m] - self._t0[m]
+            frac = np.ones(len(m))
+            live = dur > 0.0
+            frac[live] = np.clip((t_s - self._t0[m][live]) / dur[live], 0.0, 1.0)
+            interp = self._pos[m] + (self._stop[m] - self._pos[m]) * frac[:, None]
+            pos[m] = np.where((frac >= 1.0)[:, None], self._stop[m], interp)
+        return pos
+
+    def next_due_s(self) -> float | None:
+        """The time of the next move end or armed crash, or None when nothing is due."""
+        due = math.inf
+        if self._moving.any():
+            due = float(self._t1[self._moving].min())
+        if self._armed:
+            due = min(due, self._armed[0][0])
+        return None if due == math.inf else due
+
+    def gathering_point(self) -> Point | None:
+        """The gathering judgement on ground truth, or None when it does not hold.
+
+        Gathered: at least one robot is alive; every live robot is within the
+        contact tolerance of the first live robot's position (returned); none
+        is moving; and every live robot's last completed cycle was a null move
+        decided from a Look of the current configuration (made after the last
+        change of any robot's position).
+        """
+        live = np.nonzero(self._alive)[0]
+        if len(live) == 0 or self._moving[live].any():
+            return None
+        if not np.all(self._null_epoch[live] == self._epoch):
+            return None
+        point = self._pos[live[0]]
+        if float(np.max(np.linalg.norm(self._pos[live] - point, axis=1))) > self.contact_tol:
+            return None
+        return _pt(point)
+
+    # ----------------------------------------------------------------- actions
+
+    def join(self, robot_id: int) -> bool:
+        """Mark ``robot_id`` as joined (its process is up); True the first time."""
+        self._check_id(robot_id)
+        if self._joined[robot_id]:
+            return False
+        self._joined[robot_id] = True
+        return True
+
+    def start(self, *, t_s: float) -> None:
+        """The run starts at ``t_s``: crashes planned at times are armed at ``t_s + at_s``."""
+        if self._started:
+            raise RuntimeError("the run has already started")
+        self._advance_clock(t_s)
+        self._started = True
+        for c in [c for c in self._plan if not c.after_gathering]:
+            self._arm(t_s + c.at_s, c.robot_id)
+            self._plan.remove(c)
+
+    def look(self, robot_id: int, *, msg_id: int, t_s: float) -> Look:
+        """Robot ``robot_id``'s Look at ``t_s``: every position, shuffled. Refused for a crashed robot."""
+        self._check_live(robot_id)
+        self._check_advanced(t_s)
+        positions = self.positions_at(t_s)
+        order = self._shuffle_rng.permutation(self.n_robots)
+        # A Look during someone's move sees a configuration that the move's end replaces (a new epoch).
+        self._last_look[robot_id] = (msg_id, self._epoch)
+        return Look(
+            robot_id=robot_id,
+            msg_id=msg_id,
+            t_s=t_s,
+            pos_in_world=_pt(positions[robot_id]),
+            snapshot_in_world=positions[order],
+        )
+
+    def begin_move(
+        self, robot_id: int, displacement: tuple[float, float, float], *, msg_id: int, t_s: float, look_msg_id: int
+    ) -> MoveStart:
+        """Start robot ``robot_id``'s move by ``displacement`` (world axes) at ``t_s``.
+
+        The requested destination is the robot's position plus ``displacement``.
+        A move no longer than ``delta`` goes all the way; a longer one stops,
+        along the same line, after ``delta`` (``min``), after a distance drawn
+        uniformly in [delta, full] (``random``) or at the end (``rigid``). An
+        exactly zero displacement is a null move: it ends at ``t_s`` (the caller's
+        next :meth:`complete_due` reports its end). Refused (:class:`Refused`)
+        for an unknown, crashed or moving robot.
+        """
+        self._check_live(robot_id)
+        if self._moving[robot_id]:
+            raise Refused("moving", f"robot {robot_id} is still moving (move {int(self._move_msg[robot_id])})")
+        self._check_advanced(t_s)
+        d = np.array(displacement, dtype=np.float64)
+        if d.shape != (3,) or not np.all(np.isfinite(d)):
+            raise ValueError(f"displacement must be 3 finite numbers, got {displacement!r}")
+        start = self._pos[robot_id].copy()
+        full = float(np.linalg.norm(d))
+        null_move = not np.any(d)
+        actual = self._truncated_length(full)
+        truncated = actual < full
+        if null_move:
+            stop = start.copy()
+        elif truncated:
+            stop = start + d * (actual / full)
+        else:
+            stop = start + d
+        duration = actual / self.speed
+        look = self._last_look.get(robot_id)
+        look_epoch = look[1] if look is not None and look[0] == look_msg_id else -1
+        self._stop[robot_id] = stop
+        self._t0[robot_id] = t_s
+        self._t1[robot_id] = t_s + duration
+        self._moving[robot_id] = True
+        self._move_msg[robot_id] = msg_id
+        self._move_null[robot_id] = null_move
+        self._move_look_epoch[robot_id] = look_epoch
+        if not np.array_equal(stop, start):
+            self._epoch += 1
+        if truncated:
+            self._truncated_moves += 1
+        return MoveStart(
+            robot_id=robot_id,
+            msg_id=msg_id,
+            t_s=t_s,
+            from_=_pt(start),
+            to=_pt(start + d),
+            stop_at=_pt(stop),
+            requested_distance=full,
+            actual_distance=actual,
+            truncated=truncated,
+            null_move=null_move,
+            t_end_s=t_s + duration,
+        )
+
+    def complete_due(self, t_s: float) -> list[Outcome]:
+        """Bring the model to ``t_s``: every move end and armed crash due by then, in time order.
+
+        Each happens at its own due time (not at ``t_s``); move ends before
+        crashes at the same instant, robots by id. After each change the
+        gathering judgement is made, and a :class:`Gathered` is returned the
+        first time it holds at a point (which also arms the crashes planned
+        after gathering).
+        """
+        if t_s < self._now:
+            raise ValueError(f"time went backwards: {t_s!r} < {self._now!r}")
+        out: list[Outcome] = []
+        while True:
+            due = self.next_due_s()
+            if due is None or due > t_s:
+                break
+            self._now = max(self._now, due)
+            ending = np.nonzero(self._moving & (self._t1 <= due))[0]
+            if len(ending):
+                for k in ending:
+                    out.append(self._end_move(int(k), t_s=due))
+                    out.extend(self._judge(due))
+                continue
+            _, robot_id = self._armed.pop(0)
+            if self._alive[robot_id]:
+                out.append(self._crash(robot_id, t_s=due, cause="plan"))
+                out.extend(self._judge(due))
+        self._now = t_s
+        return out
+
+    def crash(self, robot_id: int, *, t_s: float, cause: Literal["plan", "killed"] = "killed") -> list[Outcome]:
+        """Crash robot ``robot_id`` at ``t_s`` where it is (mid-move: on its segment), forever.
+
+        Returns the :class:`Crash` (and a :class:`Gathered` if the crash makes the
+        judgement hold), or nothing if the robot had already crashed.
+        """
+        self._check_id(robot_id)
+        self._check_advanced(t_s)
+        if not self._alive[robot_id]:
+            return []
+        return [self._crash(robot_id, t_s=t_s, cause=cause), *self._judge(t_s)]
+
+    # ----------------------------------------------------------------- internals
+
+    def _truncated_length(self, full: float) -> float:
+        if full <= self.delta or self.truncation == "rigid":
+            return full
+        if self.truncation == "min":
+            return self.delta
+        return float(self._trunc_rng.uniform(self.delta, full))
+
+    def _end_move(self, robot_id: int, *, t_s: float) -> MoveEnd:
+        start = self._pos[robot_id].copy()
+        stop = self._stop[robot_id].copy()
+        null_move = bool(self._move_null[robot_id])
+        snapped = False
+        if not null_move:
+            static = ~self._moving
+            static[robot_id] = False
+            idx = np.nonzero(static)[0]
+            if len(idx):
+                dist = np.linalg.norm(self._pos[idx] - stop, axis=1)
+                best = int(np.argmin(dist))
+                if dist[best] <= self.contact_tol:
+                    stop = self._pos[idx[best]].copy()
+                    snapped = True
+        self._pos[robot_id] = stop
+        self._stop[robot_id] = stop
+        self._moving[robot_id] = False
+        self._cycles[robot_id] += 1
+        self._null_epoch[robot_id] = self._move_look_epoch[robot_id] if null_move else -1
+        if not np.array_equal(stop, start):
+            self._epoch += 1
+        msg_id = int(self._move_msg[robot_id])
+        self._move_msg[robot_id] = -1
+        return MoveEnd(
+            robot_id=robot_id,
+            msg_id=msg_id,
+            t_s=t_s,
+            pos=_pt(stop),
+            distance=float(np.linalg.norm(stop - start)),
+            snapped=snapped,
+            null_move=null_move,
+        )
+
+    def _crash(self, robot_id: int, *, t_s: float, cause: Literal["plan", "killed"]) -> Crash:
+        mid_move = bool(self._moving[robot_id])
+        move_msg_id: int | None = None
+        if mid_move:
+            move_msg_id = int(self._move_msg[robot_id])
+            here = self.positions_at(t_s)[robot_id]
+            if not np.array_equal(here, self._pos[robot_id]):
+                self._epoch += 1
+            self._pos[robot_id] = here
+            self._stop[robot_id] = here
+            self._moving[robot_id] = False
+            self._move_msg[robot_id] = -1
+        self._alive[robot_id] = False
+        return Crash(
+            robot_id=robot_id,
+            t_s=t_s,
+            pos=_pt(self._pos[robot_id]),
+            cause=cause,
+            mid_move=mid_move,
+            move_msg_id=move_msg_id,
+        )
+
+    def _judge(self, t_s: float) -> list[Gathered]:
+        point = self.gathering_point()
+        if point is None or point in self._gathered_points:
+            return []
+        self._gathered_points.append(point)
+        if self._first_gathered_t is None:
+            self._first_gathered_t = t_s
+            for c in [c for c in self._plan if c.after_gathering]:
+                self._arm(t_s + c.at_s, c.robot_id)
+                self._plan.remove(c)
+        return [Gathered(t_s=t_s, point=point)]
+
+    def _arm(self, due_s: float, robot_id: int) -> None:
+        self._armed.append((due_s, robot_id))
+        self._armed.sort()
+
+    def _advance_clock(self, t_s: float) -> None:
+        self._check_advanced(t_s)
+        self._now = max(self._now, t_s)
+
+    def _check_advanced(self, t_s: float) -> None:
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s!r}")
+        if t_s < self._now:
+            raise ValueError(f"time went backwards: {t_s!r} < {self._now!r}")
+        due = self.next_due_s()
+        if due is not None and due <= t_s:
+            raise RuntimeError(f"complete_due({t_s!r}) first: something was due at {due!r}")
+
+    def _check_id(self, robot_id: int) -> None:
+        if (
+            isinstance(robot_id, bool)
+            or not isinstance(robot_id, int | np.integer)
+            or not 0 <= robot_id < self.n_robots
+        ):
+            raise Refused("unknown_robot", f"no robot {robot_id!r} (there are {self.n_robots})")
+
+    def _check_live(self, robot_id: int) -> None:
+        self._check_id(robot_id)
+        if not self._alive[robot_id]:
+            raise Refused("crashed", f"robot {robot_id} has crashed")
