@@ -25,6 +25,14 @@ _MEC_SLACK = 1e-12
 # expected-linear bound; above, a fixed shuffle protects against sorted input.
 _SHUFFLE_FROM = 16
 
+# From this many points on, points strictly inside the octagon of extreme
+# points are dropped before Welzl (Akl-Toussaint): they cannot touch the MEC.
+_PREFILTER_FROM = 64
+_OCTAGON_DIRS = np.array([[math.cos(k * math.pi / 4.0), math.sin(k * math.pi / 4.0)] for k in range(8)])
+
+# Scans of at least this many points run in numpy, shorter ones in Python.
+_VECTOR_FROM = 48
+
 
 @dataclass(frozen=True)
 class Circle2:
@@ -69,45 +77,91 @@ def circumcircle(a: Array, b: Array, c: Array) -> Circle2 | None:
     return None if res is None else Circle2(*res)
 
 
+def _drop_interior(xy: Array) -> Array:
+    """The points of ``xy`` not strictly inside the polygon of its extremes in 8 directions.
+
+    Every dropped point is interior to the convex hull, hence strictly inside the
+    minimum enclosing circle: the circle of what is kept is the same circle.
+    Points within a relative 1e-9 of the polygon's edges are kept, so rounding
+    never drops a hull point.
+    """
+    proj = xy @ _OCTAGON_DIRS.T
+    ext: list[int] = []
+    for k in np.argmax(proj, axis=0).tolist():
+        if not ext or ext[-1] != k:
+            ext.append(k)
+    if len(ext) > 1 and ext[0] == ext[-1]:
+        ext.pop()
+    if len(ext) < 3:
+        return xy
+    poly = xy[ext]
+    edge = np.roll(poly, -1, axis=0) - poly
+    extent = float(np.max(proj.max(axis=0) - proj.min(axis=0)))
+    margin = 1e-9 * extent * np.hypot(edge[:, 0], edge[:, 1])
+    rel_x = xy[:, 0:1] - poly[None, :, 0]
+    rel_y = xy[:, 1:2] - poly[None, :, 1]
+    cross = edge[None, :, 0] * rel_y - edge[None, :, 1] * rel_x
+    inside = np.all(cross > margin[None, :], axis=1)
+    kept: Array = xy[~inside]
+    return kept
+
+
 def min_enclosing_circle(xy: Array) -> Circle2:
     """Smallest circle containing every point of ``xy`` (shape ``(n, 2)``, n >= 1).
 
     Welzl's randomised incremental algorithm in its iterative form: expected
     O(n). The shuffle is a fixed function of ``n``, so the result is a pure
-    function of the input.
+    function of the input. The scans for "the next point outside the current
+    circle" run in numpy; the control flow is the textbook one.
     """
     n = len(xy)
     if n == 0:
         raise ValueError("min_enclosing_circle needs at least one point")
+    if n >= _PREFILTER_FROM:
+        xy = _drop_interior(xy)
+        n = len(xy)
     if n > _SHUFFLE_FROM:
         xy = xy[np.random.default_rng(n).permutation(n)]
-    pts: list[tuple[float, float]] = [(float(x), float(y)) for x, y in xy]
+    xs = np.ascontiguousarray(xy[:, 0], dtype=np.float64)
+    ys = np.ascontiguousarray(xy[:, 1], dtype=np.float64)
+    xl: list[float] = xs.tolist()
+    yl: list[float] = ys.tolist()
 
-    def outside(p: tuple[float, float], c: tuple[float, float, float]) -> bool:
-        return math.hypot(p[0] - c[0], p[1] - c[1]) > c[2] * (1.0 + _MEC_SLACK)
+    def next_outside(c: tuple[float, float, float], start: int, stop: int) -> int:
+        """Index of the first point in [start, stop) outside circle c, or -1."""
+        limit = c[2] * (1.0 + _MEC_SLACK)
+        if stop - start < _VECTOR_FROM:
+            # Short scans: a Python loop beats numpy's per-call overhead.
+            for t in range(start, stop):
+                if math.hypot(xl[t] - c[0], yl[t] - c[1]) > limit:
+                    return t
+            return -1
+        d = np.hypot(xs[start:stop] - c[0], ys[start:stop] - c[1])
+        hits = np.flatnonzero(d > limit)
+        return start + int(hits[0]) if len(hits) else -1
 
-    c = (pts[0][0], pts[0][1], 0.0)
-    for i in range(1, n):
-        p = pts[i]
-        if not outside(p, c):
-            continue
-        c = (p[0], p[1], 0.0)
-        for j in range(i):
-            q = pts[j]
-            if not outside(q, c):
-                continue
-            c = _circle_two(p[0], p[1], q[0], q[1])
-            for k in range(j):
-                s = pts[k]
-                if not outside(s, c):
-                    continue
-                three = _circle_three(p[0], p[1], q[0], q[1], s[0], s[1])
+    c = (float(xs[0]), float(ys[0]), 0.0)
+    i = next_outside(c, 1, n)
+    while i >= 0:
+        px, py = float(xs[i]), float(ys[i])
+        c = (px, py, 0.0)
+        j = next_outside(c, 0, i)
+        while j >= 0:
+            qx, qy = float(xs[j]), float(ys[j])
+            c = _circle_two(px, py, qx, qy)
+            k = next_outside(c, 0, j)
+            while k >= 0:
+                sx, sy = float(xs[k]), float(ys[k])
+                three = _circle_three(px, py, qx, qy, sx, sy)
                 if three is None:
                     # Collinear: the circle on the farthest pair of the three.
-                    pairs = [(p, q), (p, s), (q, s)]
+                    pairs = [((px, py), (qx, qy)), ((px, py), (sx, sy)), ((qx, qy), (sx, sy))]
                     far = max(pairs, key=lambda ab: math.hypot(ab[0][0] - ab[1][0], ab[0][1] - ab[1][1]))
                     three = _circle_two(far[0][0], far[0][1], far[1][0], far[1][1])
                 c = three
+                k = next_outside(c, k + 1, j)
+            j = next_outside(c, j + 1, i)
+        i = next_outside(c, i + 1, n)
     return Circle2(*c)
 
 
@@ -180,10 +234,21 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
 
     Each group becomes its mean, except the group holding ``points[keep]`` (the
     observing robot), which becomes exactly ``points[keep]`` so that "stay
-    where I am" stays exact. Returns the merged points, in order of first
-    appearance, and the index of ``keep``'s group among them.
+    where I am" stays exact. The mean is taken as ``first + mean(p - first)``
+    so that a group of exact duplicates becomes exactly that point. Returns
+    the merged points, in order of first appearance, and the index of
+    ``keep``'s group among them.
     """
     n = len(points)
+    if n < 2:
+        return points, keep
+    # Sweep along X: only points whose X differ by at most eps can coincide,
+    # and only sweep positions whose next X is that close need a look at all.
+    order = np.argsort(points[:, 0], kind="stable")
+    xs = points[order, 0]
+    starts = np.flatnonzero(np.diff(xs) <= eps)
+    if len(starts) == 0:
+        return points, keep
     parent = list(range(n))
 
     def root(a: int) -> int:
@@ -192,10 +257,7 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
             a = parent[a]
         return a
 
-    # Sweep along X: only points whose X differ by at most eps can coincide.
-    order = np.argsort(points[:, 0], kind="stable")
-    xs = points[order, 0]
-    for pos in range(n - 1):
+    for pos in starts.tolist():
         a = int(order[pos])
         nxt = pos + 1
         while nxt < n and xs[nxt] - xs[pos] <= eps:
@@ -216,10 +278,29 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
             group_of[r] = len(members)
             members.append([])
         members[group_of[r]].append(a)
-    merged = np.array([points[m].mean(axis=0) for m in members], dtype=np.float64)
+    merged = np.array(
+        [points[m[0]] + (points[m] - points[m[0]]).mean(axis=0) if len(m) > 1 else points[m[0]] for m in members],
+        dtype=np.float64,
+    )
     keep_group = group_of[roots[keep]]
     merged[keep_group] = points[keep]
     return merged, keep_group
+
+
+def top_plane(points: Array, *, eps: float) -> NDArray[np.intp]:
+    """Indices (in input order) of the points on the top horizontal plane PL1.
+
+    The same plane as ``horizontal_planes(points, eps=eps)[0]`` (heights from
+    the highest down to the first gap wider than ``eps``), without splitting
+    the other planes.
+    """
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.intp)
+    z = points[:, 2]
+    zs = np.sort(z)[::-1]
+    gaps = np.flatnonzero(zs[:-1] - zs[1:] > eps)
+    z_low = zs[gaps[0]] if len(gaps) else zs[-1]
+    return np.flatnonzero(z >= z_low)
 
 
 def horizontal_planes(points: Array, *, eps: float) -> list[NDArray[np.intp]]:

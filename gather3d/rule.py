@@ -23,10 +23,10 @@ from gather3d.geometry import (
     Array,
     Circle2,
     cocircle,
-    horizontal_planes,
     merge_coincident,
     min_enclosing_circle,
     snapshot_scale,
+    top_plane,
 )
 from gather3d.tolerance import Tolerance
 
@@ -83,7 +83,10 @@ class Decision:
     (None when |RPL1| < 3); ``on_circle`` is CS (for |RPL1| <= 2 the top
     positions themselves); ``cone_vertex`` is V and ``triangle_peak`` T when
     computed; ``candidates`` are the CS positions tied for ClosestPoint (the
-    destination is one of them) and is empty when ClosestPoint was not used.
+    destination is one of them; for |RPL1| = 1 and a robot below, the one top
+    position) and is empty when the robot climbs or stays.
+    ``top_height`` is the highest height on the top plane (its positions differ
+    by at most the tolerance); V and T are built on it.
     """
 
     destination: Array
@@ -143,10 +146,15 @@ def closest_point(me: Array, candidates: Array, *, eps: float) -> tuple[Array, A
 
 
 def triangle_peak(a: Array, b: Array) -> Array:
-    """ComputeTrianglePeak3D: apex T of the upward equilateral triangle on two same-height points."""
-    mid = (a + b) / 2.0
+    """ComputeTrianglePeak3D: apex T of the upward equilateral triangle on two same-height points.
+
+    The base is the horizontal segment between ``a`` and ``b``; it is taken at
+    the higher of their two heights (they differ by at most the tolerance), the
+    same "top height" the cone vertex uses, so the climb never goes down.
+    """
     side = math.hypot(float(a[0] - b[0]), float(a[1] - b[1]))
-    return np.array([mid[0], mid[1], mid[2] + SQRT3_2 * side])
+    base_z = max(float(a[2]), float(b[2]))
+    return np.array([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, base_z + SQRT3_2 * side])
 
 
 def cone_vertex(circle: Circle3) -> Array:
@@ -180,8 +188,7 @@ def _decide(points: NDArray[np.float64], self_index: int, *, use_cocircle: bool)
     pts, me_index = merge_coincident(raw, eps=tol.eps, keep=self_index)
     me = pts[me_index]
 
-    planes = horizontal_planes(pts, eps=tol.eps)
-    top_idx = planes[0]
+    top_idx = top_plane(pts, eps=tol.eps)
     top = pts[top_idx]
     top_height = float(top[:, 2].max())
     on_top = bool(np.any(top_idx == me_index))  # CheckLevel3D(...) == 1

@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
+from collections.abc import Iterable
 from typing import IO, Any
 
 import numpy as np
@@ -25,6 +27,8 @@ import numpy as np
 from gather3d.decision_io import decision_to_dict
 from gather3d.geometry import Array
 from gather3d.rule import RULES, Decision, Rule
+
+_FLOAT_MAX = sys.float_info.max
 
 
 class BadLine(ValueError):
@@ -50,6 +54,8 @@ def parse_snapshot(line: str) -> tuple[Array, int]:
         obj = json.loads(line)
     except json.JSONDecodeError as exc:
         raise BadLine(f"malformed JSON ({exc.msg} at column {exc.colno})") from None
+    except RecursionError:
+        raise BadLine("malformed JSON (nested too deeply)") from None
     if not isinstance(obj, dict):
         raise BadLine('expected an object {"points": [...], "self": i}')
     if "points" not in obj or "self" not in obj:
@@ -64,6 +70,8 @@ def parse_snapshot(line: str) -> tuple[Array, int]:
         for v in p:
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise BadLine(f"points[{i}] must hold numbers, got {json.dumps(v)[:40]}")
+            if isinstance(v, int) and abs(v) > _FLOAT_MAX:
+                raise BadLine(f"points[{i}] holds a coordinate too large for a float")
             if not math.isfinite(v):
                 raise BadLine(f"points[{i}] holds a non-finite coordinate ({v})")
     self_index = obj["self"]
@@ -71,11 +79,7 @@ def parse_snapshot(line: str) -> tuple[Array, int]:
         raise BadLine(f"'self' must be an integer index, got {json.dumps(self_index)[:40]}")
     if not 0 <= self_index < len(points):
         raise BadLine(f"'self' is {self_index} but there are {len(points)} points")
-    arr = np.array(points, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        # Python ints beyond float range become inf only here.
-        raise BadLine("points hold a coordinate too large for a float")
-    return arr, self_index
+    return np.array(points, dtype=np.float64), self_index
 
 
 def _fmt(p: Any) -> str:
@@ -108,20 +112,26 @@ def explain(decision: Decision) -> str:
     return "\n".join(lines)
 
 
-def decide_stream(stdin: IO[str], stdout: IO[str], stderr: IO[str], *, rule: Rule, explain_mode: bool) -> int:
-    """Decide every line of ``stdin``; returns the exit status (0, or 1 if any line was bad)."""
+def decide_stream(
+    stdin: Iterable[str | bytes], stdout: IO[str], stderr: IO[str], *, rule: Rule, explain_mode: bool
+) -> int:
+    """Decide every line of ``stdin`` (text, or bytes read as UTF-8); returns the exit
+    status (0, or 1 if any line was bad)."""
     bad = 0
-    for lineno, line in enumerate(stdin, start=1):
-        if not line.strip():
-            continue
+    for lineno, raw in enumerate(stdin, start=1):
         try:
+            line = raw.decode("utf-8") if isinstance(raw, bytes) else raw
+            if not line.strip():
+                continue
             points, self_index = parse_snapshot(line)
             decision = rule(points, self_index=self_index)
+        except UnicodeDecodeError as exc:
+            bad += 1
+            _report(stdout, stderr, lineno, f"not UTF-8 text (byte {exc.start})", explain_mode=explain_mode)
+            continue
         except BadLine as exc:
             bad += 1
-            print(f"gather3d decide: line {lineno}: {exc}", file=stderr)
-            if not explain_mode:
-                stdout.write(json.dumps({"line": lineno, "error": str(exc)}) + "\n")
+            _report(stdout, stderr, lineno, str(exc), explain_mode=explain_mode)
             continue
         if explain_mode:
             stdout.write(f"line {lineno}:\n{explain(decision)}\n\n")
@@ -131,5 +141,19 @@ def decide_stream(stdin: IO[str], stdout: IO[str], stderr: IO[str], *, rule: Rul
     return 1 if bad else 0
 
 
+def _report(stdout: IO[str], stderr: IO[str], lineno: int, reason: str, *, explain_mode: bool) -> None:
+    print(f"gather3d decide: line {lineno}: {reason}", file=stderr)
+    if not explain_mode:
+        stdout.write(json.dumps({"line": lineno, "error": reason}) + "\n")
+
+
 def run(args: argparse.Namespace) -> int:
-    return decide_stream(sys.stdin, sys.stdout, sys.stderr, rule=RULES[args.algorithm], explain_mode=args.explain)
+    try:
+        return decide_stream(
+            sys.stdin.buffer, sys.stdout, sys.stderr, rule=RULES[args.algorithm], explain_mode=args.explain
+        )
+    except BrokenPipeError:
+        # The reader went away (e.g. `| head`): stop quietly, as a filter does.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141

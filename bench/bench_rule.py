@@ -1,0 +1,86 @@
+"""Throughput of the core rule and of ``gather3d decide``; prints figures, asserts nothing.
+
+    .venv/bin/python bench/bench_rule.py [--repeats 7] [--lines 10000]
+
+For snapshots of 10, 100 and 1,000 positions (the built-in ``ball`` scenario
+and ``random-cocircular-top``, which exercises the co-circle branch), each
+repeat times a fixed set of seeded snapshots decided for robot 0 and reports
+decisions per second; the figure printed is the median over repeats, with the
+spread (min..max). Then it pipes ``--lines`` ten-point snapshots through the
+real ``gather3d decide`` console script and reports lines per second (median
+of three runs). Run on a quiet machine for figures worth quoting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gather3d.rule import gathering3d, gathering3d_mec
+from gather3d.scenarios import SCENARIOS
+
+
+def _rate(rule_name: str, scenario: str, n: int, *, repeats: int) -> tuple[float, float, float]:
+    rule = {"gathering3d": gathering3d, "gathering3d-mec": gathering3d_mec}[rule_name]
+    snaps = [SCENARIOS[scenario].positions(n, seed=seed) for seed in range(20)]
+    # Enough calls per repeat that one repeat takes roughly 0.2 s.
+    t0 = time.perf_counter()
+    for p in snaps:
+        rule(p, self_index=0)
+    per_call = (time.perf_counter() - t0) / len(snaps)
+    calls = max(len(snaps), int(0.2 / per_call))
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for c in range(calls):
+            rule(snaps[c % len(snaps)], self_index=0)
+        rates.append(calls / (time.perf_counter() - t0))
+    return statistics.median(rates), min(rates), max(rates)
+
+
+def _decide_batch(lines: int, *, runs: int) -> tuple[float, float]:
+    exe = shutil.which("gather3d", path=str(Path(sys.executable).parent))
+    if exe is None:
+        raise SystemExit("bench_rule: the gather3d console script is not installed next to this python")
+    rng = np.random.default_rng(0)
+    payload = "".join(
+        json.dumps({"points": rng.normal(size=(10, 3)).round(6).tolist(), "self": int(rng.integers(10))}) + "\n"
+        for _ in range(lines)
+    ).encode()
+    walls = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        out = subprocess.run([exe, "decide"], input=payload, capture_output=True, check=True)
+        walls.append(time.perf_counter() - t0)
+        if out.stdout.count(b"\n") != lines:
+            raise SystemExit("bench_rule: decide did not answer every line")
+    wall = statistics.median(walls)
+    return wall, lines / wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
+    parser.add_argument("--repeats", type=int, default=7, help="timed repeats per case (median reported)")
+    parser.add_argument("--lines", type=int, default=10_000, help="lines in the decide batch")
+    args = parser.parse_args(argv)
+    print(f"{'rule':<16} {'scenario':<22} {'n':>5} {'decisions/s (median)':>21} {'min..max':>18}")
+    for scenario in ("ball", "random-cocircular-top"):
+        for n in (10, 100, 1000):
+            for rule_name in ("gathering3d", "gathering3d-mec"):
+                med, lo, hi = _rate(rule_name, scenario, n, repeats=args.repeats)
+                print(f"{rule_name:<16} {scenario:<22} {n:>5} {med:>21,.0f} {lo:>8,.0f}..{hi:<8,.0f}")
+    wall, rate = _decide_batch(args.lines, runs=3)
+    print(f"gather3d decide: {args.lines:,} ten-point lines in {wall:.2f} s (median of 3) = {rate:,.0f} lines/s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
