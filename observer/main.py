@@ -1,0 +1,144 @@
+"""``python -m observer``: record a running swarm into ``RUN_DIR/recording.rrd``.
+
+    python -m observer --config RUN_DIR/config.json --out RUN_DIR --connect tcp/127.0.0.1:P
+
+Subscribes to the world's events (``keys.world_events``) and the robots'
+decision telemetry (``keys.telemetry_pattern``), then declares
+``keys.observer_alive``: once that token is up, nothing the world logs is
+missed unless the observer is too slow (then it drops and counts). Streams to
+a Rerun viewer only when asked (``--viewer`` spawns one, ``--viewer-url``
+connects to one): streaming to an absent viewer stalls. Stops at the run's
+``run_end`` event, when the world's token goes away, or on SIGINT/SIGTERM;
+always flushes and closes the recording, writes ``RUN_DIR/observer.json``
+(what it received, dropped and logged) and closes its Zenoh session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import zenoh
+
+from gather3d.config import RunConfig
+from gather3d.errors import Gather3dError
+from gather3d.keys import RunKeys
+from gather3d.rule import RULES
+from observer.live import EVENT, TELEMETRY, Inbox, LiveObserver
+from observer.matching import DecisionMatcher
+from observer.rebuild import RECORDING_FILE
+from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
+from transport.session import add_session_args, open_session, spec_from_args
+
+log = logging.getLogger("observer")
+
+STATS_FILE = "observer.json"
+READY_LINE = "observer: READY"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m observer", description=__doc__.split("\n\n")[0] if __doc__ else None)
+    p.add_argument("--config", type=Path, required=True, help="the run's config.json")
+    p.add_argument("--out", type=Path, required=True, help="run directory (recording.rrd and observer.json go here)")
+    p.add_argument("--viewer", action="store_true", help="also stream to a Rerun viewer spawned for this run")
+    p.add_argument("--viewer-url", default=None, metavar="URL", help="also stream to the Rerun viewer at URL")
+    p.add_argument("--queue", type=int, default=20000, help="inbox capacity before the oldest is dropped")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_session_args(p)
+    return p
+
+
+def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace) -> None:
+    url = args.viewer_url
+    if args.viewer:
+        rr.spawn(connect=False, recording=rec)
+        url = url or "rerun+http://127.0.0.1:9876/proxy"
+    if url:
+        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint())
+
+
+def run(args: argparse.Namespace, stop: threading.Event) -> int:
+    config = RunConfig.load(args.config)
+    keys = RunKeys(config.run_id)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / RECORDING_FILE
+    initial = np.array(config.positions, dtype=np.float64)
+    rec = open_recording(path, run_id=config.run_id)
+    _sinks(rec, path, args)
+    recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
+    inbox = Inbox(args.queue)
+    observer = LiveObserver(
+        recorder=recorder, matcher=DecisionMatcher(RULES[config.algorithm], use_telemetry=True), inbox=inbox
+    )
+    world_seen = threading.Event()
+
+    def on_event(sample: zenoh.Sample) -> None:
+        inbox.put(EVENT, sample.payload.to_bytes())
+
+    def on_telemetry(sample: zenoh.Sample) -> None:
+        inbox.put(TELEMETRY, sample.payload.to_bytes())
+
+    def on_world(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            if world_seen.is_set():
+                log.info("the world's token is gone: stopping")
+                stop.set()
+                inbox.wake()
+        else:
+            world_seen.set()
+
+    try:
+        session = open_session(spec_from_args(args))
+        try:
+            entities: list[Any] = [
+                session.declare_subscriber(keys.world_events, on_event),
+                session.declare_subscriber(keys.telemetry_pattern, on_telemetry),
+                session.liveliness().declare_subscriber(keys.world_alive, on_world, history=True),
+            ]
+            entities.append(session.liveliness().declare_token(keys.observer_alive))
+            print(READY_LINE, flush=True)
+            try:
+                observer.run(stop)
+            finally:
+                for entity in reversed(entities):
+                    entity.undeclare()
+        finally:
+            session.close()
+    finally:
+        rec.flush()
+        rec.disconnect()
+        stats = {"recording": str(path), **observer.stats()}
+        (args.out / STATS_FILE).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
+        log.info("observer: %s", stats)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        return run(args, stop)
+    except Gather3dError as exc:
+        print(f"observer: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,165 @@
+"""Pairs each world ``decision`` event with its geometry, live or from the event log.
+
+A decision's geometry needs three things: the robot's position at its Look
+(the world's ``look`` event, matched by ``robot_id`` and ``msg_id`` =
+``look_msg_id``), the time to show it at (the world's ``decision`` event,
+matched by ``robot_id`` and ``msg_id``), and the reasons (the robot's
+telemetry, or the rule run again on the Look's snapshot).
+
+With ``use_telemetry`` (the live observer), a decision waits for its
+telemetry; if that never comes (telemetry is sent with congestion control
+DROP) it is recomputed from the Look when the same robot looks again, or at
+:meth:`DecisionMatcher.flush`. Without it (``gather3d record``) every decision
+is recomputed at once. Memory is bounded: a few Looks per robot, and at most
+``capacity`` waiting items of each sort.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gather3d.errors import ProtocolError
+from gather3d.eventlog import Event
+from gather3d.messages import check_point
+from gather3d.rule import Rule
+from observer.decisions import DecisionGeometry, from_look_event, from_telemetry
+
+log = logging.getLogger(__name__)
+
+LOOKS_PER_ROBOT = 4
+
+
+@dataclass(frozen=True)
+class Ready:
+    """A decision to log at the time (``seq``, ``t_s``) of its ``decision`` event."""
+
+    geometry: DecisionGeometry
+    seq: int
+    t_s: float
+
+
+Key = tuple[int, int]
+
+
+class DecisionMatcher:
+    """See the module docstring. Feed every event to :meth:`on_event` and every
+    telemetry message to :meth:`on_telemetry`; both return what is ready to log."""
+
+    def __init__(self, rule: Rule, *, use_telemetry: bool, capacity: int = 4096) -> None:
+        self.rule = rule
+        self.use_telemetry = use_telemetry
+        self.capacity = capacity
+        self._looks: dict[int, OrderedDict[int, Event]] = {}
+        self._decisions: OrderedDict[Key, Event] = OrderedDict()
+        self._telemetry: OrderedDict[Key, Mapping[str, Any]] = OrderedDict()
+        self.from_telemetry = 0
+        self.recomputed = 0
+        self.unmatched = 0
+        self.malformed = 0
+
+    def on_event(self, event: Event) -> list[Ready]:
+        kind = event.get("kind")
+        robot_id = event.get("robot_id")
+        if not isinstance(robot_id, int) or isinstance(robot_id, bool):
+            return []
+        if kind == "look":
+            ready = self._expire_robot(robot_id)
+            looks = self._looks.setdefault(robot_id, OrderedDict())
+            looks[int(event.get("msg_id", -1))] = event
+            while len(looks) > LOOKS_PER_ROBOT:
+                looks.popitem(last=False)
+            return ready
+        if kind != "decision":
+            return []
+        key = (robot_id, int(event.get("msg_id", -1)))
+        if not self.use_telemetry:
+            return self._recompute(event)
+        message = self._telemetry.pop(key, None)
+        if message is not None:
+            return self._from_message(event, message)
+        _put(self._decisions, key, event, self.capacity)
+        return []
+
+    def on_telemetry(self, message: Mapping[str, Any]) -> list[Ready]:
+        robot_id, msg_id = message.get("robot_id"), message.get("msg_id")
+        if not isinstance(robot_id, int) or not isinstance(msg_id, int):
+            self.malformed += 1
+            return []
+        key = (robot_id, msg_id)
+        event = self._decisions.pop(key, None)
+        if event is not None:
+            return self._from_message(event, message)
+        _put(self._telemetry, key, message, self.capacity)
+        return []
+
+    def flush(self) -> list[Ready]:
+        """Recompute every decision still waiting for its telemetry."""
+        ready: list[Ready] = []
+        while self._decisions:
+            _, event = self._decisions.popitem(last=False)
+            ready += self._recompute(event)
+        self._telemetry.clear()
+        return ready
+
+    def _expire_robot(self, robot_id: int) -> list[Ready]:
+        # The robot looks again: its previous decision's telemetry is not coming.
+        stale = [k for k in self._decisions if k[0] == robot_id]
+        ready: list[Ready] = []
+        for k in stale:
+            ready += self._recompute(self._decisions.pop(k))
+        return ready
+
+    def _look_for(self, decision: Event) -> Event | None:
+        looks = self._looks.get(int(decision["robot_id"]))
+        return None if looks is None else looks.get(int(decision.get("look_msg_id", -1)))
+
+    def _from_message(self, decision: Event, message: Mapping[str, Any]) -> list[Ready]:
+        look = self._look_for(decision)
+        if look is None:
+            self.unmatched += 1
+            return []
+        try:
+            pos = np.array(check_point(look.get("pos"), name="look pos"), dtype=np.float64)
+            geometry = from_telemetry(message, pos_at_look=pos)
+        except ProtocolError as exc:
+            log.warning("bad decision telemetry from robot %s: %s", decision.get("robot_id"), exc)
+            self.malformed += 1
+            return self._recompute(decision)
+        self.from_telemetry += 1
+        return [Ready(geometry, int(decision.get("seq", 0)), float(decision.get("t_s", 0.0)))]
+
+    def _recompute(self, decision: Event) -> list[Ready]:
+        look = self._look_for(decision)
+        if look is None:
+            self.unmatched += 1
+            return []
+        destination = decision.get("destination")
+        try:
+            dest = None if destination is None else np.array(check_point(destination), dtype=np.float64)
+            geometry = from_look_event(look, rule=self.rule, destination=dest)
+        except (ProtocolError, ValueError) as exc:
+            log.warning("cannot recompute decision of robot %s: %s", decision.get("robot_id"), exc)
+            self.malformed += 1
+            return []
+        self.recomputed += 1
+        return [Ready(geometry, int(decision.get("seq", 0)), float(decision.get("t_s", 0.0)))]
+
+    def counts(self) -> dict[str, int]:
+        return {
+            "decisions_from_telemetry": self.from_telemetry,
+            "decisions_recomputed": self.recomputed,
+            "decisions_unmatched": self.unmatched,
+            "decisions_malformed": self.malformed,
+        }
+
+
+def _put(store: OrderedDict[Key, Any], key: Key, value: Any, capacity: int) -> None:
+    store[key] = value
+    while len(store) > capacity:
+        store.popitem(last=False)

@@ -1,0 +1,301 @@
+"""The one Rerun logging module, shared by the live observer and ``gather3d record``.
+
+:class:`SwarmRecorder` turns events (and decision geometry) into Rerun data on
+two timelines: ``time`` (the event's ``t_s``, seconds since the run started)
+and ``seq`` (the event's ``seq`` in the event log). Entities, all in the world
+frame with Z up:
+
+    world/robots             every robot, one batched Points3D (alive, moving, crashed), labelled
+    world/trails             one segment per finished or cut-short move; the blueprint accumulates them
+    world/gathering_point    where the swarm gathered
+    world/decision/...       the latest decision: robot, top plane, circle S, cone and V,
+                             triangle and T, target, tied candidates
+    metrics/...              diameter, distinct positions, positions on the top plane,
+                             top height, cycles done, live robots
+    events                   a text log of starts, crashes, rejections, gatherings and ends
+
+Every call must come from one thread: Rerun's time is per thread.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from gather3d.eventlog import Event
+from observer.decisions import DecisionGeometry, circle_polyline, cone_lines, triangle_polyline
+from observer.state import Change, SwarmState
+
+APP_ID = "gather3d"
+TIMELINES = ("time", "seq")
+
+IDLE, MOVING, CRASHED = 0, 1, 2
+ROBOT_CLASSES = [
+    (IDLE, "alive", (60, 130, 230)),
+    (MOVING, "moving", (40, 200, 120)),
+    (CRASHED, "crashed", (220, 40, 40)),
+]
+CIRCLE_COLOURS = {"co_circle": (0, 200, 200), "min_enclosing": (200, 0, 200)}
+CIRCLE_NAMES = {"co_circle": "S: circle of co-circularity", "min_enclosing": "S: minimum enclosing circle"}
+
+METRICS = {
+    "metrics/diameter/all": "diameter (all robots)",
+    "metrics/diameter/live": "diameter (live robots)",
+    "metrics/distinct_positions": "distinct positions",
+    "metrics/top_plane_positions": "positions on the top plane",
+    "metrics/top_height": "top height",
+    "metrics/cycles_done": "cycles done",
+    "metrics/live_robots": "live robots",
+}
+
+DECISION_PARTS = (
+    "robot",
+    "top_plane",
+    "top_positions",
+    "circle",
+    "cone",
+    "vertex",
+    "triangle",
+    "peak",
+    "target",
+    "move",
+    "candidates",
+)
+
+
+def blueprint() -> rrb.Blueprint:
+    """The default layout: the 3D view (Z up, trails accumulated) beside the plots."""
+    trail_ranges = rrb.VisibleTimeRanges(
+        [
+            rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+            for t in TIMELINES
+        ]
+    )
+    plots = [
+        rrb.TimeSeriesView(origin="/metrics/diameter", name="configuration diameter"),
+        rrb.TimeSeriesView(origin="/metrics/distinct_positions", name="distinct positions"),
+        rrb.TimeSeriesView(origin="/metrics/top_plane_positions", name="positions on the top plane"),
+        rrb.TimeSeriesView(origin="/metrics/top_height", name="top height"),
+        rrb.TimeSeriesView(origin="/metrics/cycles_done", name="cycles done"),
+        rrb.TimeSeriesView(origin="/metrics/live_robots", name="live robots"),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/world", name="swarm", overrides={"/world/trails": trail_ranges}),
+                rrb.TextLogView(origin="/events", name="events"),
+                row_shares=[5, 1],
+            ),
+            rrb.Vertical(*plots),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="time"),
+        collapse_panels=False,
+    )
+
+
+def open_recording(path: Path, *, run_id: str) -> rr.RecordingStream:
+    """A recording stream saving to ``path`` (with the default blueprint)."""
+    rec = rr.RecordingStream(APP_ID, recording_id=run_id)
+    rec.save(path, default_blueprint=blueprint())
+    return rec
+
+
+class SwarmRecorder:
+    """Logs one run into ``rec`` as its events are replayed (see module docstring).
+
+    ``state`` is replayed here: pass every event to :meth:`log_event` in
+    ``seq`` order (gaps allowed) and each decision to :meth:`log_decision`.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, *, initial_positions: np.ndarray, robot_radius: float) -> None:
+        self.rec = rec
+        self.state = SwarmState.initial(initial_positions)
+        self.robot_radius = robot_radius
+        self.frames = 0
+        self.decisions = 0
+        n = self.state.n_robots
+        self._labels = [f"robot {k}" for k in range(n)]
+        self._log_static()
+
+    def _log_static(self) -> None:
+        rec = self.rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log(
+            "world/robots",
+            rr.AnnotationContext([rr.AnnotationInfo(id=i, label=name, color=c) for i, name, c in ROBOT_CLASSES]),
+            static=True,
+        )
+        for path, name in METRICS.items():
+            rec.log(path, rr.SeriesLines(names=name, widths=2.0), static=True)
+
+    def _set_time(self, *, seq: int, t_s: float) -> None:
+        self.rec.set_time("seq", sequence=seq)
+        self.rec.set_time("time", duration=t_s)
+
+    def log_event(self, event: Event) -> Change:
+        """Replay ``event`` and log what it changed; returns the change."""
+        change = self.state.apply(event)
+        seq, t_s = int(event.get("seq", 0)), float(event.get("t_s", 0.0))
+        self._set_time(seq=seq, t_s=t_s)
+        if change.positions:
+            self._log_robots()
+        if change.segment is not None:
+            robot_id, start, end = change.segment
+            colour = ROBOT_CLASSES[CRASHED if not self.state.alive[robot_id] else IDLE][2]
+            self.rec.log("world/trails", rr.LineStrips3D([np.vstack([start, end])], colors=[colour], radii=[0.0]))
+        if change.any:
+            self._log_metrics()
+        kind = event.get("kind")
+        if kind == "gathered" and self.state.gathering_point is not None:
+            self.rec.log(
+                "world/gathering_point",
+                rr.Points3D(
+                    [self.state.gathering_point],
+                    radii=[self.robot_radius * 2.5],
+                    colors=[(255, 190, 0)],
+                    labels=["gathering point"],
+                ),
+            )
+        if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
+            self.rec.log(
+                "events", rr.TextLog(_describe(event), level="WARN" if kind in ("crash", "rejected") else "INFO")
+            )
+        return change
+
+    def _log_robots(self) -> None:
+        s = self.state
+        classes = np.where(~s.alive, CRASHED, np.where(s.moving, MOVING, IDLE)).astype(np.uint16)
+        self.rec.log(
+            "world/robots",
+            rr.Points3D(
+                s.positions, class_ids=classes, labels=self._labels, show_labels=False, radii=self.robot_radius
+            ),
+        )
+        self.frames += 1
+
+    def _log_metrics(self) -> None:
+        m = self.state.metrics()
+        values = {
+            "metrics/diameter/all": m.diameter,
+            "metrics/diameter/live": m.diameter_live,
+            "metrics/distinct_positions": m.distinct_positions,
+            "metrics/top_plane_positions": m.top_plane_positions,
+            "metrics/top_height": m.top_height,
+            "metrics/cycles_done": m.cycles_done,
+            "metrics/live_robots": m.live_robots,
+        }
+        for path, value in values.items():
+            self.rec.log(path, rr.Scalars(float(value)))
+
+    def log_decision(self, geometry: DecisionGeometry, *, seq: int, t_s: float) -> None:
+        """Log one decision's geometry at the time of its ``decision`` event; parts it
+        lacks (no circle, no peak, ...) are cleared so the view never shows a stale one."""
+        self._set_time(seq=seq, t_s=t_s)
+        g, rec, r = geometry, self.rec, self.robot_radius
+        base = "world/decision"
+        drawn: set[str] = {"robot", "top_plane", "top_positions", "target", "move"}
+        rec.log(
+            f"{base}/robot",
+            rr.Points3D([g.pos], radii=[r * 1.6], colors=[(255, 255, 255)], labels=[f"robot {g.robot_id}: {g.case}"]),
+        )
+        extent = self._plane_extent(g)
+        rec.log(
+            f"{base}/top_plane",
+            rr.Boxes3D(
+                centers=[[extent[0], extent[1], g.top_height]],
+                half_sizes=[[extent[2], extent[2], 0.0]],
+                colors=[(250, 220, 120, 60)],
+                fill_mode="TransparentFillMajorWireframe",
+                labels=[f"top plane z = {g.top_height:.4g}"],
+            ),
+        )
+        rec.log(f"{base}/top_positions", rr.Points3D(g.top_positions, radii=r * 1.2, colors=[(250, 220, 120)]))
+        if g.circle_centre is not None and g.circle_radius is not None and g.circle_kind is not None:
+            drawn.add("circle")
+            rec.log(
+                f"{base}/circle",
+                rr.LineStrips3D(
+                    [circle_polyline(g.circle_centre, g.circle_radius)],
+                    colors=[CIRCLE_COLOURS.get(g.circle_kind, (200, 200, 200))],
+                    labels=[CIRCLE_NAMES.get(g.circle_kind, g.circle_kind)],
+                ),
+            )
+            if g.cone_vertex is not None:
+                drawn |= {"cone", "vertex"}
+                rec.log(
+                    f"{base}/cone",
+                    rr.LineStrips3D(
+                        cone_lines(g.circle_centre, g.circle_radius, g.cone_vertex), colors=[(0, 160, 160)]
+                    ),
+                )
+                rec.log(
+                    f"{base}/vertex",
+                    rr.Points3D([g.cone_vertex], radii=[r * 1.4], colors=[(0, 255, 255)], labels=["V"]),
+                )
+        if g.triangle_peak is not None and len(g.top_positions) >= 2:
+            drawn |= {"triangle", "peak"}
+            rec.log(
+                f"{base}/triangle",
+                rr.LineStrips3D([triangle_polyline(g.top_positions, g.triangle_peak)], colors=[(255, 140, 0)]),
+            )
+            rec.log(
+                f"{base}/peak", rr.Points3D([g.triangle_peak], radii=[r * 1.4], colors=[(255, 140, 0)], labels=["T"])
+            )
+        if len(g.candidates) > 1:
+            drawn.add("candidates")
+            rec.log(
+                f"{base}/candidates",
+                rr.Points3D(g.candidates, radii=r * 1.3, colors=[(255, 0, 255)], labels=["tied"] * len(g.candidates)),
+            )
+        rec.log(
+            f"{base}/target", rr.Points3D([g.destination], radii=[r * 1.4], colors=[(255, 255, 0)], labels=["target"])
+        )
+        rec.log(
+            f"{base}/move",
+            rr.Arrows3D(origins=[g.pos], vectors=[g.destination - g.pos], colors=[(255, 255, 0)], radii=[r * 0.3]),
+        )
+        for part in DECISION_PARTS:
+            if part not in drawn:
+                rec.log(f"{base}/{part}", rr.Clear(recursive=False))
+        self.decisions += 1
+
+    def _plane_extent(self, g: DecisionGeometry) -> tuple[float, float, float]:
+        """Centre (x, y) and half side of a square covering the swarm seen from above."""
+        pts = self.state.positions
+        lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
+        half = max(float((hi - lo).max()) / 2.0 * 1.15, self.robot_radius * 4)
+        centre = (lo + hi) / 2.0
+        return float(centre[0]), float(centre[1]), half
+
+
+def robot_radius_for(positions: np.ndarray) -> float:
+    """A point radius that reads well at the swarm's scale (1.5% of its initial diameter)."""
+    pts = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    span = float(np.ptp(pts, axis=0).max()) if len(pts) > 1 else 1.0
+    return max(span, 1e-6) * 0.015
+
+
+def _describe(event: Event) -> str:
+    kind = event.get("kind")
+    if kind == "run_start":
+        return f"run {event.get('run_id')} started with {len(event.get('positions') or [])} robots"
+    if kind == "crash":
+        where = " in mid-move" if event.get("mid_move") else ""
+        return f"robot {event.get('robot_id')} crashed{where} ({event.get('cause')}) at {_fmt(event.get('pos'))}"
+    if kind == "rejected":
+        return f"rejected a message from robot {event.get('robot_id')}: {event.get('code')}: {event.get('reason')}"
+    if kind == "gathered":
+        return f"gathered at {_fmt(event.get('point'))}"
+    if kind == "run_end":
+        return f"run ended: {event.get('reason')}"
+    return str(kind)
+
+
+def _fmt(p: object) -> str:
+    if isinstance(p, list) and len(p) == 3:
+        return "(" + ", ".join(f"{float(v):.4g}" for v in p) + ")"
+    return "?"
