@@ -1,0 +1,296 @@
+"""``gather3d run``: one real asynchronous gathering, every robot its own process, over Zenoh.
+
+Opens an embedded Zenoh router on a free loopback port, writes the resolved
+configuration to ``OUT/config.json``, starts ``python -m world`` and one
+``python -m robot_agent`` per robot, waits until every one has declared its
+liveliness token, starts the run, shows progress, and stops when the world
+reports the swarm gathered (and no planned crash is pending) or at
+``--time-limit``. Then it stops the world, tells the robots to stop, and
+SIGTERMs then SIGKILLs whatever is left; Ctrl-C (or SIGTERM) takes the same
+path. ``OUT/summary.json`` is computed from the world's event log.
+
+Exit status: 0 gathered, 1 not gathered (time limit, a process failed),
+2 bad options, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError, TransportError
+from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.keys import RunKeys
+from gather3d.metrics import summarize
+from gather3d.rule import RULES
+from gather3d.scenarios import SCENARIOS
+from orchestrator.launch import ProcessGroup
+from orchestrator.progress import Progress, status_line
+from orchestrator.run_options import RunRequest, resolve
+from orchestrator.world_client import WorldClient
+from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
+
+log = logging.getLogger(__name__)
+
+CONFIG_FILE = "config.json"
+SUMMARY_FILE = "summary.json"
+STATUS_PERIOD_S = 0.1
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run a real gathering: a world and N robot processes over an embedded Zenoh",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    p.add_argument("--robots", "-n", type=int, default=None, help="number of robots (default: the scenario's, or 10)")
+    p.add_argument(
+        "--scenario",
+        default="ball",
+        metavar="NAME|FILE",
+        help=f"built-in ({', '.join(SCENARIOS)}) or a .toml/.json file with positions = [[x,y,z],...] "
+        "(default: %(default)s)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of everything random in the run (default: %(default)s)")
+    p.add_argument(
+        "--delta", type=float, default=None, help="truncation length delta (default: 0.1 x initial diameter)"
+    )
+    p.add_argument("--truncation", choices=("rigid", "random", "min"), default="rigid", help="(default: %(default)s)")
+    p.add_argument(
+        "--speed", type=float, default=None, help="world units per second (default: initial diameter / 0.5 s)"
+    )
+    p.add_argument(
+        "--crash",
+        default=None,
+        metavar="PLAN",
+        help="crash plan: ROBOT@SECONDS,... (after the start), ROBOT@g or ROBOT@g+SECONDS (after gathering), "
+        "or random:F[:T] (F robots at random times in [0, T])",
+    )
+    p.add_argument("--time-limit", type=float, default=60.0, help="seconds before giving up (default: %(default)s)")
+    p.add_argument(
+        "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
+    )
+    p.add_argument("--out", type=Path, default=None, help="results directory (default: runs/RUN_ID)")
+    p.add_argument("--config", type=Path, default=None, help="rerun a resolved config.json (other run options ignored)")
+    p.add_argument("--run-id", default=None, help="run id (letters, digits, _ . -; default: run-SEED-RANDOM)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    p.set_defaults(func=run)
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    if args.config is not None:
+        config = RunConfig.load(args.config)
+        if args.run_id:
+            config = RunConfig.from_dict({**config.to_dict(), "run_id": args.run_id})
+        return config
+    if not (args.time_limit > 0.0):
+        raise ConfigError(f"--time-limit must be > 0, got {args.time_limit}")
+    return resolve(
+        RunRequest(
+            robots=args.robots,
+            scenario=args.scenario,
+            seed=args.seed,
+            delta=args.delta,
+            truncation=args.truncation,
+            speed=args.speed,
+            crash=args.crash,
+            time_limit_s=args.time_limit,
+            algorithm=args.algorithm,
+            run_id=args.run_id,
+        )
+    )
+
+
+def prepare_out(out: Path) -> None:
+    if (out / EVENTS_FILE).exists():
+        raise ConfigError(f"--out {out} already holds a run ({EVENTS_FILE}); choose another directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot create it ({exc.strerror})") from None
+
+
+def fleet_settings(n_robots: int) -> dict[str, Any]:
+    """Router settings so that n robot sessions (plus world, observer) connect at once."""
+    return {
+        "transport/unicast/accept_pending": max(100, 2 * n_robots),
+        "transport/unicast/max_sessions": max(1000, 2 * n_robots + 10),
+    }
+
+
+@dataclass
+class Outcome:
+    """How the run ended, for the summary and the exit status."""
+
+    reason: str = "stopped"
+    error: str | None = None
+    interrupted: bool = False
+    ready_s: float | None = None
+    started: bool = False
+    last_status: dict[str, Any] = field(default_factory=dict)
+    shutdown: dict[str, int] = field(default_factory=dict)
+
+
+class RunDriver:
+    """One run of ``config`` in ``out``; :meth:`execute` returns the exit status."""
+
+    def __init__(self, config: RunConfig, out: Path, *, progress: Progress) -> None:
+        self.config = config
+        self.out = out
+        self.keys = RunKeys(config.run_id)
+        self.progress = progress
+        self.abort = threading.Event()
+        self.outcome = Outcome()
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.outcome.interrupted = True
+        self.abort.set()
+
+    def execute(self) -> int:
+        handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0 = time.monotonic()
+        try:
+            endpoint = free_loopback_endpoint()
+            router = open_session(router_spec([endpoint], **fleet_settings(self.config.n_robots)))
+            try:
+                client = WorldClient(router, keys=self.keys)
+                group = ProcessGroup(self.out)
+                try:
+                    self._drive(client, group, SessionSpec(mode="client", connect=(endpoint,)))
+                except (TransportError, ConfigError) as exc:
+                    self.outcome.error = str(exc)
+                finally:
+                    self._shutdown(client, group)
+                    client.close()
+            finally:
+                router.close()
+        finally:
+            wall_s = time.monotonic() - t0
+            for s, h in handlers.items():
+                signal.signal(s, h)
+        self.progress.done()
+        return self._report(wall_s)
+
+    # -- the run ----------------------------------------------------------------------
+    def _drive(self, client: WorldClient, group: ProcessGroup, child: SessionSpec) -> None:
+        config, out = self.config, self.out
+        n = config.n_robots
+        common = ["--config", str(out / CONFIG_FILE), *child.to_args()]
+        world = group.start("world", "world", [*common, "--out", str(out)])
+        t_spawn = time.monotonic()
+        if not client.wait_for(lambda: client.world_up or not world.running(), timeout_s=30.0, abort=self.abort):
+            if self.abort.is_set():
+                return
+            raise TransportError("the world did not declare its liveliness token within 30 s (see logs/world.log)")
+        if not world.running():
+            raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
+        robots = [group.start(f"robot-{k}", "robot_agent", [*common, "--robot-id", str(k)]) for k in range(n)]
+        group.write_pids()
+        ready_timeout_s = 15.0 + 0.15 * n
+        self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
+
+        def ready() -> bool:
+            return len(client.robots_up) + len(client.robots_lost - client.robots_up) >= n or not world.running()
+
+        if not client.wait_for(ready, timeout_s=ready_timeout_s, abort=self.abort):
+            if self.abort.is_set():
+                return
+            dead = [r.name for r in robots if not r.running()]
+            raise TransportError(
+                f"only {len(client.robots_up)} of {n} robots were ready after {ready_timeout_s:.0f} s"
+                + (f" ({', '.join(dead[:5])} exited: see logs/)" if dead else "")
+            )
+        self.outcome.ready_s = time.monotonic() - t_spawn
+        reply = client.command("start")
+        self.outcome.started = True
+        t_start = time.monotonic()
+        self.progress.message(
+            f"{n} robots ready in {self.outcome.ready_s:.1f} s; run {config.run_id} started (t_s {reply.get('t_s')})"
+        )
+        while not self.abort.is_set():
+            if not world.running():
+                raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
+            status = client.command("status")
+            self.outcome.last_status = status
+            elapsed_s = time.monotonic() - t_start
+            self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s))
+            if status.get("gathered") and not status.get("pending_crashes"):
+                self.outcome.reason = "gathered"
+                self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
+                return
+            if elapsed_s >= config.time_limit_s:
+                self.outcome.reason = "time_limit"
+                self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
+                return
+            self.abort.wait(STATUS_PERIOD_S)
+
+    def _shutdown(self, client: WorldClient, group: ProcessGroup) -> None:
+        """Stop the world (it logs run_end), then the robots; nothing is left running after this."""
+        world = next((c for c in group.children if c.name == "world"), None)
+        if world is not None and world.running() and client.world_up:
+            try:
+                client.command("stop", reason=self.outcome.reason, timeout_s=10.0)
+            except TransportError as exc:
+                log.warning("world stop: %s", exc)
+        try:
+            client.stop_robots()
+        except Exception as exc:  # zenoh raises its own ZError; nothing here may skip the kill below
+            log.warning("robot stop: %s", exc)
+        grace_s = 5.0 + 0.02 * self.config.n_robots
+        self.outcome.shutdown = group.shutdown(grace_s=grace_s)
+
+    # -- results ----------------------------------------------------------------------
+    def _report(self, wall_s: float) -> int:
+        o = self.outcome
+        events_path = self.out / EVENTS_FILE
+        summary: dict[str, Any]
+        try:
+            summary = summarize(read_events(events_path), wall_s=wall_s)
+        except (ConfigError, ValueError) as exc:
+            summary = {"gathered": False, "error": f"no usable event log: {exc}", "wall_s": wall_s}
+        summary["orchestrator"] = {
+            "stop_reason": o.reason,
+            "interrupted": o.interrupted,
+            "error": o.error,
+            "ready_s": o.ready_s,
+            "world_reported_gathered": bool(o.last_status.get("gathered")),
+            "processes": o.shutdown,
+        }
+        (self.out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+        if o.error:
+            print(f"gather3d run: error: {o.error}", file=sys.stderr)
+        gathered = bool(summary.get("gathered"))
+        if gathered != bool(o.last_status.get("gathered")) and o.started and not o.error:
+            print("gather3d run: warning: the event log and the world's status disagree on gathering", file=sys.stderr)
+        if gathered:
+            p = summary["gathering_point"]
+            print(
+                f"gathered: {summary['alive']} live robot(s) of {summary['n_robots']} at "
+                f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) after {summary['run_t_s']:.2f} s, {summary['epochs']} epoch(s), "
+                f"{sum(summary['cycles_per_robot'])} cycles; results in {self.out}"
+            )
+        else:
+            why = "interrupted" if o.interrupted else o.reason
+            print(f"not gathered ({why}); results in {self.out}")
+        if o.interrupted:
+            return 130
+        return 0 if gathered and not o.error else 1
+
+
+def run(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    out: Path = args.out if args.out is not None else Path("runs") / config.run_id
+    prepare_out(out)
+    config.save(out / CONFIG_FILE)
+    progress = Progress(sys.stderr, enabled=not args.quiet)
+    return RunDriver(config, out, progress=progress).execute()
