@@ -28,7 +28,7 @@ from gather3d.geometry import (
     snapshot_scale,
     top_plane,
 )
-from gather3d.tolerance import Tolerance
+from gather3d.tolerance import REL_TOL, Tolerance
 
 SQRT3_2 = math.sqrt(3.0) / 2.0
 
@@ -182,9 +182,17 @@ def compute_circle(
     return Circle3(centre=centre, radius=circle2.radius, kind=kind), on
 
 
-def _decide(points: NDArray[np.float64], self_index: int, *, use_cocircle: bool) -> Decision:
+def decide(
+    points: NDArray[np.float64], *, self_index: int, use_cocircle: bool = True, rel_tol: float = REL_TOL
+) -> Decision:
+    """ComputeDestination3D with its knobs exposed: :func:`gathering3d` is
+    ``decide(points, self_index=i)``, :func:`gathering3d_mec` adds
+    ``use_cocircle=False``. ``rel_tol`` scales the tolerance (see
+    :mod:`gather3d.tolerance`); anything but the default is for studying
+    decision boundaries, not for robots.
+    """
     raw = _validate(points, self_index)
-    tol = Tolerance.from_scale(snapshot_scale(raw))
+    tol = Tolerance.from_scale(snapshot_scale(raw), rel_tol=rel_tol)
     pts, me_index = merge_coincident(raw, eps=tol.eps, keep=self_index)
     me = pts[me_index]
 
@@ -250,12 +258,12 @@ def gathering3d(points: NDArray[np.float64], *, self_index: int) -> Decision:
     tolerance) count once. The decision is in the same frame.
     Raises ValueError for an empty, misshapen or non-finite snapshot or a bad index.
     """
-    return _decide(points, self_index, use_cocircle=True)
+    return decide(points, self_index=self_index)
 
 
 def gathering3d_mec(points: NDArray[np.float64], *, self_index: int) -> Decision:
     """Comparison variant: like :func:`gathering3d` but S is always the minimum enclosing circle."""
-    return _decide(points, self_index, use_cocircle=False)
+    return decide(points, self_index=self_index, use_cocircle=False)
 
 
 RULES: dict[str, Rule] = {"gathering3d": gathering3d, "gathering3d-mec": gathering3d_mec}

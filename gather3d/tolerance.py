@@ -25,6 +25,7 @@ initial size). Points closer than ``eps`` are one point; a point within
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 REL_TOL = 1e-9
@@ -39,11 +40,17 @@ class Tolerance:
     eps: float
 
     @classmethod
-    def from_scale(cls, scale: float) -> Tolerance:
-        """The tolerance of a snapshot whose scale (see module docstring) is ``scale``."""
-        if not scale >= 0.0:
+    def from_scale(cls, scale: float, *, rel_tol: float = REL_TOL) -> Tolerance:
+        """The tolerance of a snapshot whose scale (see module docstring) is ``scale``.
+
+        ``rel_tol`` other than :data:`REL_TOL` is for studying decision
+        boundaries (tests, benches); robots always use the default.
+        """
+        if not (scale >= 0.0 and math.isfinite(scale)):
             raise ValueError(f"scale must be finite and >= 0, got {scale!r}")
-        return cls(scale=scale, eps=REL_TOL * scale)
+        if not (rel_tol >= 0.0 and math.isfinite(rel_tol)):
+            raise ValueError(f"rel_tol must be finite and >= 0, got {rel_tol!r}")
+        return cls(scale=scale, eps=rel_tol * scale)
 
     def same(self, length: float) -> bool:
         """True when ``length`` (a distance or a deviation) is zero within tolerance."""
