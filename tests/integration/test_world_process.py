@@ -1,0 +1,271 @@
+"""The world process (``python -m world``) over real Zenoh on loopback.
+
+The test process is the embedded router and plays the robots' part itself
+(looks and moves as queries); a robot killed with SIGKILL is a small helper
+child that only holds a robot's liveliness token.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from proc_helpers import Child, Router, ask, wait_for, wait_token, wait_token_gone
+
+from gather3d import messages
+from gather3d.config import CrashSpec, RunConfig
+from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.keys import RunKeys
+
+pytestmark = pytest.mark.integration
+
+POSITIONS = ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (0.0, 0.0, 5.0))
+
+TOKEN_HOLDER = """
+import sys, time, zenoh
+from transport.session import SessionSpec, open_session
+from gather3d.keys import RunKeys
+spec = SessionSpec(mode="client", connect=(sys.argv[1],))
+with open_session(spec) as session:
+    token = session.liveliness().declare_token(RunKeys(sys.argv[2]).robot_alive(int(sys.argv[3])))
+    print("READY", flush=True)
+    while True:
+        time.sleep(1.0)
+"""
+
+
+class World:
+    """A running world process, its run directory and the test's session."""
+
+    def __init__(self, child: Child, run_dir: Path, keys: RunKeys, session: zenoh.Session) -> None:
+        self.child = child
+        self.run_dir = run_dir
+        self.keys = keys
+        self.session = session
+
+    def events(self) -> list[dict[str, Any]]:
+        path = self.run_dir / EVENTS_FILE
+        return list(read_events(path)) if path.exists() else []
+
+    def kinds(self, kind: str) -> list[dict[str, Any]]:
+        return [e for e in self.events() if e["kind"] == kind]
+
+    def control(self, command: str, **fields: Any) -> tuple[bool, dict[str, Any]]:
+        return ask(self.session, self.keys.world_control, messages.encode("control", command=command, **fields))
+
+    def look(self, robot_id: int, msg_id: int) -> tuple[bool, dict[str, Any]]:
+        return ask(self.session, self.keys.vision, messages.encode("look", robot_id=robot_id, msg_id=msg_id))
+
+    def move(self, robot_id: int, msg_id: int, displacement: Any, *, look_msg_id: int = 0) -> tuple[bool, dict]:
+        payload = messages.encode(
+            "move", robot_id=robot_id, msg_id=msg_id, look_msg_id=look_msg_id, displacement=displacement, case="test"
+        )
+        return ask(self.session, self.keys.move, payload)
+
+    def raw(self, key: str, payload: bytes) -> tuple[bool, dict[str, Any]]:
+        return ask(self.session, key, payload)
+
+
+@pytest.fixture
+def start_world(router: Router, spawn: Callable[..., Child], tmp_path: Path) -> Callable[..., World]:
+    def start(**overrides: Any) -> World:
+        fields: dict[str, Any] = {
+            "run_id": f"w{tmp_path.name[-12:].replace('_', '')}",
+            "seed": 3,
+            "positions": POSITIONS,
+            "delta": 1.0,
+            "speed": 2.0,
+        }
+        fields.update(overrides)
+        config = RunConfig(**fields)
+        run_dir = tmp_path / "run"
+        run_dir.mkdir()
+        config.save(run_dir / "config.json")
+        keys = RunKeys(config.run_id)
+        args = ["-m", "world", "--config", str(run_dir / "config.json"), "--out", str(run_dir)]
+        child = spawn([*args, *router.client_args()], name="world")
+        wait_token(router.session, keys.world_alive, child=child)
+        return World(child, run_dir, keys, router.session)
+
+    return start
+
+
+def test_looks_see_a_robot_mid_move_at_an_intermediate_point(start_world: Callable[..., World]) -> None:
+    world = start_world(speed=1.0)
+    ok, reply = world.control("start")
+    assert ok, reply
+    ok, ack = world.move(0, 1, [4.0, 0.0, 0.0])
+    assert ok, ack
+    assert ack["type"] == "move_ack"
+    assert ack["accepted"] is True
+    assert math.isclose(ack["duration_s"], 4.0)
+    seen_mid = []
+    for msg_id in range(100, 300):
+        ok, snap = world.look(1, msg_id)
+        assert ok, snap
+        assert [0.0, 0.0, 0.0] in snap["points_rel"]  # the asker itself, exactly
+        xs = sorted(p[0] + 10.0 for p in snap["points_rel"] if abs(p[2]) < 1e-12 and p != [0.0, 0.0, 0.0])
+        if xs and 0.2 < xs[0] < 3.8:
+            seen_mid.append(xs[0])
+        if len(seen_mid) >= 2:
+            break
+        threading.Event().wait(0.05)  # paced polling, not a readiness wait
+    assert len(seen_mid) >= 2, "never saw robot 0 between its start and its destination"
+    assert seen_mid[0] < seen_mid[1]  # and it advances
+    looks = wait_for(lambda: world.kinds("look"), what="look events")
+    assert looks[0]["robot_id"] == 1
+    assert looks[0]["pos"] == [10.0, 0.0, 0.0]
+    assert len(looks[0]["snapshot"]) == 3
+
+
+def test_min_truncation_stops_at_delta_and_tells_the_robot(start_world: Callable[..., World]) -> None:
+    world = start_world(truncation="min", delta=0.5, speed=5.0)
+    ended = threading.Event()
+    got: list[dict[str, Any]] = []
+
+    def on_end(sample: zenoh.Sample) -> None:
+        got.append(messages.decode(sample.payload.to_bytes(), expect="move_end"))
+        ended.set()
+
+    sub = world.session.declare_subscriber(world.keys.move_end(0), on_end)
+    try:
+        assert world.control("start")[0]
+        ok, ack = world.move(0, 7, [4.0, 0.0, 3.0], look_msg_id=6)
+        assert ok, ack
+        assert ack["truncated"] is True
+        assert ended.wait(10.0), "no move_end published"
+    finally:
+        sub.undeclare()
+    assert got[0]["msg_id"] == 7
+    (start,) = world.kinds("move_start")
+    assert start["truncated"] is True
+    assert start["requested_distance"] == pytest.approx(5.0)
+    assert start["actual_distance"] == 0.5
+    end = wait_for(lambda: world.kinds("move_end"), what="move_end event")[0]
+    assert end["distance"] == pytest.approx(0.5)
+    np.testing.assert_allclose(end["pos"], [0.4, 0.0, 0.3])
+    (decision,) = world.kinds("decision")
+    assert decision["destination"] == [4.0, 0.0, 3.0]
+    ok, status = world.control("status")
+    assert status["cycles"] == [1, 0, 0]
+    assert status["truncated_moves"] == 1
+
+
+def test_bad_messages_get_errors_are_logged_and_change_nothing(start_world: Callable[..., World]) -> None:
+    world = start_world(crashes=(CrashSpec(robot_id=2, at_s=0.0),))
+    ok, before_start = world.look(0, 1)
+    assert not ok
+    assert before_start["code"] == "not_started"
+    assert world.control("start")[0]
+    wait_for(lambda: world.kinds("crash"), what="the planned crash")
+    ok, _ = world.move(0, 2, [3.0, 0.0, 0.0])  # a long move: robot 0 is moving during the checks
+    assert ok
+    bad_move = {"robot_id": 1, "msg_id": 5, "look_msg_id": 4, "case": "test"}
+    cases: list[tuple[str, bytes, str, str]] = [
+        ("garbage", world.keys.move, b"\xc1\xff not msgpack", "bad_message"),
+        ("not a map", world.keys.vision, msgpack.packb([1, 2, 3]), "bad_message"),
+        ("version", world.keys.vision, msgpack.packb({"v": 99, "type": "look", "robot_id": 0, "msg_id": 1}), ""),
+        ("type", world.keys.vision, messages.encode("move", robot_id=0, msg_id=1), "bad_message"),
+        ("missing", world.keys.vision, messages.encode("look", robot_id=0), "bad_message"),
+        ("nan", world.keys.move, messages.encode("move", **bad_move, displacement=[float("nan"), 0, 0]), ""),
+        ("inf", world.keys.move, messages.encode("move", **bad_move, displacement=[0, float("inf"), 0]), ""),
+        ("absurd", world.keys.move, messages.encode("move", **bad_move, displacement=[0, 0, 1e13]), ""),
+        ("short", world.keys.move, messages.encode("move", **bad_move, displacement=[1.0, 2.0]), ""),
+        ("unknown robot", world.keys.vision, messages.encode("look", robot_id=17, msg_id=1), "unknown_robot"),
+        (
+            "while moving",
+            world.keys.move,
+            messages.encode("move", **{**bad_move, "robot_id": 0}, displacement=[1, 0, 0]),
+            "moving",
+        ),
+        ("crashed look", world.keys.vision, messages.encode("look", robot_id=2, msg_id=1), "crashed"),
+        ("bad command", world.keys.world_control, messages.encode("control", command="explode"), "bad_message"),
+        ("again", world.keys.world_control, messages.encode("control", command="start"), "already_started"),
+    ]
+    for name, key, payload, code in cases:
+        ok, reply = world.raw(key, payload)
+        assert not ok, name
+        assert reply["type"] == "error", name
+        assert reply["code"] == (code or "bad_message"), (name, reply)
+        assert reply["reason"], name
+    rejected = wait_for(
+        lambda: (r := world.kinds("rejected")) and len(r) == len(cases) + 1 and r, what="rejected events"
+    )
+    assert [r["code"] for r in rejected[1:]] == [c[3] or "bad_message" for c in cases]
+    assert rejected[0]["t_s"] < 0  # the look before the start
+    by_code = {r["code"]: r for r in rejected}
+    assert by_code["unknown_robot"]["robot_id"] == 17
+    assert by_code["crashed"]["robot_id"] == 2
+    ok, status = world.control("status")
+    assert status["rejected"] == len(cases) + 1
+    # Nothing changed: robot 1 never moved, robot 0's one move went on, the others' ids are intact.
+    assert status["positions"][1] == [10.0, 0.0, 0.0]
+    assert [e["robot_id"] for e in world.kinds("move_start")] == [0]
+    assert wait_for(lambda: world.kinds("move_end"), what="robot 0's move end")[0]["pos"] == [3.0, 0.0, 0.0]
+    # ... and the world still serves.
+    ok, snap = world.look(1, 50)
+    assert ok
+    assert snap["type"] == "snapshot"
+
+
+def test_a_killed_robot_process_is_a_crash_mid_move(
+    start_world: Callable[..., World], spawn: Callable[..., Child], router: Router
+) -> None:
+    world = start_world(speed=0.5)
+    holder = spawn(["-c", TOKEN_HOLDER, router.endpoint, world.keys.run_id, "0"], name="robot0")
+    wait_token(router.session, world.keys.robot_alive(0), child=holder)
+    wait_for(lambda: world.control("status")[1]["joined"][0], what="robot 0 joined")
+    assert world.control("start")[0]
+    assert world.move(0, 1, [0.0, 0.0, 8.0])[0]  # 16 s at 0.5 units/s
+    holder.signal_group(signal.SIGKILL)
+    wait_token_gone(router.session, world.keys.robot_alive(0))
+    (crash,) = wait_for(lambda: world.kinds("crash"), what="the crash event")
+    assert crash["robot_id"] == 0
+    assert crash["cause"] == "killed"
+    assert crash["mid_move"] is True
+    assert 0.0 < crash["pos"][2] < 8.0
+    joins = world.kinds("join")
+    assert [j["robot_id"] for j in joins] == [0]
+    assert joins[0]["t_s"] <= 0.0
+    ok, reply = world.look(0, 9)
+    assert not ok
+    assert reply["code"] == "crashed"
+    ok, status = world.control("status")
+    assert status["crashed"] == [True, False, False]
+    assert status["moving"] == [False, False, False]
+    assert status["positions"][0] == crash["pos"]
+
+
+def test_sigterm_leaves_a_complete_log_ending_with_run_end(start_world: Callable[..., World]) -> None:
+    world = start_world()
+    assert world.control("start")[0]
+    assert world.move(1, 1, [0.0, 0.0, 0.0])[0]  # a null move: one whole cycle at once
+    wait_for(lambda: world.kinds("move_end"), what="the null move's end")
+    world.child.signal_group(signal.SIGTERM)
+    assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
+    events = world.events()
+    assert [e["kind"] for e in events] == ["run_start", "decision", "move_start", "move_end", "run_end"]
+    assert [e["seq"] for e in events] == list(range(len(events)))
+    assert events[-1]["reason"] == "stopped"
+    assert events[-1]["cycles"] == [0, 1, 0]
+    assert (world.run_dir / EVENTS_FILE).read_text().endswith("\n")
+    wait_token_gone(world.session, world.keys.world_alive)
+
+
+def test_stop_command_ends_the_run_and_the_process(start_world: Callable[..., World]) -> None:
+    world = start_world()
+    assert world.control("start")[0]
+    ok, reply = world.control("stop", reason="time_limit")
+    assert ok, reply
+    assert reply["reason"] == "time_limit"
+    assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
+    assert world.events()[-1]["kind"] == "run_end"
+    assert world.events()[-1]["reason"] == "time_limit"

@@ -1,0 +1,5 @@
+"""``python -m world``: see :mod:`world.service`."""
+
+from world.service import main
+
+raise SystemExit(main())

@@ -1,0 +1,415 @@
+"""The world service without the transport: requests in, replies, events and publications out.
+
+:class:`WorldCore` wraps a :class:`~world.model.WorldModel` with the wall
+clock, the event log and a :class:`Sink` for what the world publishes. Every
+entry point takes :attr:`WorldCore.lock`, brings the model to the current time
+(move ends and planned crashes that fell due are logged and published first,
+in their order), then acts. Replies go through a ``respond`` callback called
+while the lock is held, so a move's ``move_end`` can never overtake its
+``move_ack`` and a Look's reply is sent before its (slower) log line is written.
+
+Times: the model runs on seconds since this core was built (never negative);
+events and replies carry ``t_s`` = seconds since the ``start`` command. Events
+that happen before the start (joins, rejections, a robot killed early) are
+kept and written, with their negative ``t_s``, when the run starts or the
+world stops, whichever comes first.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from gather3d import messages
+from gather3d.config import RunConfig
+from gather3d.errors import ProtocolError
+from gather3d.eventlog import EVENTS_FILE, EventLogWriter
+from gather3d.geometry import horizontal_planes
+from world.model import Crash, Gathered, MoveEnd, Outcome, Refused, WorldModel
+
+log = logging.getLogger(__name__)
+
+STATE_PERIOD_S = 0.05
+"""``keys.world_state`` is published this often (20 Hz) once the run has started."""
+MAX_WAIT_S = 0.5
+"""The scheduler re-checks at least this often, so a stop is never waited on for long."""
+STOP_REASONS = ("gathered", "time_limit", "stopped")
+
+Respond = Callable[[bool, bytes], None]
+"""``respond(ok, payload)``: send the reply (``ok`` False for an ``error`` reply)."""
+
+
+class Sink(Protocol):
+    """Where the world's publications go (a Zenoh implementation in :mod:`world.service`)."""
+
+    def move_end(self, robot_id: int, payload: bytes) -> None:
+        """Publish on ``keys.move_end(robot_id)``, never dropped (congestion control BLOCK)."""
+
+    def control(self, payload: bytes) -> None:
+        """Publish on ``keys.control`` for the robots, never dropped."""
+
+    def event(self, payload: bytes) -> None:
+        """Publish on ``keys.world_events`` (may be dropped)."""
+
+    def state(self, payload: bytes) -> None:
+        """Publish on ``keys.world_state`` (may be dropped)."""
+
+
+def _lst(p: Any) -> list[float]:
+    return [float(v) for v in p]
+
+
+def _robot_id_hint(payload: bytes) -> int | None:
+    """The ``robot_id`` of a refused message, if it has a plausible one (for the ``rejected`` event)."""
+    try:
+        value = messages.decode(payload).get("robot_id")
+    except ProtocolError:
+        return None
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+class WorldCore:
+    """One run's world: the model, the clock, the event log in ``out_dir`` and the publications."""
+
+    def __init__(self, config: RunConfig, *, out_dir: Path, sink: Sink, clock: Callable[[], float]) -> None:
+        self.config = config
+        self.model = WorldModel.from_config(config)
+        self.lock = threading.Lock()
+        self.wake = threading.Condition(self.lock)
+        """Notified when something new may fall due (a move began, the run started) or the world stops."""
+        self.rejected = 0
+        self.closed = False
+        self.stop_requested = threading.Event()
+        """Set once ``run_end`` is written (a ``stop`` command, or :meth:`shutdown`)."""
+        self._sink = sink
+        self._clock = clock
+        self._origin = clock()
+        self._start_t: float | None = None
+        self._early: list[tuple[float, str, dict[str, Any]]] = []
+        self._stopping = False  # a stop was announced: robot tokens vanishing are not crashes
+        self._state_seq = 0
+        self._next_state_t = 0.0
+        self._log = EventLogWriter(out_dir / EVENTS_FILE)
+
+    # ------------------------------------------------------------ entry points
+
+    def handle_look(self, payload: bytes, respond: Respond) -> None:
+        """A ``look`` query: reply with a ``snapshot`` (positions relative to the asker), log a ``look``."""
+        with self.lock:
+            try:
+                msg = messages.decode(payload, expect="look")
+                robot_id = messages.field_int(msg, "robot_id")
+                msg_id = messages.field_int(msg, "msg_id")
+                now = self._now()
+                self._check_open(now)
+                seen = self.model.look(robot_id, msg_id=msg_id, t_s=now)
+            except ProtocolError as exc:
+                self._refuse(exc, payload, respond, request="look")
+                return
+            t_s = self._t(now)
+            snap = seen.snapshot_in_world
+            rel = snap - np.asarray(seen.pos_in_world)
+            respond(True, messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=rel.tolist()))
+            self._emit(
+                "look", now, robot_id=robot_id, msg_id=msg_id, pos=_lst(seen.pos_in_world), snapshot=snap.tolist()
+            )
+
+    def handle_move(self, payload: bytes, respond: Respond) -> None:
+        """A ``move`` query: log the decision and the move's start, reply ``move_ack`` (see docs/protocol.md)."""
+        with self.lock:
+            try:
+                msg = messages.decode(payload, expect="move")
+                robot_id = messages.field_int(msg, "robot_id")
+                msg_id = messages.field_int(msg, "msg_id")
+                look_msg_id = messages.field_int(msg, "look_msg_id")
+                displacement = messages.field_point(msg, "displacement")
+                case = messages.field_str(msg, "case")
+                now = self._now()
+                self._check_open(now)
+                start = self.model.begin_move(robot_id, displacement, msg_id=msg_id, t_s=now, look_msg_id=look_msg_id)
+            except ProtocolError as exc:
+                self._refuse(exc, payload, respond, request="move")
+                return
+            self._emit(
+                "decision",
+                now,
+                robot_id=robot_id,
+                msg_id=msg_id,
+                look_msg_id=look_msg_id,
+                case=case,
+                destination=_lst(start.to),
+                null_move=start.null_move,
+            )
+            self._emit(
+                "move_start",
+                now,
+                robot_id=robot_id,
+                msg_id=msg_id,
+                **{"from": _lst(start.from_)},
+                to=_lst(start.to),
+                stop_at=_lst(start.stop_at),
+                requested_distance=start.requested_distance,
+                actual_distance=start.actual_distance,
+                truncated=start.truncated,
+                duration_s=start.t_end_s - start.t_s,
+            )
+            respond(
+                True,
+                messages.encode(
+                    "move_ack",
+                    msg_id=msg_id,
+                    accepted=True,
+                    null_move=start.null_move,
+                    truncated=start.truncated,
+                    duration_s=start.t_end_s - start.t_s,
+                ),
+            )
+            self._apply(self.model.complete_due(now))  # a null move ends at once
+            self.wake.notify_all()
+
+    def handle_control(self, payload: bytes, respond: Respond) -> None:
+        """A ``control`` query: ``start``, ``status`` or ``stop`` (which sets :attr:`stop_requested`)."""
+        with self.lock:
+            try:
+                msg = messages.decode(payload, expect="control")
+                command = messages.field_str(msg, "command")
+                now = self._now()
+                if command == "status":
+                    respond(True, messages.encode("control", command="status", **self._status(now)))
+                elif command == "start":
+                    self._start(now)
+                    respond(True, messages.encode("control", command="start", t_s=self._t(now)))
+                elif command == "stop":
+                    reason = msg.get("reason", "stopped")
+                    if reason not in STOP_REASONS:
+                        raise ProtocolError(f"stop reason must be one of {', '.join(STOP_REASONS)}, got {reason!r}")
+                    if self.closed:
+                        raise Refused("stopped", "the run has already ended")
+                    self._end(now, reason=str(reason))
+                    respond(True, messages.encode("control", command="stop", t_s=self._t(now), reason=reason))
+                else:
+                    raise ProtocolError(f"unknown control command {command!r}")
+            except ProtocolError as exc:
+                self._refuse(exc, payload, respond, request="control")
+
+    def on_control_published(self, payload: bytes) -> None:
+        """A message on ``keys.control``: a ``stop`` announced to the robots means their tokens will vanish."""
+        try:
+            msg = messages.decode(payload, expect="control")
+        except ProtocolError:
+            return  # not addressed to the world; robots judge it themselves
+        if msg.get("command") == "stop":
+            with self.lock:
+                self._stopping = True
+
+    def on_robot_token(self, robot_id: int | None, *, present: bool) -> None:
+        """A robot's liveliness token appeared (join) or vanished (a crash, cause ``killed``, unless stopping)."""
+        with self.lock:
+            if self.closed:
+                return
+            now = self._now()
+            if robot_id is None or not 0 <= robot_id < self.model.n_robots:
+                self.rejected += 1
+                reason = f"liveliness token of an unknown robot {robot_id!r}"
+                self._emit("rejected", now, robot_id=robot_id, code="unknown_robot", reason=reason, request="alive")
+                return
+            if present:
+                if self.model.join(robot_id):
+                    self._emit("join", now, robot_id=robot_id)
+            elif not self._stopping:
+                self._apply(self.model.crash(robot_id, t_s=now, cause="killed"))
+
+    def tick(self) -> float:
+        """Scheduler step (lock held by the caller): process what fell due, publish the state when due.
+
+        Returns how long the caller may wait on :attr:`wake` before the next step.
+        """
+        if self.closed:
+            return MAX_WAIT_S
+        now = self._now()
+        if self._start_t is not None and now >= self._next_state_t:
+            self._publish_state(now)
+            self._next_state_t = max(self._next_state_t + STATE_PERIOD_S, now)
+        wait = MAX_WAIT_S
+        due = self.model.next_due_s()
+        if due is not None:
+            wait = min(wait, due - now)
+        if self._start_t is not None:
+            wait = min(wait, self._next_state_t - now)
+        return max(wait, 0.0)
+
+    def shutdown(self, *, reason: str = "stopped") -> None:
+        """Write ``run_end`` (if not yet written) and close the log; safe to call twice."""
+        with self.lock:
+            if not self.closed:
+                self._end(self._now(), reason=reason)
+
+    # ------------------------------------------------------------ internals
+
+    def _now(self) -> float:
+        """Model time now, with everything due by then done (lock held)."""
+        now = max(self._clock() - self._origin, self.model.now_s)
+        if not self.closed:
+            self._apply(self.model.complete_due(now))
+        return now
+
+    def _t(self, model_t: float) -> float:
+        """Model time as event time: seconds since the start (relative to now before it)."""
+        if self._start_t is None:
+            return model_t - self.model.now_s
+        return model_t - self._start_t
+
+    def _check_open(self, now: float) -> None:
+        if self.closed:
+            raise Refused("stopped", "the run has ended")
+        if self._start_t is None:
+            raise Refused("not_started", "the run has not started yet")
+
+    def _start(self, now: float) -> None:
+        if self._start_t is not None:
+            raise Refused("already_started", "the run has already started")
+        self._start_t = now
+        self.model.start(t_s=now)
+        self._emit_early()
+        self._emit(
+            "run_start",
+            now,
+            run_id=self.config.run_id,
+            config=self.config.to_dict(),
+            positions=self.model.initial_positions.tolist(),
+            contact_tol=self.model.contact_tol,
+        )
+        self._next_state_t = now
+        self._sink.control(messages.encode("control", command="start"))
+        self.wake.notify_all()
+
+    def _end(self, now: float, *, reason: str) -> None:
+        self._stopping = True
+        self._emit_early()
+        positions = self.model.positions_at(now)
+        self._emit(
+            "run_end",
+            now,
+            reason=reason,
+            positions=positions.tolist(),
+            alive=self.model.alive.tolist(),
+            cycles=self.model.cycles.tolist(),
+            rejected=self.rejected,
+        )
+        self.closed = True
+        self._log.close()
+        self.stop_requested.set()
+        self.wake.notify_all()
+
+    def _emit_early(self) -> None:
+        early, self._early = self._early, []
+        for model_t, kind, fields in early:
+            self._write(kind, model_t - self.model.now_s, fields)
+
+    def _emit(self, kind: str, model_t: float, **fields: Any) -> None:
+        if self.closed:
+            return
+        if self._start_t is None and kind != "run_end":
+            self._early.append((model_t, kind, fields))
+            return
+        self._write(kind, self._t(model_t), fields)
+
+    def _write(self, kind: str, t_s: float, fields: dict[str, Any]) -> None:
+        event = self._log.write(kind, t_s=t_s, **fields)
+        self._sink.event(messages.encode("event", event=event))
+
+    def _apply(self, outcomes: list[Outcome]) -> None:
+        for o in outcomes:
+            if isinstance(o, MoveEnd):
+                self._emit(
+                    "move_end",
+                    o.t_s,
+                    robot_id=o.robot_id,
+                    msg_id=o.msg_id,
+                    pos=_lst(o.pos),
+                    distance=o.distance,
+                    snapped=o.snapped,
+                    null_move=o.null_move,
+                )
+                self._sink.move_end(o.robot_id, messages.encode("move_end", robot_id=o.robot_id, msg_id=o.msg_id))
+            elif isinstance(o, Crash):
+                self._emit(
+                    "crash",
+                    o.t_s,
+                    robot_id=o.robot_id,
+                    pos=_lst(o.pos),
+                    cause=o.cause,
+                    mid_move=o.mid_move,
+                    move_msg_id=o.move_msg_id,
+                )
+                log.info("robot %d crashed (%s) at t=%.3f", o.robot_id, o.cause, self._t(o.t_s))
+                if o.move_msg_id is not None:
+                    # Its move will never end: say so, so the robot's next Look learns it crashed.
+                    end = messages.encode("move_end", robot_id=o.robot_id, msg_id=o.move_msg_id, crashed=True)
+                    self._sink.move_end(o.robot_id, end)
+            elif isinstance(o, Gathered):
+                self._emit("gathered", o.t_s, point=_lst(o.point))
+                log.info("gathered at %s (t=%.3f)", o.point, self._t(o.t_s))
+
+    def _refuse(self, exc: ProtocolError, payload: bytes, respond: Respond, *, request: str) -> None:
+        code = exc.code if isinstance(exc, Refused) else "bad_message"
+        reason = str(exc)
+        self.rejected += 1
+        respond(False, messages.error(code, reason))
+        self._emit(
+            "rejected",
+            self._now(),
+            robot_id=_robot_id_hint(payload),
+            code=code,
+            reason=reason,
+            request=request,
+        )
+        log.debug("rejected %s: %s %s", request, code, reason)
+
+    def _status(self, now: float) -> dict[str, Any]:
+        m = self.model
+        positions = m.positions_at(now)
+        point = m.gathering_point()
+        diameter = 0.0
+        if len(positions) > 1:
+            diff = positions[:, None, :] - positions[None, :, :]
+            diameter = float(np.sqrt((diff * diff).sum(axis=2).max()))
+        top = positions[horizontal_planes(positions, eps=m.contact_tol)[0]]
+        return {
+            "t_s": self._t(now) if self._start_t is not None else 0.0,
+            "started": self._start_t is not None,
+            "positions": positions.tolist(),
+            "alive": m.alive.tolist(),
+            "crashed": (~m.alive).tolist(),
+            "moving": m.moving.tolist(),
+            "joined": m.joined.tolist(),
+            "cycles": m.cycles.tolist(),
+            "gathered": point is not None,
+            "gathering_point": None if point is None else _lst(point),
+            "diameter": diameter,
+            "top_count": len(np.unique(top, axis=0)),
+            "pending_crashes": m.pending_crashes,
+            "truncated_moves": m.truncated_moves,
+            "rejected": self.rejected,
+            "contact_tol": m.contact_tol,
+        }
+
+    def _publish_state(self, now: float) -> None:
+        m = self.model
+        self._state_seq += 1
+        payload = messages.encode(
+            "state",
+            seq=self._state_seq,
+            t_s=self._t(now),
+            positions=m.positions_at(now).tolist(),
+            moving=m.moving.tolist(),
+            alive=m.alive.tolist(),
+            cycles=m.cycles.tolist(),
+            gathered=m.gathering_point() is not None,
+        )
+        self._sink.state(payload)

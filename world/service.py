@@ -1,0 +1,172 @@
+"""``python -m world``: the world process of one run, serving :class:`~world.core.WorldCore` over Zenoh.
+
+Declares the queryables ``keys.vision``, ``keys.move`` and
+``keys.world_control``, the publishers (``move_end`` per robot and
+``keys.control`` with congestion control BLOCK; ``keys.world_events`` and
+``keys.world_state`` with DROP), a liveliness subscriber on
+``keys.robot_alive_pattern`` (joins and crashes) and a subscriber on
+``keys.control`` (a ``stop`` told to the robots), then the world's own
+liveliness token ``keys.world_alive``: the sign it is ready.
+
+Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on
+:attr:`WorldCore.wake` until the next move end, planned crash or state tick;
+the main thread only waits for a stop (a ``stop`` command, SIGINT, SIGTERM).
+Exit status 0 after a stop, 2 on a bad configuration or an unreachable router.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from gather3d.config import RunConfig
+from gather3d.errors import Gather3dError
+from gather3d.keys import RunKeys
+from transport.session import add_session_args, open_session, spec_from_args
+from world.core import Respond, WorldCore
+
+log = logging.getLogger("world")
+
+
+class ZenohSink:
+    """The world's publications on an open session (see :class:`world.core.Sink`)."""
+
+    def __init__(self, session: zenoh.Session, keys: RunKeys) -> None:
+        self._session = session
+        self._keys = keys
+        self._move_end: dict[int, Any] = {}
+        self._control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._events = session.declare_publisher(keys.world_events, congestion_control=zenoh.CongestionControl.DROP)
+        self._state = session.declare_publisher(keys.world_state, congestion_control=zenoh.CongestionControl.DROP)
+
+    def move_end(self, robot_id: int, payload: bytes) -> None:
+        pub = self._move_end.get(robot_id)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                self._keys.move_end(robot_id), congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            self._move_end[robot_id] = pub
+        pub.put(payload)
+
+    def control(self, payload: bytes) -> None:
+        self._control.put(payload)
+
+    def event(self, payload: bytes) -> None:
+        self._events.put(payload)
+
+    def state(self, payload: bytes) -> None:
+        self._state.put(payload)
+
+
+def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query], None]:
+    """A queryable callback: the query's payload to ``handler``, its answer back as the reply."""
+
+    def on_query(query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+
+        def respond(ok: bool, data: bytes) -> None:
+            if ok:
+                query.reply(query.key_expr, data)
+            else:
+                query.reply_err(data)
+
+        try:
+            handler(payload, respond)
+        except Exception:  # a bug must not kill the world's Zenoh thread; the query then times out
+            log.exception("error while serving %s", query.key_expr)
+
+    return on_query
+
+
+def _scheduler(core: WorldCore) -> None:
+    """Process move ends, planned crashes and state ticks at their times, until the run ends."""
+    while not core.stop_requested.is_set():
+        with core.wake:
+            wait_s = core.tick()
+            if wait_s > 0.0 and not core.stop_requested.is_set():
+                core.wake.wait(wait_s)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m world", description="The world process of a gather3d run.")
+    p.add_argument("--config", type=Path, required=True, help="the run's config.json (RunConfig)")
+    p.add_argument("--out", type=Path, required=True, help="the run directory: events.jsonl is written there")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_session_args(p)
+    return p
+
+
+def run(core: WorldCore, session: zenoh.Session, keys: RunKeys, stop: threading.Event) -> None:
+    """Declare everything on ``session``, announce readiness, serve until ``stop`` or the run's end."""
+
+    def on_token(sample: zenoh.Sample) -> None:
+        robot_id = keys.robot_id_of(str(sample.key_expr))
+        core.on_robot_token(robot_id, present=sample.kind != zenoh.SampleKind.DELETE)
+
+    def on_control(sample: zenoh.Sample) -> None:
+        core.on_control_published(sample.payload.to_bytes())
+
+    declared: list[Any] = [
+        session.declare_queryable(keys.vision, _serve(core.handle_look)),
+        session.declare_queryable(keys.move, _serve(core.handle_move)),
+        session.declare_queryable(keys.world_control, _serve(core.handle_control)),
+        session.declare_subscriber(keys.control, on_control),
+        session.liveliness().declare_subscriber(keys.robot_alive_pattern, on_token, history=True),
+    ]
+    scheduler = threading.Thread(target=_scheduler, args=(core,), name="world-scheduler", daemon=True)
+    scheduler.start()
+    token = session.liveliness().declare_token(keys.world_alive)
+    log.info("world ready: %d robots, run %s", core.model.n_robots, keys.run_id)
+    try:
+        while not stop.is_set() and not core.stop_requested.is_set():
+            stop.wait(0.2)
+    finally:
+        core.shutdown(reason="stopped")  # no-op when a stop command already ended the run
+        scheduler.join(timeout=5.0)
+        token.undeclare()
+        for d in declared:
+            d.undeclare()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s world %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        config = RunConfig.load(args.config)
+        args.out.mkdir(parents=True, exist_ok=True)
+        keys = RunKeys(config.run_id)
+        session = open_session(spec_from_args(args))
+    except (Gather3dError, OSError) as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        sink = ZenohSink(session, keys)
+        core = WorldCore(config, out_dir=args.out, sink=sink, clock=time.monotonic)
+        try:
+            run(core, session, keys, stop)
+        finally:
+            core.shutdown(reason="stopped")
+    finally:
+        session.close()
+    return 0
