@@ -38,6 +38,7 @@ ROBOT_CLASSES = [
     (MOVING, "moving", (40, 200, 120)),
     (CRASHED, "crashed", (220, 40, 40)),
 ]
+TRAIL_COLOURS = {True: (130, 170, 230), False: (230, 120, 120)}
 CIRCLE_COLOURS = {"co_circle": (0, 200, 200), "min_enclosing": (200, 0, 200)}
 CIRCLE_NAMES = {"co_circle": "S: circle of co-circularity", "min_enclosing": "S: minimum enclosing circle"}
 
@@ -145,8 +146,8 @@ class SwarmRecorder:
             self._log_robots()
         if change.segment is not None:
             robot_id, start, end = change.segment
-            colour = ROBOT_CLASSES[CRASHED if not self.state.alive[robot_id] else IDLE][2]
-            self.rec.log("world/trails", rr.LineStrips3D([np.vstack([start, end])], colors=[colour], radii=[0.0]))
+            colour = TRAIL_COLOURS[bool(self.state.alive[robot_id])]
+            self.rec.log("world/trails", rr.LineStrips3D([np.vstack([start, end])], colors=[colour]))
         if change.any:
             self._log_metrics()
         kind = event.get("kind")
@@ -169,12 +170,14 @@ class SwarmRecorder:
     def _log_robots(self) -> None:
         s = self.state
         classes = np.where(~s.alive, CRASHED, np.where(s.moving, MOVING, IDLE)).astype(np.uint16)
-        self.rec.log(
-            "world/robots",
-            rr.Points3D(
+        if self.frames == 0:
+            # Labels and radii never change: logged once, found by latest-at afterwards.
+            points = rr.Points3D(
                 s.positions, class_ids=classes, labels=self._labels, show_labels=False, radii=self.robot_radius
-            ),
-        )
+            )
+        else:
+            points = rr.Points3D.from_fields(positions=s.positions, class_ids=classes)
+        self.rec.log("world/robots", points)
         self.frames += 1
 
     def _log_metrics(self) -> None:

@@ -1,0 +1,107 @@
+"""Recordings rebuilt from event logs, read back with Rerun's own reader."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from observer_sim import SimRun, frame_events, make_config, rrd_entities, rrd_rows, simulate
+
+from gather3d.config import CrashSpec
+from gather3d.errors import ConfigError
+from gather3d.metrics import diameter, final_state
+from observer.rebuild import rebuild_recording
+from observer.state import SwarmState
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> SimRun:
+    config = make_config(
+        scenario="cocircular-top", n=9, seed=11, truncation="random", crashes=(CrashSpec(robot_id=1, at_s=0.2),)
+    )
+    sim = simulate(tmp_path_factory.mktemp("rec"), config)
+    rebuild_recording(sim.run_dir)
+    return sim
+
+
+def test_recording_has_every_entity(run: SimRun) -> None:
+    entities = rrd_entities(run.run_dir / "recording.rrd")
+    expected = {
+        "/world",
+        "/world/robots",
+        "/world/trails",
+        "/world/gathering_point",
+        "/events",
+        "/world/decision/robot",
+        "/world/decision/top_plane",
+        "/world/decision/circle",
+        "/world/decision/cone",
+        "/world/decision/vertex",
+        "/world/decision/target",
+        "/world/decision/move",
+        "/metrics/diameter/all",
+        "/metrics/diameter/live",
+        "/metrics/distinct_positions",
+        "/metrics/top_plane_positions",
+        "/metrics/top_height",
+        "/metrics/cycles_done",
+        "/metrics/live_robots",
+    }
+    assert expected <= entities, expected - entities
+
+
+def test_every_frame_holds_the_replayed_positions(run: SimRun) -> None:
+    rows = rrd_rows(run.run_dir / "recording.rrd", "/world/robots", "Points3D:positions")
+    expected = frame_events(run.events)
+    assert [seq for seq, _ in rows] == [e["seq"] for e in expected]
+    state = SwarmState.initial(run.config.positions)
+    by_seq = dict(rows)
+    for e in run.events:
+        state.apply(e)
+        if e["seq"] in by_seq:
+            # Rerun stores positions as float32.
+            np.testing.assert_allclose(np.array(by_seq[e["seq"]]), state.positions, rtol=1e-6, atol=1e-6)
+    final, alive = final_state(run.events)
+    np.testing.assert_allclose(np.array(rows[-1][1]), final, rtol=1e-6, atol=1e-6)
+    classes = rrd_rows(run.run_dir / "recording.rrd", "/world/robots", "Points3D:class_ids")
+    assert np.array_equal(np.array(classes[-1][1]) == 2, ~alive)
+
+
+def test_trails_add_one_segment_per_move(run: SimRun) -> None:
+    rows = rrd_rows(run.run_dir / "recording.rrd", "/world/trails", "LineStrips3D:strips")
+    moves = [e for e in run.events if e["kind"] == "move_end" or (e["kind"] == "crash" and e["mid_move"])]
+    assert [seq for seq, _ in rows] == [e["seq"] for e in moves]
+    assert all(len(strips) == 1 and len(strips[0]) == 2 for _, strips in rows)
+    for (_, strips), e in zip(rows, moves, strict=True):
+        np.testing.assert_allclose(strips[0][1], e["pos"], rtol=1e-6, atol=1e-6)
+
+
+def test_metrics_and_decisions_follow_the_log(run: SimRun) -> None:
+    path = run.run_dir / "recording.rrd"
+    live = rrd_rows(path, "/metrics/live_robots", "Scalars:scalars")
+    assert live[0][1] == [run.config.n_robots]
+    assert live[-1][1] == [run.config.n_robots - 1]
+    diam = rrd_rows(path, "/metrics/diameter/all", "Scalars:scalars")
+    assert diam[0][1][0] == pytest.approx(diameter(np.array(run.config.positions)))
+    cycles = [v[0] for _, v in rrd_rows(path, "/metrics/cycles_done", "Scalars:scalars")]
+    assert cycles == sorted(cycles)
+    assert cycles[-1] == sum(e["kind"] == "move_end" for e in run.events)
+    targets = rrd_rows(path, "/world/decision/target", "Points3D:positions")
+    decisions = [e for e in run.events if e["kind"] == "decision"]
+    assert [s for s, _ in targets] == [e["seq"] for e in decisions]
+    for (_, pts), e in zip(targets, decisions, strict=True):
+        np.testing.assert_allclose(pts[0], e["destination"], rtol=1e-6, atol=1e-6)
+    circles = rrd_rows(path, "/world/decision/circle", "LineStrips3D:labels")
+    assert any("co-circularity" in v[0] for _, v in circles)
+
+
+def test_rebuild_refuses_a_directory_without_a_log(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no event log"):
+        rebuild_recording(tmp_path)
+    with pytest.raises(ConfigError, match="not a run directory"):
+        rebuild_recording(tmp_path / "missing")

@@ -1,0 +1,210 @@
+"""The observer's pure parts: event replay, decision geometry, telemetry matching, the inbox."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from observer_sim import SimRun, make_config, simulate
+
+from gather3d import messages
+from gather3d.config import CrashSpec
+from gather3d.errors import ProtocolError
+from gather3d.metrics import cycles_per_robot, final_state
+from gather3d.rule import RULES
+from observer.decisions import from_look_event, from_telemetry, parse_decision
+from observer.live import Inbox
+from observer.matching import DecisionMatcher
+from observer.state import SwarmState
+
+
+@pytest.fixture(scope="module")
+def crash_run(tmp_path_factory: pytest.TempPathFactory) -> SimRun:
+    config = make_config(scenario="cocircular-top", n=9, seed=5, crashes=(CrashSpec(robot_id=7, at_s=0.05),))
+    return simulate(tmp_path_factory.mktemp("crash"), config)
+
+
+@pytest.fixture(scope="module")
+def two_top_run(tmp_path_factory: pytest.TempPathFactory) -> SimRun:
+    return simulate(tmp_path_factory.mktemp("two"), make_config(scenario="two-top", n=6, seed=2, truncation="min"))
+
+
+def _decisions_and_looks(run: SimRun) -> tuple[dict[tuple[int, int], dict], dict[tuple[int, int], dict]]:
+    decisions = {(e["robot_id"], e["msg_id"]): e for e in run.events if e["kind"] == "decision"}
+    looks = {(e["robot_id"], e["msg_id"]): e for e in run.events if e["kind"] == "look"}
+    return decisions, looks
+
+
+def test_replay_ends_where_the_event_log_says(crash_run: SimRun) -> None:
+    events = crash_run.events
+    assert any(e["kind"] == "crash" for e in events), "the fixture should hold a crash"
+    state = SwarmState.initial(crash_run.config.positions)
+    for e in events:
+        state.apply(e)
+    pos, alive = final_state(events)
+    np.testing.assert_array_equal(state.positions, pos)
+    np.testing.assert_array_equal(state.alive, alive)
+    assert state.cycles.tolist() == cycles_per_robot(events)
+    assert state.ended == "gathered"
+    assert state.gathering_point is not None
+    assert state.seq_gaps == 0
+    m = state.metrics()
+    assert m.live_robots == crash_run.config.n_robots - 1
+    assert m.diameter_live < 1e-6 * (1.0 + m.diameter)
+
+
+def test_replay_catches_up_after_lost_events(crash_run: SimRun) -> None:
+    # Lose every fourth event: each robot's position is restored by its next event.
+    state = SwarmState.initial(crash_run.config.positions)
+    for e in crash_run.events:
+        if e["seq"] % 4 != 1 or e["kind"] == "run_end":
+            state.apply(e)
+    pos, _ = final_state(crash_run.events)
+    assert state.seq_gaps > 0
+    last_seen = {e["robot_id"] for e in crash_run.events[-40:] if "robot_id" in e}
+    for k in last_seen:
+        np.testing.assert_allclose(state.positions[k], pos[k], atol=1e-12)
+
+
+def test_changes_mark_frames_and_trail_segments(crash_run: SimRun) -> None:
+    state = SwarmState.initial(crash_run.config.positions)
+    segments = 0
+    frames = 0
+    for e in crash_run.events:
+        change = state.apply(e)
+        frames += change.positions
+        if change.segment is not None:
+            robot_id, _start, end = change.segment
+            assert robot_id == e["robot_id"]
+            np.testing.assert_array_equal(end, np.array(e["pos"]))
+            segments += 1
+    kinds = [e["kind"] for e in crash_run.events]
+    assert frames == sum(k in ("run_start", "move_start", "move_end", "crash") for k in kinds)
+    mid_move_crashes = sum(1 for e in crash_run.events if e["kind"] == "crash" and e["mid_move"])
+    assert segments == kinds.count("move_end") + mid_move_crashes
+
+
+@pytest.mark.parametrize("run_name", ["crash_run", "two_top_run"])
+def test_recomputed_geometry_equals_the_robots_own(run_name: str, request: pytest.FixtureRequest) -> None:
+    run: SimRun = request.getfixturevalue(run_name)
+    decisions, looks = _decisions_and_looks(run)
+    rule = RULES[run.config.algorithm]
+    seen_cases: set[str] = set()
+    for msg in run.telemetry:
+        decision = decisions[(msg["robot_id"], msg["msg_id"])]
+        look = looks[(msg["robot_id"], msg["look_msg_id"])]
+        live = from_telemetry(msg, pos_at_look=np.array(look["pos"]))
+        again = from_look_event(look, rule=rule, destination=np.array(decision["destination"]))
+        scale = max(1.0, float(np.abs(np.array(look["snapshot"])).max()))
+        tol = 1e-7 * scale
+        assert live.case == again.case == decision["case"]
+        seen_cases.add(live.case)
+        np.testing.assert_allclose(live.destination, decision["destination"], atol=tol)
+        assert live.top_height == pytest.approx(again.top_height, abs=tol)
+        assert len(live.top_positions) == len(again.top_positions)
+        assert (live.circle_kind, live.cone_vertex is None, live.triangle_peak is None) == (
+            again.circle_kind,
+            again.cone_vertex is None,
+            again.triangle_peak is None,
+        )
+        if live.circle_centre is not None:
+            assert again.circle_centre is not None
+            assert again.circle_radius is not None
+            np.testing.assert_allclose(live.circle_centre, again.circle_centre, atol=tol)
+            assert live.circle_radius == pytest.approx(again.circle_radius, abs=tol)
+        if live.cone_vertex is not None:
+            np.testing.assert_allclose(live.cone_vertex, again.cone_vertex, atol=tol)
+        if live.triangle_peak is not None:
+            np.testing.assert_allclose(live.triangle_peak, again.triangle_peak, atol=tol)
+    assert len(seen_cases) >= 3, seen_cases
+
+
+def test_the_runs_cover_the_geometry(crash_run: SimRun, two_top_run: SimRun) -> None:
+    cases = {m["decision"]["case"] for m in crash_run.telemetry + two_top_run.telemetry}
+    assert {"to_cone_vertex", "to_triangle_peak", "to_unique_top", "stay_unique_top"} <= cases
+    kinds = {m["decision"]["circle"]["kind"] for m in crash_run.telemetry if m["decision"]["circle"]}
+    assert "co_circle" in kinds
+
+
+def test_malformed_telemetry_is_refused() -> None:
+    good = {"destination": [0, 0, 1], "case": "to_unique_top", "top_height": 1.0}
+    parse_decision(good, robot_id=0, origin=np.zeros(3), source="telemetry")
+    for bad in (
+        {**good, "destination": [0, float("nan"), 1]},
+        {**good, "destination": None},
+        {**good, "case": 3},
+        {**good, "top_height": "high"},
+        {**good, "circle": {"centre": [0, 0], "radius": 1.0, "kind": "co_circle"}},
+        {**good, "candidates": [[1e13, 0, 0]]},
+        "not a map",
+    ):
+        with pytest.raises(ProtocolError):
+            parse_decision(bad, robot_id=0, origin=np.zeros(3), source="telemetry")
+
+
+def _feed(matcher: DecisionMatcher, run: SimRun, *, telemetry_first: bool, lose: set[int]) -> list:
+    by_key = {(m["robot_id"], m["msg_id"]): m for m in run.telemetry}
+    ready = []
+    for e in run.events:
+        key = (e.get("robot_id"), e.get("msg_id"))
+        msg = by_key.get(key) if e["kind"] == "decision" and e["seq"] not in lose else None
+        if msg is not None and telemetry_first:
+            ready += matcher.on_telemetry(msg)
+        ready += matcher.on_event(e)
+        if msg is not None and not telemetry_first:
+            ready += matcher.on_telemetry(msg)
+    return ready + matcher.flush()
+
+
+@pytest.mark.parametrize("telemetry_first", [True, False])
+def test_matcher_pairs_telemetry_in_either_order(crash_run: SimRun, telemetry_first: bool) -> None:
+    matcher = DecisionMatcher(RULES["gathering3d"], use_telemetry=True)
+    ready = _feed(matcher, crash_run, telemetry_first=telemetry_first, lose=set())
+    decisions = [e for e in crash_run.events if e["kind"] == "decision"]
+    assert [r.seq for r in sorted(ready, key=lambda r: r.seq)] == [e["seq"] for e in decisions]
+    assert all(r.geometry.source == "telemetry" for r in ready)
+    assert matcher.counts()["decisions_from_telemetry"] == len(decisions)
+
+
+def test_matcher_recomputes_decisions_whose_telemetry_is_lost(crash_run: SimRun) -> None:
+    decisions = [e for e in crash_run.events if e["kind"] == "decision"]
+    lose = {e["seq"] for e in decisions[::3]}
+    matcher = DecisionMatcher(RULES["gathering3d"], use_telemetry=True)
+    ready = _feed(matcher, crash_run, telemetry_first=False, lose=lose)
+    got = {r.seq: r.geometry.source for r in ready}
+    assert sorted(got) == [e["seq"] for e in decisions]
+    assert {s for s, src in got.items() if src == "recomputed"} == lose
+    counts = matcher.counts()
+    assert (counts["decisions_recomputed"], counts["decisions_unmatched"]) == (len(lose), 0)
+
+
+def test_inbox_drops_the_oldest_when_full() -> None:
+    inbox = Inbox(3)
+    for k in range(5):
+        inbox.put("event", bytes([k]))
+    assert (inbox.received, inbox.dropped) == (5, 2)
+    assert [p for _, p in inbox.take(timeout_s=0.0)] == [b"\x02", b"\x03", b"\x04"]
+    assert inbox.take(timeout_s=0.0) == []
+
+
+def test_live_observer_skips_malformed_messages(tmp_path: Path, crash_run: SimRun) -> None:
+    from observer.live import LiveObserver
+    from observer.recording import SwarmRecorder, open_recording
+
+    rec = open_recording(tmp_path / "r.rrd", run_id="bad-input")
+    recorder = SwarmRecorder(rec, initial_positions=np.array(crash_run.config.positions), robot_radius=0.05)
+    live = LiveObserver(
+        recorder=recorder, matcher=DecisionMatcher(RULES["gathering3d"], use_telemetry=True), inbox=Inbox(8)
+    )
+    live.handle("event", b"\xc1 not msgpack")
+    live.handle("event", messages.encode("event", event="not a map"))
+    live.handle("telemetry", messages.encode("state", seq=1))
+    live.handle("event", messages.encode("event", event=crash_run.events[0]))
+    rec.flush()
+    rec.disconnect()
+    assert (live.malformed, live.events) == (3, 1)
