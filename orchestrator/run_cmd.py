@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
+ZENOH_FILE = "zenoh.json"
 STATUS_PERIOD_S = 0.1
 
 
@@ -163,6 +164,10 @@ class RunDriver:
             endpoint = free_loopback_endpoint()
             router = open_session(router_spec([endpoint], **fleet_settings(self.config.n_robots)))
             try:
+                # Where to attach to this run (a viewer, a debugging client, the tests).
+                (self.out / ZENOH_FILE).write_text(
+                    json.dumps({"connect": endpoint, "run_id": self.config.run_id}) + "\n", encoding="utf-8"
+                )
                 client = WorldClient(router, keys=self.keys)
                 group = ProcessGroup(self.out)
                 try:
@@ -276,7 +281,8 @@ class RunDriver:
             p = summary["gathering_point"]
             print(
                 f"gathered: {summary['alive']} live robot(s) of {summary['n_robots']} at "
-                f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) after {summary['run_t_s']:.2f} s, {summary['epochs']} epoch(s), "
+                f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) at t {summary['gathered_t_s']:.2f} s, "
+                f"{summary['epochs']} epoch(s), "
                 f"{sum(summary['cycles_per_robot'])} cycles; results in {self.out}"
             )
         else:
