@@ -174,7 +174,8 @@ def test_merge_keeps_distinct_points_and_merges_coincident_ones() -> None:
     assert merged[1].tolist() == [1.0, 0.0, 0.2e-9]  # the mean of the group
     distinct = np.random.default_rng(0).normal(size=(50, 3))
     same, k = merge_coincident(distinct, eps=1e-9, keep=7)
-    assert same is distinct and k == 7
+    assert same is distinct
+    assert k == 7
 
 
 def test_merge_of_exact_duplicates_is_exact() -> None:
@@ -187,7 +188,9 @@ def test_merge_of_exact_duplicates_is_exact() -> None:
 def test_merge_is_transitive() -> None:
     p = np.array([[0.0, 0.0, 0.0], [0.8e-9, 0.0, 0.0], [1.6e-9, 0.0, 0.0]])
     merged, k = merge_coincident(p, eps=1e-9, keep=0)
-    assert len(merged) == 1 and merged[0].tolist() == [0.0, 0.0, 0.0] and k == 0
+    assert len(merged) == 1
+    assert merged[0].tolist() == [0.0, 0.0, 0.0]
+    assert k == 0
 
 
 def test_snapshot_scale_invariances() -> None:

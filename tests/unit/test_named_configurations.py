@@ -27,7 +27,8 @@ def test_one_robot_on_top() -> None:
     # Robot 0 is alone on the top plane z = 1; everyone else is in a ball of
     # radius 1 around (0, 0, -3), i.e. at z <= -2.
     d = gathering3d(p, self_index=0)
-    assert d.case is Case.STAY_UNIQUE_TOP and d.is_null_move
+    assert d.case is Case.STAY_UNIQUE_TOP
+    assert d.is_null_move
     assert d.destination.tolist() == [0.3, -0.2, 1.0]
     for i in range(1, 7):
         d = gathering3d(p, self_index=i)
@@ -43,7 +44,8 @@ def test_two_robots_on_top() -> None:
         d = gathering3d(p, self_index=i)
         assert d.case is Case.TO_TRIANGLE_PEAK
         assert d.destination == pytest.approx([0.0, 0.0, 1.0 + SQRT3])
-        assert d.triangle_peak is not None and d.top_count == 2
+        assert d.triangle_peak is not None
+        assert d.top_count == 2
     # The added robot at (0.5, 3, -2): |.-A|^2 - |.-B|^2 = (x+1)^2 - (x-1)^2 = 4x = 2 > 0,
     # so B is nearer.
     d = gathering3d(p, self_index=5)
@@ -63,7 +65,8 @@ def test_cocircular_top_and_its_cone_vertex() -> None:
     for i in range(5):
         d = gathering3d(p, self_index=i)
         assert d.case is Case.TO_CONE_VERTEX
-        assert d.circle is not None and d.circle.kind is CircleKind.CO_CIRCLE
+        assert d.circle is not None
+        assert d.circle.kind is CircleKind.CO_CIRCLE
         assert d.circle.radius == pytest.approx(2.0)
         assert d.destination == pytest.approx([0.0, 0.0, 3.0])
         assert len(d.on_circle) == 5
@@ -101,7 +104,8 @@ def test_collinear_top() -> None:
     for i in (0, 2):
         d = gathering3d(p, self_index=i)
         assert d.case is Case.TO_CONE_VERTEX
-        assert d.circle is not None and d.circle.kind is CircleKind.MIN_ENCLOSING
+        assert d.circle is not None
+        assert d.circle.kind is CircleKind.MIN_ENCLOSING
         assert d.destination == pytest.approx([0.0, 0.0, 3.0])
         assert len(d.on_circle) == 2
     # The middle one: 1.5 to (2,0,1), 2.5 to (-2,0,1).
@@ -122,7 +126,8 @@ def test_arc_shorter_than_a_semicircle_cocircle_versus_mec() -> None:
     for i in range(4):
         d = gathering3d(p, self_index=i)
         assert d.case is Case.TO_CONE_VERTEX
-        assert d.circle is not None and d.circle.kind is CircleKind.CO_CIRCLE
+        assert d.circle is not None
+        assert d.circle.kind is CircleKind.CO_CIRCLE
         assert d.destination == pytest.approx([0.0, 0.0, 3.0])
     # The MEC variant: the arc spans 120 < 180 degrees, so the MEC is on the chord
     # A = (2, 0) to B = (2cos120, 2sin120) = (-1, sqrt3): centre (0.5, sqrt3/2),
@@ -131,7 +136,8 @@ def test_arc_shorter_than_a_semicircle_cocircle_versus_mec() -> None:
     for i in (0, 3):
         d = gathering3d_mec(p, self_index=i)
         assert d.case is Case.TO_CONE_VERTEX
-        assert d.circle is not None and d.circle.kind is CircleKind.MIN_ENCLOSING
+        assert d.circle is not None
+        assert d.circle.kind is CircleKind.MIN_ENCLOSING
         assert d.circle.radius == pytest.approx(SQRT3)
         assert d.destination == pytest.approx([0.5, SQRT3 / 2.0, 1.0 + SQRT3])
     # Inside robots go to the nearer end: the chord to an end 40 degrees away is
@@ -150,7 +156,8 @@ def test_planar_regular_hexagon() -> None:
     for i in range(6):
         d = gathering3d(p, self_index=i)
         assert d.case is Case.TO_CONE_VERTEX
-        assert d.top_count == 6 and len(d.on_circle) == 6
+        assert d.top_count == 6
+        assert len(d.on_circle) == 6
         assert d.destination == pytest.approx([0.0, 0.0, 1.0])
 
 
@@ -174,7 +181,8 @@ def test_robot_inside_the_minimum_enclosing_circle() -> None:
         assert gathering3d(p, self_index=i).destination == pytest.approx([0.0, 0.0, math.sqrt(2.0)])
     d = gathering3d(p, self_index=4)
     assert d.case is Case.TO_CIRCLE_FROM_INSIDE
-    assert d.circle is not None and d.circle.kind is CircleKind.MIN_ENCLOSING
+    assert d.circle is not None
+    assert d.circle.kind is CircleKind.MIN_ENCLOSING
     assert d.destination.tolist() == [1.0, 1.0, 0.0]
 
 
@@ -184,7 +192,8 @@ def test_three_on_top_are_always_cocircular() -> None:
     # so k = -3.75 and radius sqrt(4 + 3.75^2) = 4.25: V = (0, -3.75, 4.25).
     for i in range(3):
         d = gathering3d(p, self_index=i)
-        assert d.circle is not None and d.circle.kind is CircleKind.CO_CIRCLE
+        assert d.circle is not None
+        assert d.circle.kind is CircleKind.CO_CIRCLE
         assert d.destination == pytest.approx([0.0, -3.75, 4.25])
     # The MEC variant: the circle on (-2,0)-(2,0), V = (0, 0, 2); the apex robot is inside
     # and tied between the two ends (both sqrt(4.25) away): smallest X wins, (-2, 0, 0).
