@@ -1,0 +1,267 @@
+"""``gather3d report``: a run told for people who will not open a viewer.
+
+Writes, in the run directory, ``report.md`` (the summary as a table, and the
+pictures) and two PNG files drawn with matplotlib (Agg, no display needed):
+
+- ``trajectories.png``: every robot's path in 3D, in a view from above and in
+  a view from the side, alive robots in blue and crashed ones in red, starts
+  as hollow circles, ends as dots (crosses for crashed robots), and the
+  gathering point as a gold star;
+- ``metrics.png``: the configuration's diameter, the number of positions on
+  the top plane and the top height over time, with crashes and the gathering
+  marked.
+
+Everything comes from the event log (``summary.json`` is used when present,
+else the summary is computed from the log); all points are in the world frame.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gather3d.errors import ConfigError
+from gather3d.eventlog import EVENTS_FILE, Event, read_events
+from gather3d.geometry import Array
+from gather3d.metrics import summarize
+from observer.state import SwarmState
+
+REPORT_FILE = "report.md"
+TRAJECTORIES_PNG = "trajectories.png"
+METRICS_PNG = "metrics.png"
+SUMMARY_FILE = "summary.json"
+
+ALIVE_COLOUR = "#2f6fd6"
+CRASHED_COLOUR = "#d62f2f"
+GATHER_COLOUR = "#f2b600"
+MAX_SAMPLES = 4000
+"""At most this many points per time series (long runs are thinned evenly)."""
+
+
+@dataclass
+class Replay:
+    """Paths and time series of one run, replayed from its events."""
+
+    paths: list[list[Array]]
+    alive: np.ndarray
+    gathering_point: Array | None
+    t_s: list[float] = field(default_factory=list)
+    diameter: list[float] = field(default_factory=list)
+    diameter_live: list[float] = field(default_factory=list)
+    top_plane: list[int] = field(default_factory=list)
+    top_height: list[float] = field(default_factory=list)
+    crash_t_s: list[float] = field(default_factory=list)
+    gathered_t_s: float | None = None
+
+
+def replay(events: list[Event]) -> Replay:
+    """Every robot's successive positions (start, each move's end, its crash) and the figures over time."""
+    start = next((e for e in events if e["kind"] == "run_start"), None)
+    if start is None:
+        raise ConfigError("the event log has no run_start event")
+    state = SwarmState.initial(start["positions"])
+    paths: list[list[Array]] = [[p.copy()] for p in state.positions]
+    out = Replay(paths=paths, alive=state.alive, gathering_point=None)
+    changes = [e for e in events if e["kind"] in ("run_start", "move_end", "crash")]
+    stride = max(1, math.ceil(len(changes) / MAX_SAMPLES))
+    sampled = 0
+    for e in events:
+        change = state.apply(e)
+        if change.segment is not None:
+            robot_id, _, end = change.segment
+            paths[robot_id].append(end)
+        if e["kind"] == "crash":
+            out.crash_t_s.append(float(e["t_s"]))
+        if e["kind"] == "gathered" and out.gathered_t_s is None:
+            out.gathered_t_s = float(e["t_s"])
+        if e["kind"] in ("run_start", "move_end", "crash"):
+            sampled += 1
+            if sampled % stride and e is not changes[-1]:
+                continue
+            m = state.metrics()
+            out.t_s.append(float(e["t_s"]))
+            out.diameter.append(m.diameter)
+            out.diameter_live.append(m.diameter_live)
+            out.top_plane.append(m.top_plane_positions)
+            out.top_height.append(m.top_height)
+    out.alive = state.alive.copy()
+    out.gathering_point = state.gathering_point
+    return out
+
+
+def _draw_paths(ax: Any, r: Replay, dims: tuple[int, ...]) -> None:
+    for k, path in enumerate(r.paths):
+        pts = np.array(path)
+        colour = ALIVE_COLOUR if r.alive[k] else CRASHED_COLOUR
+        coords = [pts[:, d] for d in dims]
+        ax.plot(*coords, color=colour, linewidth=1.0, alpha=0.7)
+        ax.scatter(*[c[:1] for c in coords], facecolors="none", edgecolors=colour, s=28, linewidths=1.0)
+        marker = "o" if r.alive[k] else "X"
+        ax.scatter(*[c[-1:] for c in coords], color=colour, s=30 if r.alive[k] else 60, marker=marker)
+    if r.gathering_point is not None:
+        g = r.gathering_point
+        ax.scatter(*[g[d : d + 1] for d in dims], color=GATHER_COLOUR, s=260, marker="*", edgecolors="black", zorder=5)
+
+
+def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    fig = plt.figure(figsize=(15, 5.2), dpi=110)
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    _draw_paths(ax3, r, (0, 1, 2))
+    ax3.set_xlabel("x")
+    ax3.set_ylabel("y")
+    ax3.set_zlabel("z (up)")
+    ax3.set_title("3D paths")
+    for i, (dims, name, labels) in enumerate(
+        [((0, 1), "seen from above", ("x", "y")), ((0, 2), "seen from the side", ("x", "z (up)"))], start=2
+    ):
+        ax = fig.add_subplot(1, 3, i)
+        _draw_paths(ax, r, dims)
+        ax.set_xlabel(labels[0])
+        ax.set_ylabel(labels[1])
+        ax.set_title(name)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    handles = [
+        Line2D([], [], color=ALIVE_COLOUR, label="alive robot's path"),
+        Line2D([], [], color=CRASHED_COLOUR, label="crashed robot's path"),
+        Line2D([], [], marker="o", color="grey", markerfacecolor="none", linestyle="", label="start"),
+        Line2D([], [], marker="o", color="grey", linestyle="", label="end (alive)"),
+        Line2D([], [], marker="X", color=CRASHED_COLOUR, linestyle="", label="crashed here"),
+    ]
+    if r.gathering_point is not None:
+        handles.append(
+            Line2D([], [], marker="*", color=GATHER_COLOUR, markeredgecolor="black", markersize=14, linestyle="")
+        )
+        handles[-1].set_label("gathering point")
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def draw_metrics(r: Replay, path: Path, *, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), dpi=110, sharex=True)
+    t = np.array(r.t_s)
+    axes[0].plot(t, r.diameter, color="black", label="all robots", drawstyle="steps-post")
+    if r.crash_t_s:
+        axes[0].plot(t, r.diameter_live, color=ALIVE_COLOUR, label="live robots", drawstyle="steps-post")
+    axes[0].set_ylabel("diameter")
+    axes[0].set_ylim(bottom=0)
+    axes[1].plot(t, r.top_plane, color="#7a3fb8", drawstyle="steps-post")
+    axes[1].set_ylabel("positions on\nthe top plane")
+    axes[1].yaxis.get_major_locator().set_params(integer=True)
+    axes[1].set_ylim(bottom=0)
+    axes[2].plot(t, r.top_height, color="#1f8a5b", drawstyle="steps-post")
+    axes[2].set_ylabel("top height (z)")
+    axes[2].set_xlabel("time since the start (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        for k, tc in enumerate(r.crash_t_s):
+            ax.axvline(tc, color=CRASHED_COLOUR, linestyle="--", linewidth=1, label="crash" if k == 0 else None)
+        if r.gathered_t_s is not None:
+            ax.axvline(r.gathered_t_s, color=GATHER_COLOUR, linewidth=2, label="gathered")
+    axes[0].legend(loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _fmt_point(p: Any) -> str:
+    return "—" if p is None else "(" + ", ".join(f"{float(v):.4g}" for v in p) + ")"
+
+
+def summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
+    cycles = summary.get("cycles_per_robot") or [0]
+    rows = [
+        ("run", str(summary.get("run_id"))),
+        ("robots", str(summary.get("n_robots"))),
+        ("gathered", "yes" if summary.get("gathered") else "no"),
+        ("gathering point", _fmt_point(summary.get("gathering_point"))),
+        ("end", str(summary.get("end_reason"))),
+        ("wall time (s)", f"{float(summary.get('wall_s') or 0.0):.3g}"),
+        ("epochs", str(summary.get("epochs"))),
+        ("cycles per robot (min / median / max)", f"{min(cycles)} / {float(np.median(cycles)):g} / {max(cycles)}"),
+        ("moves (truncated)", f"{summary.get('moves')} ({summary.get('truncated_moves')})"),
+        ("null moves", str(summary.get("null_moves"))),
+        ("total distance / initial diameter", f"{float(summary.get('distance_over_initial_diameter') or 0.0):.3g}"),
+        ("crashed robots", str(summary.get("crashed"))),
+        ("rejected messages", str(summary.get("rejected_total"))),
+        ("invariant violations", str(summary.get("invariant_violations"))),
+    ]
+    return rows
+
+
+@dataclass(frozen=True)
+class ReportFiles:
+    report: Path
+    trajectories: Path
+    metrics: Path
+
+
+def write_report(run_dir: Path) -> ReportFiles:
+    """Write ``report.md``, ``trajectories.png`` and ``metrics.png`` into ``run_dir``."""
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} is not a run directory")
+    events = list(read_events(run_dir / EVENTS_FILE))
+    if not events:
+        raise ConfigError(f"{run_dir / EVENTS_FILE} holds no events")
+    summary_path = run_dir / SUMMARY_FILE
+    if summary_path.exists():
+        try:
+            summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{summary_path}: not JSON ({exc.msg})") from None
+    else:
+        try:
+            summary = summarize(events)
+        except ValueError as exc:
+            raise ConfigError(f"{run_dir}: {exc}") from None
+    r = replay(events)
+    verdict = "gathered" if summary.get("gathered") else "did not gather"
+    title = f"run {summary.get('run_id')}: {summary.get('n_robots')} robots, {verdict}"
+    files = ReportFiles(run_dir / REPORT_FILE, run_dir / TRAJECTORIES_PNG, run_dir / METRICS_PNG)
+    draw_trajectories(r, files.trajectories, title=title)
+    draw_metrics(r, files.metrics, title=title)
+    lines = [f"# {title}", "", "| | |", "| --- | --- |"]
+    lines += [f"| {k} | {v} |" for k, v in summary_rows(summary)]
+    lines += [
+        "",
+        "## Paths",
+        "",
+        "Blue: robots alive at the end; red: crashed robots (a cross where each stopped). "
+        "Hollow circles are the starts; the gold star is the gathering point.",
+        "",
+        f"![trajectories]({TRAJECTORIES_PNG})",
+        "",
+        "## Over time",
+        "",
+        "The diameter of the configuration, how many distinct positions share the top plane, "
+        "and the top height (which never decreases); dashed red lines are crashes, the gold line the gathering.",
+        "",
+        f"![metrics]({METRICS_PNG})",
+        "",
+    ]
+    if summary.get("invariant_violations"):
+        lines += ["## Invariant violations", ""]
+        lines += [f"- `{json.dumps(v)}`" for v in summary.get("invariant_violation_list", [])]
+        lines.append("")
+    files.report.write_text("\n".join(lines), encoding="utf-8")
+    return files

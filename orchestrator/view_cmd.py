@@ -1,0 +1,62 @@
+"""``gather3d view RUN_DIR``: open the run's recording in the Rerun viewer shipped with rerun-sdk.
+
+When the run has an event log but no recording yet (a ``--no-observer`` run),
+the recording is rebuilt first. ``--print-command`` only prints the viewer
+command line (for scripts, and machines without a display).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import shlex
+import subprocess
+from pathlib import Path
+from typing import Any
+
+from gather3d.errors import ConfigError
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "view",
+        help="open a run's recording in the Rerun viewer",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (or a .rrd file)")
+    p.add_argument("--print-command", action="store_true", help="print the viewer command instead of running it")
+    p.set_defaults(func=run)
+
+
+def viewer_binary() -> Path:
+    """The viewer executable inside the rerun-sdk wheel (``venv/bin/rerun`` is only a wrapper of it)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise ConfigError("the Rerun viewer is not installed (no rerun_cli package): reinstall rerun-sdk")
+    path = Path(spec.origin).parent / "rerun"
+    if not path.exists():
+        raise ConfigError(f"the Rerun viewer is not installed ({path} is missing): reinstall rerun-sdk")
+    return path
+
+
+def recording_of(target: Path) -> Path:
+    """The recording to open for ``target``, rebuilding it from the event log when it is missing."""
+    from observer.rebuild import RECORDING_FILE, rebuild_recording
+
+    if target.suffix == ".rrd":
+        if not target.exists():
+            raise ConfigError(f"no recording at {target}")
+        return target
+    path = target / RECORDING_FILE
+    if not path.exists():
+        stats = rebuild_recording(target)
+        print(f"gather3d view: no recording yet, rebuilt {stats.path} from {stats.events} events")
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    command = [str(viewer_binary()), str(recording_of(args.run_dir))]
+    if args.print_command:
+        print(shlex.join(command))
+        return 0
+    return subprocess.call(command)
