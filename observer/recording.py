@@ -120,6 +120,7 @@ class SwarmRecorder:
         self.decisions = 0
         n = self.state.n_robots
         self._labels = [f"robot {k}" for k in range(n)]
+        self._last_metrics: dict[str, float] = {}
         self._log_static()
 
     def _log_static(self) -> None:
@@ -131,7 +132,7 @@ class SwarmRecorder:
             static=True,
         )
         for path, name in METRICS.items():
-            rec.log(path, rr.SeriesLines(names=name, widths=2.0), static=True)
+            rec.log(path, rr.SeriesLines(names=name, widths=2.0, interpolation_mode="StepAfter"), static=True)
 
     def _set_time(self, *, seq: int, t_s: float) -> None:
         self.rec.set_time("seq", sequence=seq)
@@ -148,9 +149,8 @@ class SwarmRecorder:
             robot_id, start, end = change.segment
             colour = TRAIL_COLOURS[bool(self.state.alive[robot_id])]
             self.rec.log("world/trails", rr.LineStrips3D([np.vstack([start, end])], colors=[colour]))
-        if change.any:
-            self._log_metrics()
         kind = event.get("kind")
+        self._log_metrics(change, final=kind == "run_end")
         if kind == "gathered" and self.state.gathering_point is not None:
             self.rec.log(
                 "world/gathering_point",
@@ -180,19 +180,29 @@ class SwarmRecorder:
         self.rec.log("world/robots", points)
         self.frames += 1
 
-    def _log_metrics(self) -> None:
-        m = self.state.metrics()
-        values = {
-            "metrics/diameter/all": m.diameter,
-            "metrics/diameter/live": m.diameter_live,
-            "metrics/distinct_positions": m.distinct_positions,
-            "metrics/top_plane_positions": m.top_plane_positions,
-            "metrics/top_height": m.top_height,
-            "metrics/cycles_done": m.cycles_done,
-            "metrics/live_robots": m.live_robots,
-        }
+    def _log_metrics(self, change: Change, *, final: bool) -> None:
+        """Log the figures that changed (plots draw steps between points); all of them at
+        the run's end, so that every line reaches it."""
+        values: dict[str, float] = {}
+        if change.moved:
+            m = self.state.metrics()
+            values |= {
+                "metrics/diameter/all": m.diameter,
+                "metrics/diameter/live": m.diameter_live,
+                "metrics/distinct_positions": m.distinct_positions,
+                "metrics/top_plane_positions": m.top_plane_positions,
+                "metrics/top_height": m.top_height,
+            }
+        if change.counts:
+            cycles, live = self.state.counts()
+            values |= {"metrics/cycles_done": cycles, "metrics/live_robots": live}
         for path, value in values.items():
-            self.rec.log(path, rr.Scalars(float(value)))
+            if self._last_metrics.get(path) != value:
+                self._last_metrics[path] = value
+                self.rec.log(path, rr.Scalars(float(value)))
+        if final:
+            for path, value in self._last_metrics.items():
+                self.rec.log(path, rr.Scalars(float(value)))
 
     def log_decision(self, geometry: DecisionGeometry, *, seq: int, t_s: float) -> None:
         """Log one decision's geometry at the time of its ``decision`` event; parts it

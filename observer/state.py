@@ -42,10 +42,13 @@ class Metrics:
 @dataclass(frozen=True)
 class Change:
     """What one event changed: ``positions`` (a robot moved, started or stopped moving,
-    or crashed), ``counts`` (cycles or live robots), and the trail ``segment`` it adds
-    (``(robot_id, from, to)`` in the world frame) when a move ended or was cut short."""
+    or crashed: the robots are drawn again), ``moved`` (a position really changed, or a
+    robot crashed: the configuration's figures may change), ``counts`` (cycles or live robots), and the
+    trail ``segment`` it adds (``(robot_id, from, to)`` in the world frame) when a move
+    ended or was cut short."""
 
     positions: bool = False
+    moved: bool = False
     counts: bool = False
     segment: tuple[int, Array, Array] | None = None
 
@@ -109,6 +112,10 @@ class SwarmState:
     def metrics(self) -> Metrics:
         return configuration_metrics(self.positions, self.alive, cycles_done=int(self.cycles.sum()))
 
+    def counts(self) -> tuple[int, int]:
+        """Cycles done (all robots) and live robots: cheap, unlike :meth:`metrics`."""
+        return int(self.cycles.sum()), int(self.alive.sum())
+
     def _robot(self, event: Event) -> int | None:
         robot_id = event.get("robot_id")
         if isinstance(robot_id, int) and not isinstance(robot_id, bool) and 0 <= robot_id < self.n_robots:
@@ -135,7 +142,7 @@ class SwarmState:
             if isinstance(start, list) and len(start) == self.n_robots:
                 for k, p in enumerate(start):
                     self._place(k, p)
-            return Change(positions=True, counts=True)
+            return Change(positions=True, moved=True, counts=True)
         if kind == "gathered":
             self.gathering_point = _point(event.get("point"))
             return NOTHING
@@ -146,7 +153,8 @@ class SwarmState:
         if robot_id is None:
             return NOTHING
         if kind == "look":
-            return Change(positions=self._place(robot_id, event.get("pos")))
+            moved = self._place(robot_id, event.get("pos"))
+            return Change(positions=moved, moved=moved)
         if kind == "decision":
             if event.get("null_move") is True:
                 # A null move completes a cycle at once, whether or not the
@@ -156,26 +164,28 @@ class SwarmState:
                 return Change(counts=True)
             return NOTHING
         if kind == "move_start":
-            self._place(robot_id, event.get("from"))
+            moved = self._place(robot_id, event.get("from"))
             self.move_from[robot_id] = self.positions[robot_id].copy()
             self.moving[robot_id] = True
-            return Change(positions=True)
+            return Change(positions=True, moved=moved)
         if kind == "move_end":
             start = self.move_from.pop(robot_id, self.positions[robot_id].copy())
-            self._place(robot_id, event.get("pos"))
+            moved = self._place(robot_id, event.get("pos"))
             self.moving[robot_id] = False
             if self._null_move_of.get(robot_id) == event.get("msg_id"):
                 del self._null_move_of[robot_id]
             else:
                 self.cycles[robot_id] += 1
-            return Change(positions=True, counts=True, segment=(robot_id, start, self.positions[robot_id].copy()))
+            end = self.positions[robot_id].copy()
+            return Change(positions=True, moved=moved, counts=True, segment=(robot_id, start, end))
         if kind == "crash":
             start = self.move_from.pop(robot_id, None)
-            self._place(robot_id, event.get("pos"))
+            moved = self._place(robot_id, event.get("pos"))
             self.alive[robot_id] = False
             self.moving[robot_id] = False
             segment = None if start is None else (robot_id, start, self.positions[robot_id].copy())
-            return Change(positions=True, counts=True, segment=segment)
+            # The live robots' figures change even when the robot stood still.
+            return Change(positions=True, moved=True, counts=True, segment=segment)
         return NOTHING
 
 
