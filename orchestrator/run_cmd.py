@@ -36,7 +36,7 @@ from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from orchestrator.launch import ProcessGroup
 from orchestrator.progress import Progress, status_line
-from orchestrator.run_options import RunRequest, resolve
+from orchestrator.run_options import RunRequest, new_run_id, resolve
 from orchestrator.world_client import WorldClient
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
 
@@ -91,9 +91,9 @@ def add_parser(sub: Any) -> None:
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     if args.config is not None:
         config = RunConfig.load(args.config)
-        if args.run_id:
-            config = RunConfig.from_dict({**config.to_dict(), "run_id": args.run_id})
-        return config
+        # A rerun is a new run: same configuration, its own id (runs may share a router).
+        run_id = args.run_id or new_run_id(config.seed)
+        return RunConfig.from_dict({**config.to_dict(), "run_id": run_id})
     if not (args.time_limit > 0.0):
         raise ConfigError(f"--time-limit must be > 0, got {args.time_limit}")
     return resolve(

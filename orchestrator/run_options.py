@@ -172,6 +172,11 @@ def _file_crashes(raw: Any, *, path: str, n_robots: int, seed: int, horizon_s: f
     return tuple(out)
 
 
+def new_run_id(seed: int) -> str:
+    """A fresh run id: ``run-SEED-RANDOM`` (the random part only keeps runs apart, it decides nothing)."""
+    return f"run-{seed}-{uuid.uuid4().hex[:8]}"
+
+
 def resolve(req: RunRequest) -> RunConfig:
     """The :class:`RunConfig` for ``req``: scenario, defaults and crash plan resolved from the seed."""
     if req.robots is not None and req.robots < 1:
@@ -205,7 +210,7 @@ def resolve(req: RunRequest) -> RunConfig:
         crashes = parse_crash_plan(req.crash, n_robots=n, seed=req.seed, horizon_s=horizon_s)
     else:
         crashes = _file_crashes(file_crashes, path=req.scenario, n_robots=n, seed=req.seed, horizon_s=horizon_s)
-    run_id = req.run_id or f"run-{req.seed}-{uuid.uuid4().hex[:8]}"
+    run_id = req.run_id or new_run_id(req.seed)
     try:
         return RunConfig(
             run_id=run_id,
