@@ -52,10 +52,10 @@ def _circle_two(ax: float, ay: float, bx: float, by: float) -> tuple[float, floa
     return cx, cy, math.hypot(ax - cx, ay - cy)
 
 
-def _circle_three(
+def _circumcentre_offset(
     ax: float, ay: float, bx: float, by: float, cx: float, cy: float
-) -> tuple[float, float, float] | None:
-    """Circumcircle of three points, or None when they are (numerically) collinear."""
+) -> tuple[float, float] | None:
+    """Circumcentre of three points minus the first one, or None when they are (numerically) collinear."""
     bxr, byr = bx - ax, by - ay
     cxr, cyr = cx - ax, cy - ay
     d = 2.0 * (bxr * cyr - byr * cxr)
@@ -65,6 +65,19 @@ def _circle_three(
     c2 = cxr * cxr + cyr * cyr
     ux = (cyr * b2 - byr * c2) / d
     uy = (bxr * c2 - cxr * b2) / d
+    if not (math.isfinite(ux) and math.isfinite(uy)):
+        return None
+    return ux, uy
+
+
+def _circle_three(
+    ax: float, ay: float, bx: float, by: float, cx: float, cy: float
+) -> tuple[float, float, float] | None:
+    """Circumcircle of three points, or None when they are (numerically) collinear."""
+    off = _circumcentre_offset(ax, ay, bx, by, cx, cy)
+    if off is None:
+        return None
+    ux, uy = off
     r = math.hypot(ux, uy)
     if not math.isfinite(r):
         return None
@@ -207,11 +220,25 @@ def cocircle(xy: Array, *, eps: float) -> Circle2 | None:
         return None
     i, j = _extreme_pair(xy)
     k = int(np.argmax(_line_deviation(xy, xy[i], xy[j])))
-    circle = circumcircle(xy[i], xy[j], xy[k])
-    if circle is None:
+    a = xy[i]
+    off = _circumcentre_offset(
+        float(a[0]), float(a[1]), float(xy[j][0]), float(xy[j][1]), float(xy[k][0]), float(xy[k][1])
+    )
+    if off is None:
         return None
-    if np.all(np.abs(circle.distances(xy) - circle.radius) <= eps):
-        return circle
+    ux, uy = off
+    radius = math.hypot(ux, uy)
+    if not math.isfinite(radius):
+        return None
+    # Distance from the circle as (|q - u|^2 - |u|^2) / (|q - u| + |u|) with q, u
+    # relative to a point of the triple: no cancellation between two lengths
+    # of the size of the radius, which for nearly collinear points is huge and
+    # would drown the deviations in rounding.
+    q = xy - a
+    power = q[:, 0] * (q[:, 0] - 2.0 * ux) + q[:, 1] * (q[:, 1] - 2.0 * uy)
+    dev = power / (np.hypot(q[:, 0] - ux, q[:, 1] - uy) + radius)
+    if np.all(np.abs(dev) <= eps):
+        return Circle2(float(a[0]) + ux, float(a[1]) + uy, radius)
     return None
 
 

@@ -176,8 +176,12 @@ def compute_circle(
     if circle2 is None:
         circle2 = min_enclosing_circle(top_xy)
         kind = CircleKind.MIN_ENCLOSING
-    # For the co-circle this holds for every position: cocircle() checked it.
-    on = np.abs(circle2.distances(top_xy) - circle2.radius) <= tol.eps
+    if kind is CircleKind.CO_CIRCLE:
+        # cocircle() checked every position, in a form that stays exact for
+        # huge circles; recomputing |p - c| - r here would not.
+        on = np.ones(len(top_xy), dtype=np.bool_)
+    else:
+        on = np.abs(circle2.distances(top_xy) - circle2.radius) <= tol.eps
     centre = np.array([circle2.centre_x, circle2.centre_y, top_height])
     return Circle3(centre=centre, radius=circle2.radius, kind=kind), on
 
