@@ -106,4 +106,14 @@ def assert_all_live_gathered(run: Run) -> dict[str, Any]:
     assert s["invariant_violations"] == 0, s["invariant_violation_list"]
     assert s["end_reason"] == "gathered"
     assert_nothing_left(run)
+    assert_clean_exits(run)
     return s
+
+
+def assert_clean_exits(run: Run) -> None:
+    """Every child left by itself when asked (no SIGTERM or SIGKILL needed) and none logged a traceback."""
+    procs = run.summary()["orchestrator"]["processes"]
+    assert (procs["terminated"], procs["killed"]) == (0, 0), procs
+    for log in sorted((run.out / "logs").glob("*.log")):
+        text = log.read_text(errors="replace")
+        assert "Traceback" not in text, f"{log.name}:\n{text[-2000:]}"

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from proc_helpers import Child, ask, wait_for, wait_token
-from run_helpers import assert_all_live_gathered, assert_nothing_left, start_run
+from run_helpers import assert_all_live_gathered, assert_clean_exits, assert_nothing_left, start_run
 
 from gather3d import messages
 from gather3d.keys import RunKeys
@@ -35,6 +35,7 @@ def test_the_time_limit_stops_a_run_that_has_not_gathered(spawn: Callable[..., C
     assert s["orchestrator"]["stop_reason"] == "time_limit"
     assert run.events()[-1]["kind"] == "run_end"
     assert_nothing_left(run)
+    assert_clean_exits(run)
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
@@ -51,7 +52,9 @@ def test_a_signal_to_gather3d_run_stops_everything(
     assert s["end_reason"] == "stopped"
     assert s["gathered"] is False
     assert "not gathered (interrupted)" in run.child.output()
+    assert run.events()[-1]["kind"] == "run_end"
     assert_nothing_left(run)
+    assert_clean_exits(run)
 
 
 def test_bad_messages_are_rejected_counted_and_the_run_still_gathers(
