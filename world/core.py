@@ -234,7 +234,9 @@ class WorldCore:
         now = self._now()
         if self._start_t is not None and now >= self._next_state_t:
             self._publish_state(now)
-            self._next_state_t = max(self._next_state_t + STATE_PERIOD_S, now)
+            self._next_state_t += STATE_PERIOD_S
+            if self._next_state_t <= now:  # fell behind (a long lock hold): keep the period, skip the backlog
+                self._next_state_t = now + STATE_PERIOD_S
         wait = MAX_WAIT_S
         due = self.model.next_due_s()
         if due is not None:

@@ -1,0 +1,233 @@
+"""The world service without Zenoh (world/core.py): a manual clock, an in-memory sink, the real event log."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gather3d import messages
+from gather3d.config import CrashSpec, RunConfig
+from gather3d.eventlog import EVENTS_FILE, read_events
+from world.core import STATE_PERIOD_S, WorldCore
+
+POSITIONS = ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (0.0, 0.0, 5.0))
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Sink:
+    def __init__(self) -> None:
+        self.move_ends: list[tuple[int, dict[str, Any]]] = []
+        self.controls: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []
+        self.states: list[dict[str, Any]] = []
+
+    def move_end(self, robot_id: int, payload: bytes) -> None:
+        self.move_ends.append((robot_id, messages.decode(payload, expect="move_end")))
+
+    def control(self, payload: bytes) -> None:
+        self.controls.append(messages.decode(payload, expect="control"))
+
+    def event(self, payload: bytes) -> None:
+        self.events.append(messages.decode(payload, expect="event")["event"])
+
+    def state(self, payload: bytes) -> None:
+        self.states.append(messages.decode(payload, expect="state"))
+
+
+class Harness:
+    def __init__(self, tmp_path: Path, **overrides: Any) -> None:
+        fields: dict[str, Any] = {"run_id": "core", "seed": 1, "positions": POSITIONS, "delta": 1.0, "speed": 2.0}
+        fields.update(overrides)
+        self.clock = Clock()
+        self.sink = Sink()
+        self.dir = tmp_path
+        self.core = WorldCore(RunConfig(**fields), out_dir=tmp_path, sink=self.sink, clock=self.clock)
+
+    def call(self, handler: str, msg_type: str, **fields: Any) -> tuple[bool, dict[str, Any]]:
+        replies: list[tuple[bool, bytes]] = []
+        getattr(self.core, handler)(messages.encode(msg_type, **fields), lambda ok, data: replies.append((ok, data)))
+        ((ok, data),) = replies
+        return ok, messages.decode(data)
+
+    def control(self, command: str, **fields: Any) -> tuple[bool, dict[str, Any]]:
+        return self.call("handle_control", "control", command=command, **fields)
+
+    def look(self, robot_id: int, msg_id: int) -> tuple[bool, dict[str, Any]]:
+        return self.call("handle_look", "look", robot_id=robot_id, msg_id=msg_id)
+
+    def move(self, robot_id: int, msg_id: int, displacement: list[float], look_msg_id: int) -> tuple[bool, dict]:
+        return self.call(
+            "handle_move",
+            "move",
+            robot_id=robot_id,
+            msg_id=msg_id,
+            look_msg_id=look_msg_id,
+            displacement=displacement,
+            case="test",
+        )
+
+    def tick(self) -> float:
+        with self.core.lock:
+            return self.core.tick()
+
+    def events(self) -> list[dict[str, Any]]:
+        return list(read_events(self.dir / EVENTS_FILE))
+
+
+@pytest.fixture
+def make(tmp_path: Path) -> Iterator[Callable[..., Harness]]:
+    """``make(**config_overrides)``: a harness whose core is shut down (log closed) at teardown."""
+    made: list[Harness] = []
+
+    def build(**overrides: Any) -> Harness:
+        made.append(Harness(tmp_path, **overrides))
+        return made[-1]
+
+    yield build
+    for h in made:
+        h.core.shutdown()
+
+
+def test_early_events_are_written_at_the_start_with_negative_times(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.core.on_robot_token(0, present=True)
+    h.clock.t += 0.5
+    h.core.on_robot_token(1, present=True)
+    h.core.on_robot_token(1, present=True)  # twice: one join
+    assert h.look(0, 1)[1]["code"] == "not_started"
+    assert h.events() == []  # nothing written before the start
+    h.clock.t += 1.5
+    ok, reply = h.control("start")
+    assert ok
+    assert reply["t_s"] == 0.0
+    events = h.events()
+    assert [e["kind"] for e in events] == ["join", "join", "rejected", "run_start"]
+    assert [e["t_s"] for e in events] == [-2.0, -1.5, -1.5, 0.0]
+    assert events[-1]["contact_tol"] > 0.0
+    assert h.sink.controls == [{"v": 1, "type": "control", "command": "start"}]
+    assert [e["seq"] for e in h.sink.events] == [0, 1, 2, 3]  # published live as written
+
+
+def test_look_reply_is_relative_and_logged_in_world_coordinates(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    ok, snap = h.look(1, 4)
+    assert ok
+    assert sorted(map(tuple, snap["points_rel"])) == [(-10.0, 0.0, 0.0), (-10.0, 0.0, 5.0), (0.0, 0.0, 0.0)]
+    look = h.events()[-1]
+    assert look["kind"] == "look"
+    assert look["pos"] == [10.0, 0.0, 0.0]
+    assert [[p - q for p, q in zip(s, look["pos"], strict=True)] for s in look["snapshot"]] == snap["points_rel"]
+
+
+def test_null_move_ends_at_once_and_is_published(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    h.look(2, 1)
+    ok, ack = h.move(2, 2, [0.0, 0.0, 0.0], look_msg_id=1)
+    assert ok
+    assert ack["null_move"] is True
+    assert ack["duration_s"] == 0.0
+    assert h.sink.move_ends == [(2, {"v": 1, "type": "move_end", "robot_id": 2, "msg_id": 2})]
+    kinds = [e["kind"] for e in h.events()]
+    assert kinds[-3:] == ["decision", "move_start", "move_end"]
+
+
+def test_scheduler_ends_moves_on_time_and_publishes_state(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    h.move(0, 1, [3.0, 0.0, 0.0], look_msg_id=0)  # 1.5 s
+    assert h.tick() == pytest.approx(STATE_PERIOD_S)
+    assert len(h.sink.states) == 1
+    assert h.sink.states[0]["moving"] == [True, False, False]
+    h.clock.t += 1.49
+    assert h.tick() == pytest.approx(0.01)  # the move end is the next thing due
+    assert h.sink.move_ends == []
+    h.clock.t += 0.02
+    h.tick()
+    assert h.sink.move_ends == [(0, {"v": 1, "type": "move_end", "robot_id": 0, "msg_id": 1})]
+    end = h.events()[-1]
+    assert end["kind"] == "move_end"
+    assert end["t_s"] == pytest.approx(1.5)  # its own time, not the tick's
+    n_states = len(h.sink.states)
+    h.clock.t += STATE_PERIOD_S
+    h.tick()
+    assert len(h.sink.states) == n_states + 1
+    assert h.sink.states[-1]["positions"][0] == [3.0, 0.0, 0.0]
+    assert h.sink.states[-1]["cycles"] == [1, 0, 0]
+
+
+def test_a_kill_mid_move_is_a_crash_and_the_robot_is_told(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.core.on_robot_token(0, present=True)
+    h.control("start")
+    h.move(0, 5, [0.0, 0.0, 4.0], look_msg_id=0)
+    h.clock.t += 1.0
+    h.core.on_robot_token(0, present=False)
+    crash = h.events()[-1]
+    assert crash["kind"] == "crash"
+    assert crash["cause"] == "killed"
+    assert crash["mid_move"] is True
+    assert crash["pos"] == [0.0, 0.0, 2.0]
+    assert h.sink.move_ends == [(0, {"v": 1, "type": "move_end", "robot_id": 0, "msg_id": 5, "crashed": True})]
+    assert h.move(0, 6, [1.0, 0.0, 0.0], look_msg_id=0)[1]["code"] == "crashed"
+
+
+def test_tokens_vanishing_after_a_stop_announced_to_robots_are_not_crashes(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.core.on_robot_token(0, present=True)
+    h.control("start")
+    h.core.on_control_published(messages.encode("control", command="start"))  # the world's own start: no effect
+    h.core.on_robot_token(1, present=False)
+    assert h.events()[-1]["kind"] == "crash"
+    h.core.on_control_published(messages.encode("control", command="stop"))
+    h.core.on_robot_token(0, present=False)
+    assert [e["kind"] for e in h.events()].count("crash") == 1
+
+
+def test_stop_writes_run_end_and_refuses_everything_after(make: Callable[..., Harness]) -> None:
+    h = make(crashes=(CrashSpec(robot_id=1, at_s=30.0),))
+    h.control("start")
+    ok, status = h.control("status")
+    assert ok
+    assert status["pending_crashes"] == 1
+    assert status["gathered"] is False
+    assert status["diameter"] == pytest.approx(abs(complex(10.0, 5.0)))
+    assert status["top_count"] == 1
+    ok, bad = h.control("stop", reason="bored")
+    assert not ok
+    assert bad["code"] == "bad_message"
+    ok, reply = h.control("stop", reason="gathered")
+    assert ok
+    assert reply["reason"] == "gathered"
+    assert h.core.stop_requested.is_set()
+    events = h.events()
+    assert events[-1]["kind"] == "run_end"
+    assert events[-1]["reason"] == "gathered"
+    assert events[-1]["rejected"] == 1
+    assert h.look(0, 3)[1]["code"] == "stopped"
+    h.core.shutdown()  # a second end writes nothing
+    assert h.events() == events
+
+
+def test_unknown_robot_token_is_rejected(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    h.core.on_robot_token(9, present=True)
+    h.core.on_robot_token(None, present=True)
+    rejected = [e for e in h.events() if e["kind"] == "rejected"]
+    assert [(r["robot_id"], r["code"], r["request"]) for r in rejected] == [
+        (9, "unknown_robot", "alive"),
+        (None, "unknown_robot", "alive"),
+    ]
+    assert h.core.rejected == 2
