@@ -76,15 +76,25 @@ class LiveObserver:
         return self.recorder.state.ended is not None
 
     def run(self, stop: threading.Event, *, poll_s: float = 0.1) -> None:
-        while not stop.is_set() and not self.ended:
+        """Log until ``stop`` is set, or the run has ended and no decision still waits for
+        its telemetry (which travels apart from the events; it is waited for as long as
+        the matcher's ``wait_s``)."""
+        ended_at: float | None = None
+        while not stop.is_set():
+            now = time.monotonic()
+            if self.ended:
+                ended_at = now if ended_at is None else ended_at
+                if not self.matcher.waiting or now - ended_at >= self.matcher.wait_s:
+                    break
             batch = self.inbox.take(timeout_s=poll_s)
             t0 = time.perf_counter()
             for channel, payload in batch:
-                self.handle(channel, payload)
+                self.handle(channel, payload, now_s=time.monotonic())
+            self._log(self.matcher.expire(time.monotonic()))
             self.logging_s += time.perf_counter() - t0
         self.finish()
 
-    def handle(self, channel: str, payload: bytes) -> None:
+    def handle(self, channel: str, payload: bytes, *, now_s: float = 0.0) -> None:
         """Decode one item and log it; a malformed one is counted and skipped."""
         try:
             msg = messages.decode(payload, expect=EVENT if channel == EVENT else "decision")
@@ -99,7 +109,7 @@ class LiveObserver:
                 return
             self.events += 1
             self.recorder.log_event(event)
-            self._log(self.matcher.on_event(event))
+            self._log(self.matcher.on_event(event, now_s=now_s))
         else:
             self.telemetry += 1
             self._log(self.matcher.on_telemetry(msg))

@@ -8,8 +8,10 @@ telemetry, or the rule run again on the Look's snapshot).
 
 With ``use_telemetry`` (the live observer), a decision waits for its
 telemetry; if that never comes (telemetry is sent with congestion control
-DROP) it is recomputed from the Look when the same robot looks again, or at
-:meth:`DecisionMatcher.flush`. Without it (``gather3d record``) every decision
+DROP) it is recomputed from its Look once the same robot has made
+``WAITING_PER_ROBOT`` newer decisions, or at :meth:`DecisionMatcher.flush`.
+(Telemetry and events travel on different subscriptions, so a robot's
+telemetry may arrive after its next Look, even after its next decision.) Without it (``gather3d record``) every decision
 is recomputed at once. Memory is bounded: a few Looks per robot, and at most
 ``capacity`` waiting items of each sort.
 """
@@ -47,43 +49,56 @@ class Ready:
 Key = tuple[int, int]
 
 
+@dataclass(frozen=True)
+class _Waiting:
+    """A decision event, its Look, and since when (caller's clock) it waits for telemetry."""
+
+    decision: Event
+    look: Event
+    since_s: float
+
+
 class DecisionMatcher:
     """See the module docstring. Feed every event to :meth:`on_event` and every
     telemetry message to :meth:`on_telemetry`; both return what is ready to log."""
 
-    def __init__(self, rule: Rule, *, use_telemetry: bool, capacity: int = 4096) -> None:
+    def __init__(self, rule: Rule, *, use_telemetry: bool, wait_s: float = 2.0, capacity: int = 4096) -> None:
         self.rule = rule
         self.use_telemetry = use_telemetry
+        self.wait_s = wait_s
         self.capacity = capacity
         self._looks: dict[int, OrderedDict[int, Event]] = {}
-        self._decisions: OrderedDict[Key, Event] = OrderedDict()
+        self._decisions: OrderedDict[Key, _Waiting] = OrderedDict()
         self._telemetry: OrderedDict[Key, Mapping[str, Any]] = OrderedDict()
         self.from_telemetry = 0
         self.recomputed = 0
         self.unmatched = 0
         self.malformed = 0
 
-    def on_event(self, event: Event) -> list[Ready]:
+    def on_event(self, event: Event, *, now_s: float = 0.0) -> list[Ready]:
         kind = event.get("kind")
         robot_id = event.get("robot_id")
         if not isinstance(robot_id, int) or isinstance(robot_id, bool):
             return []
         if kind == "look":
-            ready = self._expire_robot(robot_id)
             looks = self._looks.setdefault(robot_id, OrderedDict())
             looks[int(event.get("msg_id", -1))] = event
             while len(looks) > LOOKS_PER_ROBOT:
                 looks.popitem(last=False)
-            return ready
+            return []
         if kind != "decision":
             return []
         key = (robot_id, int(event.get("msg_id", -1)))
+        look = self._look_for(event)
+        if look is None:
+            self.unmatched += 1
+            return []
         if not self.use_telemetry:
-            return self._recompute(event)
+            return self._recompute(event, look)
         message = self._telemetry.pop(key, None)
         if message is not None:
-            return self._from_message(event, message)
-        _put(self._decisions, key, event, self.capacity)
+            return self._from_message(event, look, message)
+        _put(self._decisions, key, _Waiting(event, look, now_s), self.capacity)
         return []
 
     def on_telemetry(self, message: Mapping[str, Any]) -> list[Ready]:
@@ -92,53 +107,53 @@ class DecisionMatcher:
             self.malformed += 1
             return []
         key = (robot_id, msg_id)
-        event = self._decisions.pop(key, None)
-        if event is not None:
-            return self._from_message(event, message)
+        waiting = self._decisions.pop(key, None)
+        if waiting is not None:
+            return self._from_message(waiting.decision, waiting.look, message)
         _put(self._telemetry, key, message, self.capacity)
         return []
+
+    @property
+    def waiting(self) -> int:
+        """Decisions still waiting for their telemetry."""
+        return len(self._decisions)
 
     def flush(self) -> list[Ready]:
         """Recompute every decision still waiting for its telemetry."""
         ready: list[Ready] = []
         while self._decisions:
-            _, event = self._decisions.popitem(last=False)
-            ready += self._recompute(event)
+            _, w = self._decisions.popitem(last=False)
+            ready += self._recompute(w.decision, w.look)
         self._telemetry.clear()
         return ready
 
-    def _expire_robot(self, robot_id: int) -> list[Ready]:
-        # The robot looks again: its previous decision's telemetry is not coming.
-        stale = [k for k in self._decisions if k[0] == robot_id]
+    def expire(self, now_s: float) -> list[Ready]:
+        """Recompute the decisions that have waited ``wait_s`` or more for their telemetry."""
         ready: list[Ready] = []
-        for k in stale:
-            ready += self._recompute(self._decisions.pop(k))
+        while self._decisions:
+            key, w = next(iter(self._decisions.items()))
+            if now_s - w.since_s < self.wait_s:
+                break  # oldest first: the rest waited less
+            del self._decisions[key]
+            ready += self._recompute(w.decision, w.look)
         return ready
 
     def _look_for(self, decision: Event) -> Event | None:
         looks = self._looks.get(int(decision["robot_id"]))
         return None if looks is None else looks.get(int(decision.get("look_msg_id", -1)))
 
-    def _from_message(self, decision: Event, message: Mapping[str, Any]) -> list[Ready]:
-        look = self._look_for(decision)
-        if look is None:
-            self.unmatched += 1
-            return []
+    def _from_message(self, decision: Event, look: Event, message: Mapping[str, Any]) -> list[Ready]:
         try:
             pos = np.array(check_point(look.get("pos"), name="look pos"), dtype=np.float64)
             geometry = from_telemetry(message, pos_at_look=pos)
         except ProtocolError as exc:
             log.warning("bad decision telemetry from robot %s: %s", decision.get("robot_id"), exc)
             self.malformed += 1
-            return self._recompute(decision)
+            return self._recompute(decision, look)
         self.from_telemetry += 1
         return [Ready(geometry, int(decision.get("seq", 0)), float(decision.get("t_s", 0.0)))]
 
-    def _recompute(self, decision: Event) -> list[Ready]:
-        look = self._look_for(decision)
-        if look is None:
-            self.unmatched += 1
-            return []
+    def _recompute(self, decision: Event, look: Event) -> list[Ready]:
         destination = decision.get("destination")
         try:
             dest = None if destination is None else np.array(check_point(destination), dtype=np.float64)

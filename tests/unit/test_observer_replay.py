@@ -208,3 +208,19 @@ def test_live_observer_skips_malformed_messages(tmp_path: Path, crash_run: SimRu
     rec.flush()
     rec.disconnect()
     assert (live.malformed, live.events) == (3, 1)
+
+
+def test_matcher_waits_for_telemetry_wait_s_then_recomputes(crash_run: SimRun) -> None:
+    matcher = DecisionMatcher(RULES["gathering3d"], use_telemetry=True, wait_s=2.0)
+    first = next(e for e in crash_run.events if e["kind"] == "decision")
+    ready = []
+    for e in crash_run.events[: first["seq"] + 1]:
+        ready += matcher.on_event(e, now_s=10.0)
+    assert (ready, matcher.waiting) == ([], 1)
+    assert matcher.expire(11.9) == []
+    late = matcher.expire(12.0)
+    assert [(r.seq, r.geometry.source) for r in late] == [(first["seq"], "recomputed")]
+    assert matcher.waiting == 0
+    # Its telemetry, arriving after all, is not logged twice.
+    msg = next(m for m in crash_run.telemetry if m["msg_id"] == first["msg_id"] and m["robot_id"] == first["robot_id"])
+    assert matcher.on_telemetry(msg) == []
