@@ -84,6 +84,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", type=Path, default=None, help="results directory (default: runs/RUN_ID)")
     p.add_argument("--config", type=Path, default=None, help="rerun a resolved config.json (other run options ignored)")
     p.add_argument("--run-id", default=None, help="run id (letters, digits, _ . -; default: run-SEED-RANDOM)")
+    p.add_argument(
+        "--until",
+        choices=("gathered", "time-limit"),
+        default="gathered",
+        help="stop when gathered (default), or keep the swarm cycling until --time-limit (for measurements)",
+    )
+    p.add_argument("--robot-stats", action="store_true", help="robots write OUT/stats/robot-K.json (query round trips)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
@@ -145,8 +152,18 @@ class Outcome:
 class RunDriver:
     """One run of ``config`` in ``out``; :meth:`execute` returns the exit status."""
 
-    def __init__(self, config: RunConfig, out: Path, *, progress: Progress) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        out: Path,
+        *,
+        progress: Progress,
+        until_time_limit: bool = False,
+        robot_stats: bool = False,
+    ) -> None:
         self.config = config
+        self.until_time_limit = until_time_limit
+        self.robot_stats = robot_stats
         self.out = out
         self.keys = RunKeys(config.run_id)
         self.progress = progress
@@ -199,7 +216,7 @@ class RunDriver:
             raise TransportError("the world did not declare its liveliness token within 30 s (see logs/world.log)")
         if not world.running():
             raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
-        robots = [group.start(f"robot-{k}", "robot_agent", [*common, "--robot-id", str(k)]) for k in range(n)]
+        robots = [group.start(f"robot-{k}", "robot_agent", [*common, *self._robot_args(k)]) for k in range(n)]
         group.write_pids()
         ready_timeout_s = 15.0 + 0.15 * n
         self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
@@ -229,15 +246,22 @@ class RunDriver:
             self.outcome.last_status = status
             elapsed_s = time.monotonic() - t_start
             self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s))
-            if status.get("gathered") and not status.get("pending_crashes"):
+            gathered = bool(status.get("gathered")) and not status.get("pending_crashes")
+            if gathered and not self.until_time_limit:
                 self.outcome.reason = "gathered"
                 self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
                 return
             if elapsed_s >= config.time_limit_s:
-                self.outcome.reason = "time_limit"
+                self.outcome.reason = "gathered" if gathered else "time_limit"
                 self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
                 return
             self.abort.wait(STATUS_PERIOD_S)
+
+    def _robot_args(self, robot_id: int) -> list[str]:
+        args = ["--robot-id", str(robot_id)]
+        if self.robot_stats:
+            args += ["--stats-out", str(self.out / "stats" / f"robot-{robot_id}.json")]
+        return args
 
     def _shutdown(self, client: WorldClient, group: ProcessGroup) -> None:
         """Stop the world (it logs run_end), then the robots; nothing is left running after this."""
@@ -299,4 +323,7 @@ def run(args: argparse.Namespace) -> int:
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     progress = Progress(sys.stderr, enabled=not args.quiet)
-    return RunDriver(config, out, progress=progress).execute()
+    driver = RunDriver(
+        config, out, progress=progress, until_time_limit=args.until == "time-limit", robot_stats=args.robot_stats
+    )
+    return driver.execute()

@@ -7,11 +7,13 @@ SIGTERM), 2 on a bad configuration or an unreachable router.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
 import threading
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from types import FrameType
 
@@ -19,7 +21,7 @@ from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
-from robot_agent.agent import RobotAgent
+from robot_agent.agent import AgentStats, RobotAgent
 from robot_agent.clock import RobotClock, draw_frame, robot_rng
 from robot_agent.zenoh_link import ZenohWorldLink
 from transport.session import add_session_args, open_session, spec_from_args
@@ -31,9 +33,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m robot_agent", description="One oblivious robot of a gather3d run.")
     p.add_argument("--config", type=Path, required=True, help="the run's config.json")
     p.add_argument("--robot-id", type=int, required=True, help="this robot's index in the run")
+    p.add_argument(
+        "--stats-out", type=Path, default=None, metavar="FILE", help="write loop counts and query round trips as JSON"
+    )
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     return p
+
+
+def write_stats(path: Path, *, robot_id: int, stats: AgentStats, link: ZenohWorldLink) -> None:
+    """The loop's counts and every Look and Move round trip (seconds), as one JSON object."""
+    data = {
+        "robot_id": robot_id,
+        "stats": asdict(stats),
+        "look_rtt_s": list(link.look_rtt_s),
+        "move_rtt_s": list(link.move_rtt_s),
+    }
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data) + "\n", encoding="utf-8")
+    except OSError as exc:
+        log.warning("cannot write stats to %s: %s", path, exc)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -73,6 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             stats = agent.run()
             log.info("stopped: %s", stats)
+            if args.stats_out is not None:
+                write_stats(args.stats_out, robot_id=args.robot_id, stats=stats, link=link)
         finally:
             link.close()
     finally:

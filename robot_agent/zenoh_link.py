@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
+from array import array
 from collections import OrderedDict
 from typing import Any
 
@@ -57,6 +59,9 @@ class ZenohWorldLink:
         self._cond = threading.Condition()
         self._ended: OrderedDict[int, None] = OrderedDict()
         self.world_seen = threading.Event()
+        # Round trips (seconds) of every answered Look and Move query, for benchmarks.
+        self.look_rtt_s: array[float] = array("d")
+        self.move_rtt_s: array[float] = array("d")
         self._subs = [
             session.declare_subscriber(keys.control, self._on_control),
             session.declare_subscriber(keys.move_end(robot_id), self._on_move_end),
@@ -136,12 +141,14 @@ class ZenohWorldLink:
 
     def look(self, *, msg_id: int, timeout_s: float) -> LookReply:
         payload = messages.encode("look", robot_id=self._robot_id, msg_id=msg_id)
+        t0 = time.perf_counter()
         try:
             got = _first_reply(
                 self._session.get(self._keys.vision, payload=payload, timeout=timeout_s), expect="snapshot"
             )
         except zenoh.ZError as exc:
             return NoReply(f"look failed: {exc}")
+        self.look_rtt_s.append(time.perf_counter() - t0)
         if isinstance(got, Refused | NoReply):
             return got
         try:
@@ -161,12 +168,14 @@ class ZenohWorldLink:
             displacement=list(displacement),
             case=case,
         )
+        t0 = time.perf_counter()
         try:
             got = _first_reply(
                 self._session.get(self._keys.move, payload=payload, timeout=timeout_s), expect="move_ack"
             )
         except zenoh.ZError as exc:
             return NoReply(f"move failed: {exc}")
+        self.move_rtt_s.append(time.perf_counter() - t0)
         if isinstance(got, Refused | NoReply):
             return got
         return Accepted(msg_id=msg_id)
