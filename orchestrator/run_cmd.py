@@ -77,6 +77,12 @@ def add_parser(sub: Any) -> None:
         help="crash plan: ROBOT@SECONDS,... (after the start), ROBOT@g or ROBOT@g+SECONDS (after gathering), "
         "or random:F[:T] (F robots at random times in [0, T])",
     )
+    p.add_argument(
+        "--clock-scale",
+        type=float,
+        default=1.0,
+        help="multiply the robots' random waits (0: no waits between Look, Compute, Move; default: %(default)s)",
+    )
     p.add_argument("--time-limit", type=float, default=60.0, help="seconds before giving up (default: %(default)s)")
     p.add_argument(
         "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
@@ -115,6 +121,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             time_limit_s=args.time_limit,
             algorithm=args.algorithm,
             run_id=args.run_id,
+            clock_scale=args.clock_scale,
         )
     )
 

@@ -60,7 +60,8 @@ class RunRequest:
     time_limit_s: float = 60.0
     algorithm: str = "gathering3d"
     run_id: str | None = None
-    clock: ClockSpec | None = None
+    clock_scale: float = 1.0
+    """Multiplies every wait range of the default clock (0: robots never wait between phases)."""
 
 
 def _float(text: str, what: str) -> float:
@@ -172,6 +173,23 @@ def _file_crashes(raw: Any, *, path: str, n_robots: int, seed: int, horizon_s: f
     return tuple(out)
 
 
+def scaled_clock(scale: float) -> ClockSpec:
+    """The default robot clock with every wait range multiplied by ``scale`` (drift unchanged)."""
+    if not (math.isfinite(scale) and scale >= 0.0):
+        raise ConfigError(f"--clock-scale must be a finite number >= 0, got {scale!r}")
+    base = ClockSpec()
+
+    def times(span: tuple[float, float]) -> tuple[float, float]:
+        return (span[0] * scale, span[1] * scale)
+
+    return ClockSpec(
+        drift=base.drift,
+        look_to_compute_s=times(base.look_to_compute_s),
+        compute_to_move_s=times(base.compute_to_move_s),
+        idle_s=times(base.idle_s),
+    )
+
+
 def new_run_id(seed: int) -> str:
     """A fresh run id: ``run-SEED-RANDOM`` (the random part only keeps runs apart, it decides nothing)."""
     return f"run-{seed}-{uuid.uuid4().hex[:8]}"
@@ -221,7 +239,7 @@ def resolve(req: RunRequest) -> RunConfig:
             speed=float(speed),
             crashes=crashes,
             time_limit_s=req.time_limit_s,
-            clock=req.clock or ClockSpec(),
+            clock=scaled_clock(req.clock_scale),
             scenario=name,
             algorithm=req.algorithm,
         )

@@ -162,3 +162,15 @@ def test_status_line_and_progress_without_a_tty() -> None:
     p.show("c", force=True)
     p.message("note")
     assert out.getvalue() == "a\nc\nnote\n"
+
+
+def test_clock_scale_multiplies_every_wait_and_keeps_the_drift() -> None:
+    base = resolve(RunRequest(robots=3)).clock
+    fast = resolve(RunRequest(robots=3, clock_scale=0.0)).clock
+    slow = resolve(RunRequest(robots=3, clock_scale=4.0)).clock
+    assert fast.idle_s == (0.0, 0.0)
+    assert fast.look_to_compute_s == fast.compute_to_move_s == (0.0, 0.0)
+    assert slow.idle_s == (base.idle_s[0] * 4.0, base.idle_s[1] * 4.0)
+    assert slow.drift == fast.drift == base.drift
+    with pytest.raises(ConfigError, match="--clock-scale"):
+        resolve(RunRequest(robots=3, clock_scale=-1.0))
