@@ -5,8 +5,11 @@ clock, the event log and a :class:`Sink` for what the world publishes. Every
 entry point takes :attr:`WorldCore.lock`, brings the model to the current time
 (move ends and planned crashes that fell due are logged and published first,
 in their order), then acts. Replies go through a ``respond`` callback called
-while the lock is held, so a move's ``move_end`` can never overtake its
-``move_ack`` and a Look's reply is sent before its (slower) log line is written.
+while the lock is held. Events are only queued here, in the order they happen,
+and written by the log's own thread (:mod:`world.logwriter`): Zenoh delivers
+a reply when the queryable's callback returns, so a handler returns as soon
+as it can. For the same reason a very short move's ``move_end`` (and a null
+move's, published at once) may reach the robot before its ``move_ack``.
 
 Times: the model runs on seconds since this core was built (never negative);
 events and replies carry ``t_s`` = seconds since the ``start`` command. Events
@@ -28,8 +31,9 @@ import numpy as np
 from gather3d import messages
 from gather3d.config import RunConfig
 from gather3d.errors import ProtocolError
-from gather3d.eventlog import EVENTS_FILE, EventLogWriter
+from gather3d.eventlog import EVENTS_FILE
 from gather3d.geometry import horizontal_planes
+from world.logwriter import AsyncEventLog
 from world.model import Crash, Gathered, MoveEnd, Outcome, Refused, WorldModel
 
 log = logging.getLogger(__name__)
@@ -94,7 +98,9 @@ class WorldCore:
         self._stopping = False  # a stop was announced: robot tokens vanishing are not crashes
         self._state_seq = 0
         self._next_state_t = 0.0
-        self._log = EventLogWriter(out_dir / EVENTS_FILE)
+        self._log = AsyncEventLog(
+            out_dir / EVENTS_FILE, publish=lambda event: sink.event(messages.encode("event", event=event))
+        )
 
     # ------------------------------------------------------------ entry points
 
@@ -115,9 +121,7 @@ class WorldCore:
             snap = seen.snapshot_in_world
             rel = snap - np.asarray(seen.pos_in_world)
             respond(True, messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=rel.tolist()))
-            self._emit(
-                "look", now, robot_id=robot_id, msg_id=msg_id, pos=_lst(seen.pos_in_world), snapshot=snap.tolist()
-            )
+            self._emit("look", now, robot_id=robot_id, msg_id=msg_id, pos=_lst(seen.pos_in_world), snapshot=snap)
 
     def handle_move(self, payload: bytes, respond: Respond) -> None:
         """A ``move`` query: log the decision and the move's start, reply ``move_ack`` (see docs/protocol.md)."""
@@ -245,6 +249,10 @@ class WorldCore:
             wait = min(wait, self._next_state_t - now)
         return max(wait, 0.0)
 
+    def flush_log(self) -> None:
+        """Wait until every event so far is written to the log (it is written by its own thread)."""
+        self._log.flush()
+
     def shutdown(self, *, reason: str = "stopped") -> None:
         """Write ``run_end`` (if not yet written) and close the log; safe to call twice."""
         with self.lock:
@@ -322,8 +330,7 @@ class WorldCore:
         self._write(kind, self._t(model_t), fields)
 
     def _write(self, kind: str, t_s: float, fields: dict[str, Any]) -> None:
-        event = self._log.write(kind, t_s=t_s, **fields)
-        self._sink.event(messages.encode("event", event=event))
+        self._log.put(kind, t_s=t_s, fields=fields)
 
     def _apply(self, outcomes: list[Outcome]) -> None:
         for o in outcomes:

@@ -277,16 +277,14 @@ class WorldModel:
         A moving robot is on the segment from its start to its stop point, at
         ``speed * (t_s - start)`` from the start (its stop point from its end time on).
         """
-        pos = self._pos.copy()
-        m = np.nonzero(self._moving)[0]
-        if len(m):
-            dur = self._t1[m] - self._t0[m]
-            frac = np.ones(len(m))
-            live = dur > 0.0
-            frac[live] = np.clip((t_s - self._t0[m][live]) / dur[live], 0.0, 1.0)
-            interp = self._pos[m] + (self._stop[m] - self._pos[m]) * frac[:, None]
-            pos[m] = np.where((frac >= 1.0)[:, None], self._stop[m], interp)
-        return pos
+        if not self._moving.any():
+            return self._stop.copy()  # static robots: stop point == position
+        # Whole-array arithmetic (no fancy indexing): cheaper for the sizes a world holds.
+        dur = self._t1 - self._t0
+        frac = np.divide(t_s - self._t0, dur, out=np.ones(self.n_robots), where=dur > 0.0)
+        en_route = self._moving & (frac < 1.0)
+        interp = self._pos + (self._stop - self._pos) * np.clip(frac, 0.0, 1.0)[:, None]
+        return np.where(en_route[:, None], interp, self._stop)
 
     def next_due_s(self) -> float | None:
         """The time of the next move end or armed crash, or None when nothing is due."""

@@ -79,10 +79,6 @@ def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query],
                 query.reply(query.key_expr, data)
             else:
                 query.reply_err(data)
-            # Dropping the query sends its final message now: a getter that
-            # consolidates replies (Zenoh's default) gets the answer without
-            # waiting for the log line the handler writes after replying.
-            query.drop()
 
         try:
             handler(payload, respond)

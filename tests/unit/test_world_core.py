@@ -81,6 +81,7 @@ class Harness:
             return self.core.tick()
 
     def events(self) -> list[dict[str, Any]]:
+        self.core.flush_log()
         return list(read_events(self.dir / EVENTS_FILE))
 
 
