@@ -30,7 +30,7 @@ from gather3d.decision_io import decision_to_dict
 from gather3d.errors import ProtocolError
 from gather3d.eventlog import Event
 from gather3d.geometry import Array
-from gather3d.messages import check_point
+from gather3d.messages import MAX_COORDINATE, check_point
 from gather3d.rule import Rule
 
 _EMPTY = np.zeros((0, 3), dtype=np.float64)
@@ -62,10 +62,20 @@ class DecisionGeometry:
 
 
 def _points(value: Any, name: str) -> Array:
+    """A list of points as an ``(n, 3)`` array, checked as :func:`check_point` checks one."""
     if not isinstance(value, list):
         raise ProtocolError(f"decision field {name!r} must be a list of points")
     if not value:
         return _EMPTY
+    try:
+        # Fast path (snapshots hold every robot): numbers only, no bools or strings.
+        pts = np.array(value, dtype=np.float64)
+        ok = pts.ndim == 2 and pts.shape[1] == 3 and not any(isinstance(v, bool) for p in value for v in p)
+    except (TypeError, ValueError):
+        ok = False
+    if ok and np.all(np.isfinite(pts)) and np.all(np.abs(pts) <= MAX_COORDINATE):
+        return pts
+    # Slow path, for a precise error.
     return np.array([check_point(p, name=f"decision {name}") for p in value], dtype=np.float64)
 
 
@@ -156,7 +166,10 @@ def from_look_event(look: Event, *, rule: Rule, destination: Array | None) -> De
     snapshot = _points(look.get("snapshot"), "snapshot")
     if len(snapshot) == 0:
         raise ProtocolError("look event has an empty snapshot")
-    decision = rule(snapshot, self_index=self_index_of(snapshot, pos))
+    # The rule merges coincident points anyway; dropping exact duplicates first
+    # keeps a gathered swarm's snapshot small.
+    unique = np.unique(snapshot, axis=0)
+    decision = rule(unique, self_index=self_index_of(unique, pos))
     as_dict = decision_to_dict(decision, to_out=lambda p: p - pos)
     return parse_decision(as_dict, robot_id=robot_id, origin=pos, source="recomputed", destination=destination)
 

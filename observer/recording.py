@@ -271,6 +271,8 @@ class SwarmRecorder:
             f"{base}/move",
             rr.Arrows3D(origins=[g.pos], vectors=[g.destination - g.pos], colors=[(255, 255, 0)], radii=[r * 0.3]),
         )
+        # Every missing part is cleared, not only those the previous decision drew:
+        # decisions may be logged out of time order (telemetry arrives late).
         for part in DECISION_PARTS:
             if part not in drawn:
                 rec.log(f"{base}/{part}", rr.Clear(recursive=False))

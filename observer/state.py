@@ -63,8 +63,11 @@ NOTHING = Change()
 def configuration_metrics(positions: Array, alive: np.ndarray[Any, np.dtype[np.bool_]], *, cycles_done: int) -> Metrics:
     """:class:`Metrics` of robots at ``positions`` (crashed ones included: robots see them),
     with the core's own tolerance for "same point" and "same plane"."""
-    tol = Tolerance.from_scale(snapshot_scale(positions))
-    distinct, _ = merge_coincident(positions, eps=tol.eps, keep=0)
+    # Exact duplicates first (a gathered swarm is mostly that): merging them is
+    # what merge_coincident would do, at numpy speed.
+    unique = np.unique(positions, axis=0)
+    tol = Tolerance.from_scale(snapshot_scale(unique))
+    distinct, _ = merge_coincident(unique, eps=tol.eps, keep=0)
     top = horizontal_planes(distinct, eps=tol.eps)[0]
     live = positions[alive]
     return Metrics(

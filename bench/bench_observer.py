@@ -1,0 +1,97 @@
+"""Observer logging cost per step, and recording size per minute of run, at 10, 100 and 200 robots.
+
+A step is one event that changes what the 3D view shows (run_start, move_start,
+move_end, crash): the robots' cloud, a trail segment, the figures that changed,
+plus the decision geometry logged with it. The event logs are real ones: the
+world's pure model driven by each robot's own Compute step and clock
+(tests/observer_sim.py), so their ``t_s`` follows the runtime's clock model
+and "per minute" means per minute of run time. Everything goes through the
+observer's one logging module, as the live process and ``gather3d record`` do.
+
+    .venv/bin/python bench/bench_observer.py [--robots 10 100 200] [--events 6000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from observer_sim import make_config, simulate
+
+from gather3d.rule import RULES
+from observer.matching import DecisionMatcher
+from observer.recording import SwarmRecorder, open_recording, robot_radius_for
+
+STEP_KINDS = ("run_start", "move_start", "move_end", "crash")
+
+
+def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
+    run_dir = tmp / f"n{n}"
+    sim = simulate(run_dir, make_config(scenario="ball", n=n, seed=seed, run_id=f"bench-{n}"), max_events=max_events)
+    events = sim.events
+    initial = np.array(sim.config.positions)
+    path = run_dir / "recording.rrd"
+    rec = open_recording(path, run_id=sim.config.run_id)
+    recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
+    matcher = DecisionMatcher(RULES[sim.config.algorithm], use_telemetry=False)
+    step_s: list[float] = []
+    t_all = time.perf_counter()
+    for e in events:
+        t0 = time.perf_counter()
+        recorder.log_event(e)
+        for ready in matcher.on_event(e):
+            recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
+        if e["kind"] in STEP_KINDS:
+            step_s.append(time.perf_counter() - t0)
+    rec.flush()
+    rec.disconnect()
+    total_s = time.perf_counter() - t_all
+    run_min = (float(events[-1]["t_s"]) - float(events[0]["t_s"])) / 60.0
+    size = path.stat().st_size
+    step_s.sort()
+    return {
+        "robots": n,
+        "events": len(events),
+        "steps": len(step_s),
+        "step_p50_ms": 1e3 * statistics.median(step_s),
+        "step_p99_ms": 1e3 * step_s[int(0.99 * (len(step_s) - 1))],
+        "events_per_s": len(events) / total_s,
+        "run_min": run_min,
+        "size_mib": size / 2**20,
+        "mib_per_min": size / 2**20 / run_min if run_min > 0 else float("nan"),
+        "kib_per_step": size / 1024 / len(step_s),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robots", type=int, nargs="+", default=[10, 100, 200])
+    p.add_argument("--events", type=int, default=6000, help="event log length per size (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=1)
+    args = p.parse_args(argv)
+    print(
+        f"{'robots':>6} {'events':>7} {'steps':>6} {'step p50 ms':>11} {'step p99 ms':>11} "
+        f"{'events/s':>9} {'run min':>8} {'MiB':>7} {'MiB/min':>8} {'KiB/step':>8}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.robots:
+            r = bench(n, max_events=args.events, seed=args.seed, tmp=Path(tmp))
+            print(
+                f"{r['robots']:>6} {r['events']:>7} {r['steps']:>6} {r['step_p50_ms']:>11.3f} "
+                f"{r['step_p99_ms']:>11.3f} {r['events_per_s']:>9.0f} {r['run_min']:>8.3f} {r['size_mib']:>7.2f} "
+                f"{r['mib_per_min']:>8.1f} {r['kib_per_step']:>8.2f}",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

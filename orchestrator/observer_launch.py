@@ -1,0 +1,65 @@
+"""Starting the observer for ``gather3d run`` and waiting until it is ready.
+
+The observer is ready once it declares ``keys.observer_alive`` (it does so
+after its subscriptions and its recording are open), so the orchestrator
+sends ``start`` only when nothing the world logs can be missed. The observer
+is a helper, not part of the run: if it does not come up in time the run goes
+on without it (``gather3d record RUN_DIR`` rebuilds the recording from the
+event log) and a warning says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from gather3d.keys import RunKeys
+from orchestrator.launch import Child, ProcessGroup
+from transport.session import SessionSpec
+
+log = logging.getLogger(__name__)
+
+READY_TIMEOUT_S = 30.0
+
+
+class ObserverLauncher:
+    """Watches the observer's token on ``session`` (the orchestrator's) from construction on."""
+
+    def __init__(self, session: zenoh.Session, *, keys: RunKeys) -> None:
+        self._up = threading.Event()
+        self._sub = session.liveliness().declare_subscriber(keys.observer_alive, self._on_token, history=True)
+        self.child: Child | None = None
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._up.set()
+
+    def start(self, group: ProcessGroup, *, config_path: Path, out: Path, child: SessionSpec, viewer: bool) -> Child:
+        """Start ``python -m observer`` as the group's child ``observer``."""
+        args = ["--config", str(config_path), "--out", str(out), *child.to_args()]
+        if viewer:
+            args.append("--viewer")
+        self.child = group.start("observer", "observer", args)
+        return self.child
+
+    def wait_ready(self, *, timeout_s: float = READY_TIMEOUT_S, abort: threading.Event) -> bool:
+        """True once the observer's token is up; False (with a warning) if it exited or
+        did not come up within ``timeout_s``, or when ``abort`` is set."""
+        deadline = time.monotonic() + timeout_s
+        while not self._up.wait(0.05):
+            if abort.is_set():
+                return False
+            if self.child is not None and not self.child.running():
+                log.warning("the observer exited (see logs/observer.log); running without a recording")
+                return False
+            if time.monotonic() >= deadline:
+                log.warning("the observer was not ready within %.0f s; running without it", timeout_s)
+                return False
+        return True
+
+    def close(self) -> None:
+        self._sub.undeclare()
