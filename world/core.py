@@ -33,6 +33,7 @@ from gather3d.config import RunConfig
 from gather3d.errors import ProtocolError
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.geometry import horizontal_planes
+from world import events
 from world.logwriter import AsyncEventLog
 from world.model import Crash, Gathered, MoveEnd, Outcome, Refused, WorldModel
 
@@ -118,10 +119,8 @@ class WorldCore:
                 self._refuse(exc, payload, respond, request="look")
                 return
             t_s = self._t(now)
-            snap = seen.snapshot_in_world
-            rel = snap - np.asarray(seen.pos_in_world)
-            respond(True, messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=rel.tolist()))
-            self._emit("look", now, robot_id=robot_id, msg_id=msg_id, pos=_lst(seen.pos_in_world), snapshot=snap)
+            respond(True, messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=seen.points_rel.tolist()))
+            self._emit(now, events.look(seen))
 
     def handle_move(self, payload: bytes, respond: Respond) -> None:
         """A ``move`` query: log the decision and the move's start, reply ``move_ack`` (see docs/protocol.md)."""
@@ -139,29 +138,8 @@ class WorldCore:
             except ProtocolError as exc:
                 self._refuse(exc, payload, respond, request="move")
                 return
-            self._emit(
-                "decision",
-                now,
-                robot_id=robot_id,
-                msg_id=msg_id,
-                look_msg_id=look_msg_id,
-                case=case,
-                destination=_lst(start.to),
-                null_move=start.null_move,
-            )
-            self._emit(
-                "move_start",
-                now,
-                robot_id=robot_id,
-                msg_id=msg_id,
-                **{"from": _lst(start.from_)},
-                to=_lst(start.to),
-                stop_at=_lst(start.stop_at),
-                requested_distance=start.requested_distance,
-                actual_distance=start.actual_distance,
-                truncated=start.truncated,
-                duration_s=start.t_end_s - start.t_s,
-            )
+            self._emit(now, events.decision(start, look_msg_id=look_msg_id, case=case))
+            self._emit(now, events.move_start(start))
             respond(
                 True,
                 messages.encode(
@@ -220,11 +198,12 @@ class WorldCore:
             if robot_id is None or not 0 <= robot_id < self.model.n_robots:
                 self.rejected += 1
                 reason = f"liveliness token of an unknown robot {robot_id!r}"
-                self._emit("rejected", now, robot_id=robot_id, code="unknown_robot", reason=reason, request="alive")
+                line = events.rejected(robot_id=robot_id, code="unknown_robot", reason=reason, request="alive")
+                self._emit(now, line)
                 return
             if present:
                 if self.model.join(robot_id):
-                    self._emit("join", now, robot_id=robot_id)
+                    self._emit(now, ("join", {"robot_id": robot_id}))
             elif not self._stopping:
                 self._apply(self.model.crash(robot_id, t_s=now, cause="killed"))
 
@@ -286,14 +265,7 @@ class WorldCore:
         self._start_t = now
         self.model.start(t_s=now)
         self._emit_early()
-        self._emit(
-            "run_start",
-            now,
-            run_id=self.config.run_id,
-            config=self.config.to_dict(),
-            positions=self.model.initial_positions.tolist(),
-            contact_tol=self.model.contact_tol,
-        )
+        self._emit(now, events.run_start(self.config, self.model))
         self._next_state_t = now
         self._sink.control(messages.encode("control", command="start"))
         self.wake.notify_all()
@@ -301,16 +273,7 @@ class WorldCore:
     def _end(self, now: float, *, reason: str) -> None:
         self._stopping = True
         self._emit_early()
-        positions = self.model.positions_at(now)
-        self._emit(
-            "run_end",
-            now,
-            reason=reason,
-            positions=positions.tolist(),
-            alive=self.model.alive.tolist(),
-            cycles=self.model.cycles.tolist(),
-            rejected=self.rejected,
-        )
+        self._emit(now, events.run_end(self.model, reason=reason, t_s=now, rejected_count=self.rejected))
         self.closed = True
         self._log.close()
         self.stop_requested.set()
@@ -319,50 +282,29 @@ class WorldCore:
     def _emit_early(self) -> None:
         early, self._early = self._early, []
         for model_t, kind, fields in early:
-            self._write(kind, model_t - self.model.now_s, fields)
+            self._log.put(kind, t_s=model_t - self.model.now_s, fields=fields)
 
-    def _emit(self, kind: str, model_t: float, **fields: Any) -> None:
+    def _emit(self, model_t: float, line: tuple[str, events.Fields]) -> None:
         if self.closed:
             return
+        kind, fields = line
         if self._start_t is None and kind != "run_end":
             self._early.append((model_t, kind, fields))
             return
-        self._write(kind, self._t(model_t), fields)
-
-    def _write(self, kind: str, t_s: float, fields: dict[str, Any]) -> None:
-        self._log.put(kind, t_s=t_s, fields=fields)
+        self._log.put(kind, t_s=self._t(model_t), fields=fields)
 
     def _apply(self, outcomes: list[Outcome]) -> None:
         for o in outcomes:
+            self._emit(o.t_s, events.outcome(o))
             if isinstance(o, MoveEnd):
-                self._emit(
-                    "move_end",
-                    o.t_s,
-                    robot_id=o.robot_id,
-                    msg_id=o.msg_id,
-                    pos=_lst(o.pos),
-                    distance=o.distance,
-                    snapped=o.snapped,
-                    null_move=o.null_move,
-                )
                 self._sink.move_end(o.robot_id, messages.encode("move_end", robot_id=o.robot_id, msg_id=o.msg_id))
             elif isinstance(o, Crash):
-                self._emit(
-                    "crash",
-                    o.t_s,
-                    robot_id=o.robot_id,
-                    pos=_lst(o.pos),
-                    cause=o.cause,
-                    mid_move=o.mid_move,
-                    move_msg_id=o.move_msg_id,
-                )
                 log.info("robot %d crashed (%s) at t=%.3f", o.robot_id, o.cause, self._t(o.t_s))
                 if o.move_msg_id is not None:
                     # Its move will never end: say so, so the robot's next Look learns it crashed.
                     end = messages.encode("move_end", robot_id=o.robot_id, msg_id=o.move_msg_id, crashed=True)
                     self._sink.move_end(o.robot_id, end)
             elif isinstance(o, Gathered):
-                self._emit("gathered", o.t_s, point=_lst(o.point))
                 log.info("gathered at %s (t=%.3f)", o.point, self._t(o.t_s))
 
     def _refuse(self, exc: ProtocolError, payload: bytes, respond: Respond, *, request: str) -> None:
@@ -370,14 +312,8 @@ class WorldCore:
         reason = str(exc)
         self.rejected += 1
         respond(False, messages.error(code, reason))
-        self._emit(
-            "rejected",
-            self._now(),
-            robot_id=_robot_id_hint(payload),
-            code=code,
-            reason=reason,
-            request=request,
-        )
+        line = events.rejected(robot_id=_robot_id_hint(payload), code=code, reason=reason, request=request)
+        self._emit(self._now(), line)
         log.debug("rejected %s: %s %s", request, code, reason)
 
     def _status(self, now: float) -> dict[str, Any]:

@@ -64,6 +64,11 @@ class Look:
     pos_in_world: Point
     snapshot_in_world: Array
 
+    @property
+    def points_rel(self) -> Array:
+        """What the robot is served: the snapshot minus its own position (world axes; itself exactly 0)."""
+        return self.snapshot_in_world - np.asarray(self.pos_in_world)
+
 
 @dataclass(frozen=True, kw_only=True)
 class MoveStart:

@@ -1,0 +1,103 @@
+"""The event-log lines of the world's outcomes, shared by both engines so their logs are alike.
+
+Each function returns ``(kind, fields)`` for :class:`gather3d.eventlog.EventLogWriter`
+(the caller adds ``t_s``: event time = seconds since the run started). Points
+are ``[x, y, z]`` lists in the world frame, except a Look's ``snapshot``,
+which stays a numpy array (the log's writer converts it; see
+:mod:`world.logwriter`). The fields are listed in ``docs/world.md``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from gather3d.config import RunConfig
+from world.model import Crash, Gathered, Look, MoveEnd, MoveStart, Outcome, WorldModel
+
+Fields = dict[str, Any]
+
+
+def _lst(p: Any) -> list[float]:
+    return [float(v) for v in p]
+
+
+def run_start(config: RunConfig, model: WorldModel) -> tuple[str, Fields]:
+    return "run_start", {
+        "run_id": config.run_id,
+        "config": config.to_dict(),
+        "positions": model.initial_positions.tolist(),
+        "contact_tol": model.contact_tol,
+    }
+
+
+def look(seen: Look) -> tuple[str, Fields]:
+    return "look", {
+        "robot_id": seen.robot_id,
+        "msg_id": seen.msg_id,
+        "pos": _lst(seen.pos_in_world),
+        "snapshot": seen.snapshot_in_world,
+    }
+
+
+def decision(start: MoveStart, *, look_msg_id: int, case: str) -> tuple[str, Fields]:
+    return "decision", {
+        "robot_id": start.robot_id,
+        "msg_id": start.msg_id,
+        "look_msg_id": look_msg_id,
+        "case": case,
+        "destination": _lst(start.to),
+        "null_move": start.null_move,
+    }
+
+
+def move_start(start: MoveStart) -> tuple[str, Fields]:
+    return "move_start", {
+        "robot_id": start.robot_id,
+        "msg_id": start.msg_id,
+        "from": _lst(start.from_),
+        "to": _lst(start.to),
+        "stop_at": _lst(start.stop_at),
+        "requested_distance": start.requested_distance,
+        "actual_distance": start.actual_distance,
+        "truncated": start.truncated,
+        "duration_s": start.t_end_s - start.t_s,
+    }
+
+
+def outcome(o: Outcome) -> tuple[str, Fields]:
+    """The line of a move end, a crash or a gathering judgement."""
+    if isinstance(o, MoveEnd):
+        return "move_end", {
+            "robot_id": o.robot_id,
+            "msg_id": o.msg_id,
+            "pos": _lst(o.pos),
+            "distance": o.distance,
+            "snapped": o.snapped,
+            "null_move": o.null_move,
+        }
+    if isinstance(o, Crash):
+        return "crash", {
+            "robot_id": o.robot_id,
+            "pos": _lst(o.pos),
+            "cause": o.cause,
+            "mid_move": o.mid_move,
+            "move_msg_id": o.move_msg_id,
+        }
+    if isinstance(o, Gathered):
+        return "gathered", {"point": _lst(o.point)}
+    raise TypeError(f"not an outcome: {o!r}")
+
+
+def rejected(*, robot_id: int | None, code: str, reason: str, request: str) -> tuple[str, Fields]:
+    return "rejected", {"robot_id": robot_id, "code": code, "reason": reason, "request": request}
+
+
+def run_end(model: WorldModel, *, reason: str, t_s: float, rejected_count: int) -> tuple[str, Fields]:
+    """``t_s`` is model time: the final positions are taken then."""
+    return "run_end", {
+        "reason": reason,
+        "positions": model.positions_at(t_s).tolist(),
+        "alive": model.alive.tolist(),
+        "cycles": model.cycles.tolist(),
+        "rejected": rejected_count,
+    }
