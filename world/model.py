@@ -67,7 +67,8 @@ class Look:
     @property
     def points_rel(self) -> Array:
         """What the robot is served: the snapshot minus its own position (world axes; itself exactly 0)."""
-        return self.snapshot_in_world - np.asarray(self.pos_in_world)
+        rel: Array = self.snapshot_in_world - np.asarray(self.pos_in_world)
+        return rel
 
 
 @dataclass(frozen=True, kw_only=True)
