@@ -35,6 +35,7 @@ from gather3d.metrics import summarize
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from orchestrator.launch import ProcessGroup
+from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress, status_line
 from orchestrator.run_options import RunRequest, new_run_id, resolve
 from orchestrator.world_client import WorldClient
@@ -98,6 +99,8 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--robot-stats", action="store_true", help="robots write OUT/stats/robot-K.json (query round trips)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
+    p.add_argument("--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns")
     p.set_defaults(func=run)
 
 
@@ -167,8 +170,13 @@ class RunDriver:
         progress: Progress,
         until_time_limit: bool = False,
         robot_stats: bool = False,
+        observer: bool = True,
+        viewer: bool = False,
     ) -> None:
         self.config = config
+        self.with_observer = observer
+        self.viewer = viewer
+        self.observer: ObserverLauncher | None = None
         self.until_time_limit = until_time_limit
         self.robot_stats = robot_stats
         self.out = out
@@ -193,6 +201,7 @@ class RunDriver:
                     json.dumps({"connect": endpoint, "run_id": self.config.run_id}) + "\n", encoding="utf-8"
                 )
                 client = WorldClient(router, keys=self.keys)
+                self.observer = ObserverLauncher(router, keys=self.keys) if self.with_observer else None
                 group = ProcessGroup(self.out)
                 try:
                     self._drive(client, group, SessionSpec(mode="client", connect=(endpoint,)))
@@ -201,6 +210,8 @@ class RunDriver:
                 finally:
                     self._shutdown(client, group)
                     client.close()
+                    if self.observer is not None:
+                        self.observer.close()
             finally:
                 router.close()
         finally:
@@ -216,6 +227,8 @@ class RunDriver:
         n = config.n_robots
         common = ["--config", str(out / CONFIG_FILE), *child.to_args()]
         world = group.start("world", "world", [*common, "--out", str(out)])
+        if self.observer is not None:
+            self.observer.start(group, config_path=out / CONFIG_FILE, out=out, child=child, viewer=self.viewer)
         t_spawn = time.monotonic()
         if not client.wait_for(lambda: client.world_up or not world.running(), timeout_s=30.0, abort=self.abort):
             if self.abort.is_set():
@@ -239,6 +252,8 @@ class RunDriver:
                 f"only {len(client.robots_up)} of {n} robots were ready after {ready_timeout_s:.0f} s"
                 + (f" ({', '.join(dead[:5])} exited: see logs/)" if dead else "")
             )
+        if self.observer is not None:
+            self.observer.wait_ready(abort=self.abort)
         self.outcome.ready_s = time.monotonic() - t_spawn
         reply = client.command("start")
         self.outcome.started = True
@@ -331,6 +346,12 @@ def run(args: argparse.Namespace) -> int:
     config.save(out / CONFIG_FILE)
     progress = Progress(sys.stderr, enabled=not args.quiet)
     driver = RunDriver(
-        config, out, progress=progress, until_time_limit=args.until == "time-limit", robot_stats=args.robot_stats
+        config,
+        out,
+        progress=progress,
+        until_time_limit=args.until == "time-limit",
+        robot_stats=args.robot_stats,
+        observer=not args.no_observer,
+        viewer=args.viewer,
     )
     return driver.execute()
