@@ -25,10 +25,11 @@ _MEC_SLACK = 1e-12
 # expected-linear bound; above, a fixed shuffle protects against sorted input.
 _SHUFFLE_FROM = 16
 
-# From this many points on, points strictly inside the octagon of extreme
-# points are dropped before Welzl (Akl-Toussaint): they cannot touch the MEC.
+# From this many points on, points strictly inside the polygon of the extreme
+# points in 32 directions are dropped before Welzl (Akl-Toussaint): they
+# cannot touch the MEC. 32 directions leave under 1% of a uniform disc.
 _PREFILTER_FROM = 64
-_OCTAGON_DIRS = np.array([[math.cos(k * math.pi / 4.0), math.sin(k * math.pi / 4.0)] for k in range(8)])
+_PREFILTER_DIRS = np.array([[math.cos(k * math.pi / 16.0), math.sin(k * math.pi / 16.0)] for k in range(32)])
 
 # Scans of at least this many points run in numpy, shorter ones in Python.
 _VECTOR_FROM = 48
@@ -91,14 +92,15 @@ def circumcircle(a: Array, b: Array, c: Array) -> Circle2 | None:
 
 
 def _drop_interior(xy: Array) -> Array:
-    """The points of ``xy`` not strictly inside the polygon of its extremes in 8 directions.
+    """The points of ``xy`` not strictly inside the polygon of its extremes in 32 directions.
 
     Every dropped point is interior to the convex hull, hence strictly inside the
     minimum enclosing circle: the circle of what is kept is the same circle.
     Points within a relative 1e-9 of the polygon's edges are kept, so rounding
     never drops a hull point.
     """
-    proj = xy @ _OCTAGON_DIRS.T
+    # Broadcasting, not a matrix product: no BLAS threads for a (n, 2) x (2, 32) product.
+    proj = xy[:, 0:1] * _PREFILTER_DIRS[None, :, 0] + xy[:, 1:2] * _PREFILTER_DIRS[None, :, 1]
     ext: list[int] = []
     for k in np.argmax(proj, axis=0).tolist():
         if not ext or ext[-1] != k:

@@ -74,7 +74,7 @@ def test_min_enclosing_circle_matches_brute_force(xy: np.ndarray) -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_min_enclosing_circle_of_many_points(seed: int) -> None:
-    # Large sets go through the octagon prefilter and the numpy scans: the
+    # Large sets go through the 32-direction prefilter and the numpy scans: the
     # dropped points are strictly inside, and the circle is the brute-force
     # one of the points kept.
     rng = np.random.default_rng(seed)
