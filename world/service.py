@@ -161,8 +161,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"world: error: {exc}", file=sys.stderr)
         return 2
     try:
-        sink = ZenohSink(session, keys)
-        core = WorldCore(config, out_dir=args.out, sink=sink, clock=time.monotonic)
+        try:
+            core = WorldCore(config, out_dir=args.out, sink=ZenohSink(session, keys), clock=time.monotonic)
+        except OSError as exc:  # the event log cannot be opened
+            print(f"world: error: {exc}", file=sys.stderr)
+            return 2
         try:
             run(core, session, keys, stop)
         finally:

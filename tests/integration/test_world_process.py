@@ -269,3 +269,14 @@ def test_stop_command_ends_the_run_and_the_process(start_world: Callable[..., Wo
     assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
     assert world.events()[-1]["kind"] == "run_end"
     assert world.events()[-1]["reason"] == "time_limit"
+
+
+def test_a_bad_config_is_a_one_line_error(tmp_path: Path, spawn: Callable[..., Child], router: Router) -> None:
+    bad = tmp_path / "config.json"
+    bad.write_text('{"run_id": "x", "seed": 1, "positions": [[0, 0, 0]], "delta": -1}\n')
+    child = spawn(["-m", "world", "--config", str(bad), "--out", str(tmp_path / "run"), *router.client_args()])
+    assert child.proc.wait(timeout=30.0) == 2
+    lines = child.stderr.read_text().strip().splitlines()
+    assert len(lines) == 1, lines
+    assert "delta" in lines[0]
+    assert not (tmp_path / "run").exists()
