@@ -271,14 +271,20 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
     n = len(points)
     if n < 2:
         return points, keep
+    # Exact duplicates always share a group: sweep over the distinct points only
+    # (a gathered swarm is hundreds of copies of one point: the sweep would be
+    # quadratic in Python), then give every point its distinct point's group.
+    uniq, inverse = np.unique(points, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    nu = len(uniq)
     # Sweep along X: only points whose X differ by at most eps can coincide,
     # and only sweep positions whose next X is that close need a look at all.
-    order = np.argsort(points[:, 0], kind="stable")
-    xs = points[order, 0]
+    order = np.argsort(uniq[:, 0], kind="stable")
+    xs = uniq[order, 0]
     starts = np.flatnonzero(np.diff(xs) <= eps)
-    if len(starts) == 0:
+    if len(starts) == 0 and nu == n:
         return points, keep
-    parent = list(range(n))
+    parent = list(range(nu))
 
     def root(a: int) -> int:
         while parent[a] != a:
@@ -289,15 +295,16 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
     for pos in starts.tolist():
         a = int(order[pos])
         nxt = pos + 1
-        while nxt < n and xs[nxt] - xs[pos] <= eps:
+        while nxt < nu and xs[nxt] - xs[pos] <= eps:
             b = int(order[nxt])
-            if float(np.linalg.norm(points[a] - points[b])) <= eps:
+            if float(np.linalg.norm(uniq[a] - uniq[b])) <= eps:
                 ra, rb = root(a), root(b)
                 if ra != rb:
                     parent[max(ra, rb)] = min(ra, rb)
             nxt += 1
 
-    roots = [root(a) for a in range(n)]
+    root_of_uniq = [root(u) for u in range(nu)]
+    roots = [root_of_uniq[u] for u in inverse.tolist()]
     if len(set(roots)) == n:
         return points, keep
     group_of: dict[int, int] = {}
