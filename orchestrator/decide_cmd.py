@@ -6,10 +6,13 @@ Output, one JSON object per input line, in the input's frame: the destination
 and every reason (see :func:`gather3d.decision_io.decision_to_dict`), or with
 ``--explain`` a few lines of prose for a person.
 
-A bad line (malformed JSON, wrong shapes, NaN or infinite coordinates, ``self``
-out of range, no points) prints ``gather3d decide: line N: reason`` on stderr
-and ``{"line": N, "error": reason}`` on stdout (so outputs stay aligned with
-inputs); the other lines are still decided and the exit status is 1.
+A bad line (malformed or too deeply nested JSON, text that is not UTF-8,
+wrong shapes, NaN, infinite or float-overflowing coordinates, ``self`` out of
+range, no points) prints ``gather3d decide: line N: reason`` on stderr and
+``{"line": N, "error": reason}`` on stdout (so outputs stay aligned with
+inputs); the other lines are still decided and the exit status is 1. Blank
+lines are skipped (and counted). If the reader of stdout goes away the
+command stops quietly with status 141, as a filter killed by SIGPIPE would.
 """
 
 from __future__ import annotations
