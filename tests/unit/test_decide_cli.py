@@ -141,3 +141,25 @@ def test_a_batch_of_ten_thousand_ten_point_lines_completes() -> None:
         me = snaps[k][k % 10]
         assert all(math.isfinite(v) for v in d["destination"])
         assert d["destination"][2] >= me[2]
+
+
+def test_a_reader_that_goes_away_stops_it_quietly(tmp_path: Path) -> None:
+    # Like `gather3d decide < big.jsonl | head -1`: no traceback, SIGPIPE-like status.
+    assert GATHER3D is not None
+    big = tmp_path / "big.jsonl"
+    big.write_text((line(SQUARE, 0) + "\n") * 20_000)
+    with big.open("rb") as stdin:
+        proc = subprocess.Popen(
+            [GATHER3D, "decide"], stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+        )
+        try:
+            assert proc.stdout is not None
+            assert json.loads(proc.stdout.readline())["case"] == "to_cone_vertex"
+            proc.stdout.close()
+            _, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 141
+    assert b"Traceback" not in err
