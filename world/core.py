@@ -79,9 +79,21 @@ def _robot_id_hint(payload: bytes) -> int | None:
 
 
 class WorldCore:
-    """One run's world: the model, the clock, the event log in ``out_dir`` and the publications."""
+    """One run's world: the model, the clock, the event log in ``out_dir`` and the publications.
 
-    def __init__(self, config: RunConfig, *, out_dir: Path, sink: Sink, clock: Callable[[], float]) -> None:
+    ``log_in_thread`` False writes every event at once in the caller's thread
+    (for the sim engine; see :mod:`world.logwriter`).
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        *,
+        out_dir: Path,
+        sink: Sink,
+        clock: Callable[[], float],
+        log_in_thread: bool = True,
+    ) -> None:
         self.config = config
         self.model = WorldModel.from_config(config)
         self.lock = threading.Lock()
@@ -100,7 +112,9 @@ class WorldCore:
         self._state_seq = 0
         self._next_state_t = 0.0
         self._log = AsyncEventLog(
-            out_dir / EVENTS_FILE, publish=lambda event: sink.event(messages.encode("event", event=event))
+            out_dir / EVENTS_FILE,
+            publish=lambda event: sink.event(messages.encode("event", event=event)),
+            threaded=log_in_thread,
         )
 
     # ------------------------------------------------------------ entry points

@@ -9,6 +9,8 @@ the world's lock, in the order things happen; this thread numbers, encodes,
 writes, flushes and publishes them in that order (:class:`~gather3d.eventlog.
 EventLogWriter` flushes every line). :meth:`AsyncEventLog.flush` waits until
 everything queued is on disk; :meth:`AsyncEventLog.close` drains and closes.
+With ``threaded=False`` (the sim engine: no queries to keep waiting, and no
+thread hand-off per event) every event is written at once, in the caller's thread.
 """
 
 from __future__ import annotations
@@ -37,17 +39,23 @@ def _plain(value: Any) -> Any:
 class AsyncEventLog:
     """An append-only event log at ``path``; ``publish(event)`` is called for every line written."""
 
-    def __init__(self, path: Path, *, publish: Callable[[Event], None]) -> None:
+    def __init__(self, path: Path, *, publish: Callable[[Event], None], threaded: bool = True) -> None:
         self._writer = EventLogWriter(path)
         self._publish = publish
         self._queue: queue.Queue[Any] = queue.Queue()
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name="world-eventlog", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="world-eventlog", daemon=True)
+            self._thread.start()
 
     def put(self, kind: str, *, t_s: float, fields: dict[str, Any]) -> None:
         """Queue one event (written in the order queued). Ignored after :meth:`close`."""
-        if not self._closed:
+        if self._closed:
+            return
+        if self._thread is None:
+            self._write(kind, t_s, fields)
+        else:
             self._queue.put((kind, t_s, fields))
 
     def flush(self) -> None:
@@ -59,8 +67,22 @@ class AsyncEventLog:
         if self._closed:
             return
         self._closed = True
+        if self._thread is None:
+            self._writer.close()
+            return
         self._queue.put(_CLOSE)
         self._thread.join()
+
+    def _write(self, kind: str, t_s: float, fields: dict[str, Any]) -> None:
+        try:
+            event = self._writer.write(kind, t_s=t_s, **{k: _plain(v) for k, v in fields.items()})
+        except (OSError, ValueError, TypeError):
+            log.exception("could not write a %s event", kind)
+            return
+        try:
+            self._publish(event)
+        except Exception:  # a failed live publication must not stop the record
+            log.exception("could not publish a %s event", kind)
 
     def _run(self) -> None:
         try:
@@ -69,16 +91,7 @@ class AsyncEventLog:
                 try:
                     if item is _CLOSE:
                         return
-                    kind, t_s, fields = item
-                    try:
-                        event = self._writer.write(kind, t_s=t_s, **{k: _plain(v) for k, v in fields.items()})
-                    except (OSError, ValueError, TypeError):
-                        log.exception("could not write a %s event", kind)
-                        continue
-                    try:
-                        self._publish(event)
-                    except Exception:  # a failed live publication must not stop the record
-                        log.exception("could not publish a %s event", kind)
+                    self._write(*item)
                 finally:
                     self._queue.task_done()
         finally:

@@ -45,13 +45,15 @@ class Sink:
 
 
 class Harness:
-    def __init__(self, tmp_path: Path, **overrides: Any) -> None:
+    def __init__(self, tmp_path: Path, *, log_in_thread: bool = True, **overrides: Any) -> None:
         fields: dict[str, Any] = {"run_id": "core", "seed": 1, "positions": POSITIONS, "delta": 1.0, "speed": 2.0}
         fields.update(overrides)
         self.clock = Clock()
         self.sink = Sink()
         self.dir = tmp_path
-        self.core = WorldCore(RunConfig(**fields), out_dir=tmp_path, sink=self.sink, clock=self.clock)
+        self.core = WorldCore(
+            RunConfig(**fields), out_dir=tmp_path, sink=self.sink, clock=self.clock, log_in_thread=log_in_thread
+        )
 
     def call(self, handler: str, msg_type: str, **fields: Any) -> tuple[bool, dict[str, Any]]:
         replies: list[tuple[bool, bytes]] = []
@@ -232,3 +234,27 @@ def test_unknown_robot_token_is_rejected(make: Callable[..., Harness]) -> None:
         (None, "unknown_robot", "alive"),
     ]
     assert h.core.rejected == 2
+
+
+def scripted_run(tmp_path: Path, *, log_in_thread: bool) -> bytes:
+    h = Harness(tmp_path, log_in_thread=log_in_thread, truncation="random", crashes=(CrashSpec(robot_id=2, at_s=0.7),))
+    h.core.on_robot_token(0, present=True)
+    h.control("start")
+    for i in range(6):
+        k = i % 3
+        h.look(k, 10 * i)
+        h.move(k, 10 * i + 1, [2.0, 1.0, 0.5], look_msg_id=10 * i)
+        h.clock.t += 0.4
+        h.tick()
+    h.core.shutdown()
+    return (tmp_path / EVENTS_FILE).read_bytes()
+
+
+def test_the_log_is_the_same_written_in_a_thread_or_inline(tmp_path: Path) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    threaded = scripted_run(tmp_path / "a", log_in_thread=True)
+    inline = scripted_run(tmp_path / "b", log_in_thread=False)
+    assert threaded == inline
+    kinds = [e["kind"] for e in read_events(tmp_path / "a" / EVENTS_FILE)]
+    assert {"look", "move_start", "move_end", "crash", "rejected", "run_end"} <= set(kinds)
