@@ -134,11 +134,12 @@ def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
         ax.grid(alpha=0.3)
     handles = [
         Line2D([], [], color=ALIVE_COLOUR, label="alive robot's path"),
-        Line2D([], [], color=CRASHED_COLOUR, label="crashed robot's path"),
         Line2D([], [], marker="o", color="grey", markerfacecolor="none", linestyle="", label="start"),
         Line2D([], [], marker="o", color="grey", linestyle="", label="end (alive)"),
-        Line2D([], [], marker="X", color=CRASHED_COLOUR, linestyle="", label="crashed here"),
     ]
+    if not r.alive.all():
+        handles[1:1] = [Line2D([], [], color=CRASHED_COLOUR, label="crashed robot's path")]
+        handles.append(Line2D([], [], marker="X", color=CRASHED_COLOUR, linestyle="", label="crashed here"))
     if r.gathering_point is not None:
         handles.append(
             Line2D([], [], marker="*", color=GATHER_COLOUR, markeredgecolor="black", markersize=14, linestyle="")

@@ -11,6 +11,7 @@ import argparse
 import importlib.util
 import shlex
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +51,8 @@ def recording_of(target: Path) -> Path:
     path = target / RECORDING_FILE
     if not path.exists():
         stats = rebuild_recording(target)
-        print(f"gather3d view: no recording yet, rebuilt {stats.path} from {stats.events} events")
+        # On stderr: with --print-command, stdout holds only the command.
+        print(f"gather3d view: no recording yet, rebuilt {stats.path} from {stats.events} events", file=sys.stderr)
     return path
 
 
