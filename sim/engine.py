@@ -1,0 +1,324 @@
+"""The sim engine: the zenoh engine's world service on a simulated clock, robots in-process.
+
+One :class:`world.core.WorldCore` (the world process's own request handling,
+event log and :class:`~world.model.WorldModel`) runs on a :class:`SimClock`
+that only the scheduler moves. Requests reach it as the same msgpack messages
+the robot processes send; its publications land in an in-process inbox (only
+``move_end`` matters: it tells a robot its move ended). Robot k is
+:class:`SimRobot`: the frame and clock ``robot_agent`` draws from
+``default_rng([seed, k])``, the same :func:`robot_agent.compute.plan_move`
+(the rule ``RULES[config.algorithm]`` in the robot's local frame), and the same
+message ids (1, 2, 3, ... per robot, a Look then its Move).
+
+A scheduler (:mod:`sim.schedulers`) decides when each robot Looks and Moves,
+through :meth:`SimEngine.advance_to`, :meth:`SimEngine.look` and
+:meth:`SimEngine.move`. Times are simulated seconds since the start; the run
+directory gets ``events.jsonl`` (written by the world core) and the caller
+writes ``summary.json`` from it with :func:`gather3d.metrics.summarize`.
+Nothing reads the wall clock except to report ``wall_s``: the same config and
+scheduler give the same event log, byte for byte.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gather3d import messages
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError
+from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.frames import LocalFrame
+from gather3d.metrics import summarize
+from gather3d.rule import RULES
+from robot_agent.clock import RobotClock, draw_frame, robot_rng
+from robot_agent.compute import Plan, plan_move
+from world.core import WorldCore
+
+SUMMARY_FILE = "summary.json"
+DEFAULT_MAX_CYCLES_PER_ROBOT = 20_000
+"""Guard against a rule that never settles at one instant of simulated time: Looks per robot, then stop."""
+
+
+class SimClock:
+    """Simulated seconds; the world core reads it, only the engine sets it (never backwards)."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+@dataclass(frozen=True)
+class MoveEnded:
+    """The world said robot ``robot_id``'s move ``msg_id`` ended at ``t_s`` (``crashed``: it crashed in it)."""
+
+    robot_id: int
+    msg_id: int
+    t_s: float
+    crashed: bool
+
+
+class _Inbox:
+    """The world core's :class:`~world.core.Sink`: keeps ``move_end`` for the robots, drops the rest.
+
+    ``state`` and ``event`` publications are for observers, and there are none
+    in-process; ``control`` (start, stop) is for robot processes, which the
+    engine drives directly.
+    """
+
+    def __init__(self, clock: SimClock) -> None:
+        self._clock = clock
+        self.ended: list[MoveEnded] = []
+
+    def move_end(self, robot_id: int, payload: bytes) -> None:
+        msg = messages.decode(payload, expect="move_end")
+        self.ended.append(MoveEnded(robot_id, int(msg["msg_id"]), self._clock.t_s, bool(msg.get("crashed", False))))
+
+    def control(self, payload: bytes) -> None:
+        pass
+
+    def event(self, payload: bytes) -> None:
+        pass
+
+    def state(self, payload: bytes) -> None:
+        pass
+
+
+@dataclass
+class SimRobot:
+    """Robot ``robot_id`` as ``robot_agent`` builds it: its frame and clock from its own seed."""
+
+    robot_id: int
+    frame: LocalFrame
+    clock: RobotClock
+    crashed: bool = False
+    """Learned from a ``crashed`` refusal: the robot stops cycling for good."""
+    last_msg_id: int = 0
+
+    def new_msg_id(self) -> int:
+        self.last_msg_id += 1
+        return self.last_msg_id
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A Look's outcome waiting to be sent as a Move: the plan and the Look it came from."""
+
+    look_msg_id: int
+    plan: Plan
+
+
+class _Reply:
+    """Captures the ``respond(ok, payload)`` of one world-core request."""
+
+    __slots__ = ("ok", "payload")
+
+    def __init__(self) -> None:
+        self.ok = False
+        self.payload = b""
+
+    def __call__(self, ok: bool, payload: bytes) -> None:
+        self.ok = ok
+        self.payload = payload
+
+
+@dataclass
+class SimStats:
+    looks: int = 0
+    moves: int = 0
+    refusals: int = 0
+    rule_s: float = 0.0
+    """Wall seconds spent in the rule (plan_move), for profiling."""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class SimEngine:
+    """One run of ``config`` in ``out_dir`` on simulated time; a scheduler drives it."""
+
+    def __init__(
+        self, config: RunConfig, *, out_dir: Path, max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT
+    ) -> None:
+        if config.algorithm not in RULES:
+            raise ConfigError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
+        self.config = config
+        self.out_dir = out_dir
+        self.rule = RULES[config.algorithm]
+        self.clock = SimClock()
+        self._inbox = _Inbox(self.clock)
+        self.core = WorldCore(config, out_dir=out_dir, sink=self._inbox, clock=self.clock)
+        self.model = self.core.model
+        self.robots: list[SimRobot] = []
+        for k in range(config.n_robots):
+            rng = robot_rng(config, k)
+            frame = draw_frame(rng, config)  # first the frame, then the clock, as robot_agent does
+            self.robots.append(SimRobot(k, frame, RobotClock(rng, config.clock)))
+            self.core.on_robot_token(k, present=True)
+        self.stats = SimStats()
+        self.max_looks = max_cycles_per_robot * config.n_robots
+        self.time_limit_s = config.time_limit_s
+        self._started = False
+
+    # ------------------------------------------------------------ time
+
+    @property
+    def now_s(self) -> float:
+        return self.clock.t_s
+
+    def next_due_s(self) -> float | None:
+        """When the world next has something to do by itself (a move end, a planned crash)."""
+        return self.model.next_due_s()
+
+    def advance_to(self, t_s: float) -> list[MoveEnded]:
+        """Move simulated time to ``t_s``: every move end and crash due by then happens at its own time.
+
+        Returns the move ends the robots were told of, in order, each with its time.
+        """
+        if t_s < self.clock.t_s:
+            raise ValueError(f"simulated time cannot go backwards ({t_s!r} < {self.clock.t_s!r})")
+        while True:
+            due = self.model.next_due_s()
+            if due is None or due > t_s:
+                break
+            self.clock.t_s = max(self.clock.t_s, due)
+            with self.core.lock:
+                self.core.tick()
+        self.clock.t_s = t_s
+        with self.core.lock:
+            self.core.tick()
+        return self.take_ended()
+
+    def take_ended(self) -> list[MoveEnded]:
+        """Move ends the robots were told of since the last call (a null move ends within :meth:`move`)."""
+        ended, self._inbox.ended = self._inbox.ended, []
+        return ended
+
+    # ------------------------------------------------------------ robots' requests
+
+    def start(self) -> None:
+        reply = _Reply()
+        self.core.handle_control(messages.encode("control", command="start"), reply)
+        if not reply.ok:
+            raise RuntimeError(f"the world refused to start: {messages.decode(reply.payload)}")
+        self._started = True
+
+    def look(self, robot_id: int) -> Pending | None:
+        """Robot ``robot_id`` Looks now and Computes its move; None if the world refused (it crashed)."""
+        robot = self.robots[robot_id]
+        if robot.crashed:
+            return None
+        msg_id = robot.new_msg_id()
+        reply = _Reply()
+        self.core.handle_look(messages.encode("look", robot_id=robot_id, msg_id=msg_id), reply)
+        if not reply.ok:
+            self._refused(robot, reply.payload)
+            return None
+        self.stats.looks += 1
+        msg = messages.decode(reply.payload, expect="snapshot")
+        points_rel = np.asarray(msg["points_rel"], dtype=np.float64).reshape(-1, 3)
+        t0 = time.perf_counter()
+        plan = plan_move(points_rel, frame=robot.frame, rule=self.rule)
+        self.stats.rule_s += time.perf_counter() - t0
+        return Pending(msg_id, plan)
+
+    def move(self, robot_id: int, pending: Pending) -> float | None:
+        """Robot ``robot_id`` sends its Move now; the move's duration (s), or None if refused (it crashed)."""
+        robot = self.robots[robot_id]
+        if robot.crashed:
+            return None
+        msg_id = robot.new_msg_id()
+        reply = _Reply()
+        payload = messages.encode(
+            "move",
+            robot_id=robot_id,
+            msg_id=msg_id,
+            look_msg_id=pending.look_msg_id,
+            displacement=list(pending.plan.displacement_in_world),
+            case=pending.plan.decision.case.value,
+        )
+        self.core.handle_move(payload, reply)
+        if not reply.ok:
+            self._refused(robot, reply.payload)
+            return None
+        self.stats.moves += 1
+        return float(messages.decode(reply.payload, expect="move_ack")["duration_s"])
+
+    def _refused(self, robot: SimRobot, payload: bytes) -> None:
+        self.stats.refusals += 1
+        err = messages.decode(payload, expect="error")
+        if err.get("code") == "crashed":
+            robot.crashed = True
+        else:  # anything else is a bug of the engine or the scheduler, not of the run
+            raise RuntimeError(f"robot {robot.robot_id}: the world refused: {err.get('code')}: {err.get('reason')}")
+
+    # ------------------------------------------------------------ judgement
+
+    def live_robots(self) -> list[int]:
+        """Robots that have not learned they crashed (a crashed one learns at its next request)."""
+        return [r.robot_id for r in self.robots if not r.crashed]
+
+    def settled(self) -> bool:
+        """The zenoh orchestrator's stop test: the world judges the swarm gathered and no planned crash is pending."""
+        return self.model.pending_crashes == 0 and self.model.gathering_point() is not None
+
+    def exhausted(self) -> bool:
+        """The Look budget is spent (a guard against rules that loop at one instant)."""
+        return self.stats.looks >= self.max_looks
+
+    def stop(self, reason: str) -> None:
+        """End the run (``run_end`` with ``reason``) and close the event log."""
+        reply = _Reply()
+        self.core.handle_control(messages.encode("control", command="stop", reason=reason), reply)
+        if not reply.ok:
+            raise RuntimeError(f"the world refused to stop: {messages.decode(reply.payload)}")
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """What a sim run produced: the end reason, the summary (also in ``summary.json``) and its cost."""
+
+    reason: str
+    summary: dict[str, Any]
+    wall_s: float
+    stats: SimStats
+
+
+def run_sim(config: RunConfig, *, out_dir: Path, scheduler: str = "async", write_summary: bool = True) -> SimResult:
+    """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
+
+    Writes ``events.jsonl`` and (``write_summary``) ``summary.json``; the
+    summary is computed from the written log, as the zenoh engine's is, plus
+    ``engine`` = ``"sim"``, ``scheduler`` and the engine's own counters.
+    """
+    from sim.schedulers import make_scheduler  # schedulers import this module
+
+    sched = make_scheduler(scheduler, config)
+    t0 = time.perf_counter()
+    engine = SimEngine(config, out_dir=out_dir)
+    engine.start()
+    try:
+        reason = sched.drive(engine)
+    except BaseException:
+        engine.stop("stopped")
+        raise
+    engine.stop(reason)
+    wall_s = time.perf_counter() - t0
+    summary = summarize(read_events(out_dir / EVENTS_FILE), wall_s=wall_s)
+    summary["engine"] = "sim"
+    summary["scheduler"] = scheduler
+    summary["sim"] = {
+        "looks": engine.stats.looks,
+        "moves": engine.stats.moves,
+        "rule_s": engine.stats.rule_s,
+        "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
+        **engine.stats.extra,
+    }
+    if write_summary:
+        (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    return SimResult(reason=reason, summary=summary, wall_s=wall_s, stats=engine.stats)

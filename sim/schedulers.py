@@ -1,0 +1,241 @@
+"""Who acts when: the sim engine's schedulers, by name.
+
+Every scheduler drives a :class:`~sim.engine.SimEngine` until the swarm is
+settled (gathered, no planned crash pending: reason ``gathered``), simulated
+time passes ``config.time_limit_s`` (``time_limit``), or nothing more can
+happen or the Look budget is spent (``stopped``). Choices a scheduler makes
+come from its own generator, ``default_rng([seed, SCHED_TAG])``, apart from
+the robots' own streams and the world's.
+
+- ``async``: every robot on its own clock, as the zenoh engine's robot
+  processes are: Look, wait ``look_to_compute_s``, Compute, wait
+  ``compute_to_move_s``, Move, wait for the move's end, idle ``idle_s``
+  (each drawn by the robot's :class:`~robot_agent.clock.RobotClock`, times its
+  drift). All robots first Look at the start.
+- ``fsync``: rounds; in each, every live robot Looks at the same instant, then
+  all Move at that instant; the next round starts when every move has ended
+  (and at least ``delta / speed`` later, so null rounds still let time pass).
+- ``ssync``: as ``fsync``, but each round activates a random non-empty subset
+  of the live robots (each independently with probability 1/2).
+- ``midmove`` (adversarial): robots Look while others are mid-move as often as
+  possible, and act on stale snapshots. At each step every idle robot Looks
+  (seeing whoever is in mid-air; if nobody is and someone holds a snapshot,
+  the Looks wait for the next step), then the robot holding the oldest snapshot
+  starts its Move. The next step comes halfway through that move; if it was a
+  null move, when the first move in flight ends; with nothing in flight,
+  ``delta / speed`` later. A robot thus moves on what it saw steps ago, while
+  others Look at it moving. Fair: holders are released first-in first-out
+  and every idle robot Looks at every step.
+
+The ``min`` truncation policy (every move longer than delta stopped at exactly
+delta) is the world's, chosen by ``config.truncation``; it combines with any
+scheduler here.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import deque
+from typing import Protocol
+
+import numpy as np
+
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError
+from sim.engine import MoveEnded, Pending, SimEngine
+
+SCHED_TAG = 0x53_43_48_44  # "SCHD": the schedulers' own stream of the run's seed
+
+
+class Scheduler(Protocol):
+    name: str
+
+    def drive(self, engine: SimEngine) -> str:
+        """Run the started ``engine`` to its end; returns the end reason for ``run_end``."""
+
+
+def _min_round_s(config: RunConfig) -> float:
+    """The shortest step of the round-based schedulers: one move of length delta."""
+    return config.delta / config.speed
+
+
+class AsyncScheduler:
+    """Every robot on its own clock (see module docstring)."""
+
+    name = "async"
+
+    def __init__(self, config: RunConfig) -> None:
+        self.config = config
+
+    def drive(self, engine: SimEngine) -> str:
+        _LOOK, _MOVE = 0, 1
+        queue: list[tuple[float, int, int, int]] = []  # (t_s, tie-break, kind, robot_id)
+        pending: dict[int, Pending] = {}
+        order = 0
+        for k in range(self.config.n_robots):
+            queue.append((0.0, order, _LOOK, k))
+            order += 1
+        heapq.heapify(queue)
+        limit = engine.time_limit_s
+        while True:
+            if engine.settled():
+                return "gathered"
+            if engine.exhausted():
+                return "stopped"
+            due = engine.next_due_s()
+            t_next = queue[0][0] if queue else math.inf
+            if due is not None and due <= t_next:
+                # The world's own events first (move ends before Looks at the same instant).
+                if due > limit:
+                    engine.advance_to(limit)
+                    return "time_limit"
+                for e in engine.advance_to(due):
+                    heapq.heappush(queue, (e.t_s + engine.robots[e.robot_id].clock.idle_s(), order, _LOOK, e.robot_id))
+                    order += 1
+                continue
+            if not queue:
+                return "stopped"
+            t_s, _, kind, k = heapq.heappop(queue)
+            if t_s > limit:
+                engine.advance_to(limit)
+                return "time_limit"
+            engine.advance_to(t_s)
+            if kind == _LOOK:
+                got = engine.look(k)
+                if got is None:
+                    continue  # crashed: it stops cycling
+                clock = engine.robots[k].clock
+                # Drawn in the robot process's order: look-to-compute, then compute-to-move.
+                wait_s = clock.look_to_compute_s()
+                wait_s += clock.compute_to_move_s()
+                pending[k] = got
+                heapq.heappush(queue, (t_s + wait_s, order, _MOVE, k))
+                order += 1
+            else:
+                engine.move(k, pending.pop(k))
+                # A null move ends at once; a real one's end comes back through advance_to.
+                for e in engine.take_ended():
+                    heapq.heappush(queue, (e.t_s + engine.robots[e.robot_id].clock.idle_s(), order, _LOOK, e.robot_id))
+                    order += 1
+
+
+class RoundScheduler:
+    """``fsync`` (every live robot each round) or ``ssync`` (a random non-empty subset)."""
+
+    def __init__(self, config: RunConfig, *, subset: bool) -> None:
+        self.config = config
+        self.subset = subset
+        self.name = "ssync" if subset else "fsync"
+        self.rng = np.random.default_rng([config.seed, SCHED_TAG])
+        self.rounds = 0
+
+    def _active(self, live: list[int]) -> list[int]:
+        if not self.subset or len(live) <= 1:
+            return live
+        mask = self.rng.random(len(live)) < 0.5
+        if not mask.any():
+            mask[int(self.rng.integers(len(live)))] = True
+        return [k for k, on in zip(live, mask, strict=True) if on]
+
+    def drive(self, engine: SimEngine) -> str:
+        limit = engine.time_limit_s
+        step_s = _min_round_s(self.config)
+        t_s = 0.0
+        while True:
+            if engine.settled():
+                return "gathered"
+            if engine.exhausted():
+                return "stopped"
+            if t_s > limit:
+                engine.advance_to(limit)
+                return "time_limit"
+            engine.advance_to(t_s)
+            live = engine.live_robots()
+            if not live:
+                return "stopped"
+            self.rounds += 1
+            engine.stats.extra["rounds"] = self.rounds
+            looked = [(k, engine.look(k)) for k in self._active(live)]
+            longest_s = 0.0
+            for k, got in looked:
+                if got is not None:
+                    duration_s = engine.move(k, got)
+                    longest_s = max(longest_s, duration_s or 0.0)
+            t_s += max(longest_s, step_s)
+
+
+class MidMoveScheduler:
+    """The adversary that makes robots Look at others in mid-move (see module docstring)."""
+
+    name = "midmove"
+
+    def __init__(self, config: RunConfig) -> None:
+        self.config = config
+        self.looks_mid_move = 0
+
+    def drive(self, engine: SimEngine) -> str:
+        limit = engine.time_limit_s
+        idle_step_s = _min_round_s(self.config)
+        holding: deque[tuple[int, Pending]] = deque()
+        held: set[int] = set()
+        ends: dict[int, float] = {}  # robot -> when its move in progress ends
+        busy: set[int] = set()  # moving, or told nothing yet about its move's end
+        t_s = 0.0
+        while True:
+            if engine.settled():
+                return "gathered"
+            if engine.exhausted():
+                return "stopped"
+            if t_s > limit:
+                engine.advance_to(limit)
+                return "time_limit"
+            ended: list[MoveEnded] = engine.advance_to(t_s)
+            for e in ended:
+                busy.discard(e.robot_id)
+                ends.pop(e.robot_id, None)
+            idle = [k for k in engine.live_robots() if k not in held and k not in busy]
+            if not idle and not holding and not busy:
+                return "stopped"
+            in_flight = bool(ends)  # moves due to end after now (those ending by now were just ended)
+            if in_flight or not holding:
+                # With nobody in mid-air and someone to release, Looks wait for the release's midpoint.
+                for k in idle:
+                    got = engine.look(k)
+                    if got is not None:
+                        holding.append((k, got))
+                        held.add(k)
+                        self.looks_mid_move += in_flight
+            released_s = 0.0
+            if holding:
+                k, got = holding.popleft()
+                held.discard(k)
+                duration_s = engine.move(k, got)
+                if duration_s is not None:
+                    busy.add(k)  # a null move ends at once: its end comes with the next advance
+                    if duration_s > 0.0:
+                        ends[k] = t_s + duration_s
+                        released_s = duration_s
+            engine.stats.extra["looks_during_moves"] = self.looks_mid_move
+            if released_s > 0.0:
+                t_s += released_s / 2.0  # the next Looks catch the robot just released halfway
+            elif ends:
+                t_s = min(ends.values())  # no new mover: let the first move in flight end (no Zeno)
+            else:
+                t_s += idle_step_s  # nobody moving: let time (and planned crashes) go on
+
+
+SCHEDULERS = ("async", "fsync", "ssync", "midmove")
+
+
+def make_scheduler(name: str, config: RunConfig) -> Scheduler:
+    """The scheduler called ``name`` for a run of ``config``."""
+    if name == "async":
+        return AsyncScheduler(config)
+    if name == "fsync":
+        return RoundScheduler(config, subset=False)
+    if name == "ssync":
+        return RoundScheduler(config, subset=True)
+    if name == "midmove":
+        return MidMoveScheduler(config)
+    raise ConfigError(f"unknown scheduler {name!r} (known: {', '.join(SCHEDULERS)})")
