@@ -73,6 +73,8 @@ def test_a_run_is_recorded_live_rebuilt_alike_and_reported(spawn: Callable[..., 
     assert [s for s, _ in rows] == [e["seq"] for e in frame_events(events)]
     final, alive = final_state(events)
     np.testing.assert_allclose(np.array(rows[-1][1]), final, rtol=1e-6, atol=1e-6)
+    classes = rrd_rows(live, "/world/robots", "Points3D:class_ids")
+    assert (np.array(classes[-1][1]) == 2).tolist() == (~alive).tolist()  # class 2: crashed
     point = summary["gathering_point"]
     gathered = rrd_rows(live, "/world/gathering_point", "Points3D:positions")
     np.testing.assert_allclose(gathered[-1][1][0], point, rtol=1e-6, atol=1e-6)
