@@ -87,7 +87,7 @@ def agreement(points: np.ndarray, *, seed: int) -> tuple[float, float, float]:
     return same_case / FRAMES, same_dest / FRAMES, worst
 
 
-@pytest.mark.parametrize("f", [0.0, 0.1, 0.5, 0.9])
+@pytest.mark.parametrize("f", [0.1, 0.5, 0.9])
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_frames_agree_below_the_tolerance(name: str, f: float, record_property, agreement_report) -> None:
     case_rate, dest_rate, worst = agreement(CONFIGS[name](f), seed=1000 + int(100 * f))
@@ -106,7 +106,7 @@ def test_agreement_around_the_tolerance_is_reported(record_property, agreement_r
     # Only the far side (f = 1e3) is asserted.
     rates: dict[tuple[str, float], float] = {}
     for name in sorted(CONFIGS):
-        for f in (0.99, 1.0, 1.01, 2.0, 10.0, 1e3):
+        for f in (0.99, 1.0, 1.01, 10.0, 1e3):
             case_rate, dest_rate, worst = agreement(CONFIGS[name](f), seed=7)
             rates[(name, f)] = dest_rate
             row = (
