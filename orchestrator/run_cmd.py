@@ -34,11 +34,13 @@ from gather3d.keys import RunKeys
 from gather3d.metrics import summarize
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
+from orchestrator import sim_run
 from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress, status_line
 from orchestrator.run_options import RunRequest, new_run_id, resolve
 from orchestrator.world_client import WorldClient
+from sim.schedulers import SCHEDULERS
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
 
 log = logging.getLogger(__name__)
@@ -101,6 +103,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
     p.add_argument("--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns")
+    p.add_argument(
+        "--engine", choices=sim_run.ENGINES, default="zenoh", help="zenoh: real processes; sim: simulated time"
+    )
+    p.add_argument(
+        "--scheduler", choices=SCHEDULERS, default="async", help="who acts when (--engine sim; default: %(default)s)"
+    )
     p.set_defaults(func=run)
 
 
@@ -342,8 +350,11 @@ class RunDriver:
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     out: Path = args.out if args.out is not None else Path("runs") / config.run_id
+    sim_run.check_engine(args.engine, args.scheduler)
     prepare_out(out)
     config.save(out / CONFIG_FILE)
+    if args.engine == "sim":
+        return sim_run.execute(config, out, scheduler=args.scheduler, quiet=args.quiet)
     progress = Progress(sys.stderr, enabled=not args.quiet)
     driver = RunDriver(
         config,

@@ -1,0 +1,53 @@
+"""``gather3d run --engine sim``: the same run directory as the zenoh engine, from the sim engine.
+
+``OUT/config.json`` (written by the caller), ``OUT/events.jsonl`` and
+``OUT/summary.json`` (with ``engine`` = ``"sim"`` and the ``scheduler``), so
+``record``, ``report``, ``replay`` and sweeps read both engines' runs alike.
+Times in the log are simulated seconds; ``wall_s`` is what the run cost.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError
+from sim.engine import run_sim
+from sim.schedulers import SCHEDULERS
+
+ENGINES = ("zenoh", "sim")
+
+
+def check_engine(engine: str, scheduler: str) -> None:
+    """The zenoh engine's robots run on their own clocks: only ``async`` describes it."""
+    if engine not in ENGINES:
+        raise ConfigError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if scheduler not in SCHEDULERS:
+        raise ConfigError(f"--scheduler must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}")
+    if engine == "zenoh" and scheduler != "async":
+        raise ConfigError(f"--scheduler {scheduler} needs --engine sim (the zenoh engine is async by nature)")
+
+
+def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False) -> int:
+    """Run ``config`` on the sim engine into ``out``; exit status 0 when gathered, 1 otherwise."""
+    result = run_sim(config, out_dir=out, scheduler=scheduler)
+    s = result.summary
+    if quiet:
+        return 0 if s["gathered"] else 1
+    cycles = sum(s["cycles_per_robot"])
+    rate = f"{cycles / result.wall_s:,.0f} cycles/s" if result.wall_s > 0 else ""
+    if s["gathered"]:
+        p = s["gathering_point"]
+        print(
+            f"gathered ({scheduler}, simulated): {s['alive']} live robot(s) of {s['n_robots']} at "
+            f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) at t {s['gathered_t_s']:.3f} s, {s['epochs']} epoch(s), "
+            f"{cycles} cycles in {result.wall_s:.2f} s wall ({rate}); results in {out}"
+        )
+        return 0
+    print(
+        f"not gathered ({scheduler}, simulated: {result.reason} at t {s['run_t_s']:.3f} s, {cycles} cycles); "
+        f"results in {out}",
+        file=sys.stdout,
+    )
+    return 1
