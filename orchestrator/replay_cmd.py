@@ -1,0 +1,171 @@
+"""``gather3d replay RUN_DIR``: feed every logged Look back through the rule and check the logged decisions.
+
+For each ``look`` event of ``RUN_DIR/events.jsonl`` whose ``decision`` was
+logged (same robot, ``look_msg_id``), the robot is rebuilt from
+``RUN_DIR/config.json`` as both engines build it (its frame from
+``default_rng([seed, k])``), the served snapshot is made relative to the
+robot (``snapshot - pos``, world axes, as the world served it), and
+:func:`robot_agent.compute.plan_move` runs the rule in the robot's frame. The
+replayed destination (``pos`` + displacement, world frame) must equal the
+logged one within ``--tol`` times the snapshot's scale, and the case must be
+the same. Works on runs of either engine (both log the same events).
+
+Exit status: 0 every decision agrees, 1 some differ, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError
+from gather3d.eventlog import EVENTS_FILE, Event, read_events
+from gather3d.frames import LocalFrame
+from gather3d.geometry import snapshot_scale
+from gather3d.rule import RULES
+from robot_agent.clock import draw_frame, robot_rng
+from robot_agent.compute import plan_move
+
+CONFIG_FILE = "config.json"
+DEFAULT_TOL = 1e-9
+"""Share of the snapshot's scale by which a replayed destination may differ (floats are logged exactly)."""
+MAX_SHOWN = 20
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """A logged decision that the rule, replayed, does not reproduce (points in the world frame)."""
+
+    robot_id: int
+    look_msg_id: int
+    look_seq: int
+    logged_case: str
+    replayed_case: str
+    logged_destination: list[float]
+    replayed_destination: list[float]
+    distance: float
+    """Between the two destinations, world units."""
+
+
+@dataclass
+class ReplayReport:
+    algorithm: str
+    looks: int = 0
+    checked: int = 0
+    undecided: int = 0
+    """Looks with no logged decision (the robot crashed, or the run ended first)."""
+    max_rel_error: float = 0.0
+    """Largest destination difference over the snapshot's scale, among agreeing decisions."""
+    mismatches: list[Mismatch] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["mismatch_count"] = len(self.mismatches or [])
+        return d
+
+
+def replay_events(
+    events: list[Event], config: RunConfig, *, algorithm: str | None = None, tol: float = DEFAULT_TOL
+) -> ReplayReport:
+    """Replay every decided Look of ``events`` (a run of ``config``) through ``algorithm`` (default: the run's)."""
+    name = algorithm or config.algorithm
+    if name not in RULES:
+        raise ConfigError(f"unknown algorithm {name!r} (known: {', '.join(sorted(RULES))})")
+    rule = RULES[name]
+    frames: dict[int, LocalFrame] = {}
+    looks: dict[tuple[int, int], Event] = {}
+    mismatches: list[Mismatch] = []
+    report = ReplayReport(algorithm=name, mismatches=mismatches)
+    for e in events:
+        if e["kind"] == "look":
+            looks[(int(e["robot_id"]), int(e["msg_id"]))] = e
+            report.looks += 1
+            continue
+        if e["kind"] != "decision":
+            continue
+        robot_id = int(e["robot_id"])
+        look = looks.pop((robot_id, int(e["look_msg_id"])), None)
+        if look is None:
+            continue  # a decision from a Look the log does not hold
+        if robot_id not in frames:
+            frames[robot_id] = draw_frame(robot_rng(config, robot_id), config)
+        pos = np.asarray(look["pos"], dtype=np.float64)
+        snapshot = np.asarray(look["snapshot"], dtype=np.float64).reshape(-1, 3)
+        plan = plan_move(snapshot - pos, frame=frames[robot_id], rule=rule)
+        replayed = pos + np.asarray(plan.displacement_in_world)
+        logged = np.asarray(e["destination"], dtype=np.float64)
+        scale = max(snapshot_scale(snapshot), 1e-300)
+        dist = float(np.linalg.norm(replayed - logged))
+        report.checked += 1
+        case = plan.decision.case.value
+        if dist > tol * scale or case != e.get("case"):
+            mismatches.append(
+                Mismatch(
+                    robot_id=robot_id,
+                    look_msg_id=int(e["look_msg_id"]),
+                    look_seq=int(look.get("seq", -1)),
+                    logged_case=str(e.get("case")),
+                    replayed_case=case,
+                    logged_destination=logged.tolist(),
+                    replayed_destination=replayed.tolist(),
+                    distance=dist,
+                )
+            )
+        else:
+            report.max_rel_error = max(report.max_rel_error, dist / scale)
+    report.undecided = len(looks)
+    return report
+
+
+def replay_run(run_dir: Path, *, algorithm: str | None = None, tol: float = DEFAULT_TOL) -> ReplayReport:
+    """:func:`replay_events` on ``run_dir`` (its ``config.json`` and ``events.jsonl``)."""
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} is not a run directory")
+    config = RunConfig.load(run_dir / CONFIG_FILE)
+    return replay_events(list(read_events(run_dir / EVENTS_FILE)), config, algorithm=algorithm, tol=tol)
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="feed every logged Look back through the rule; report decisions that differ from the logged ones",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (either engine)")
+    p.add_argument(
+        "--algorithm", choices=sorted(RULES), default=None, help="replay through this rule (default: the run's)"
+    )
+    p.add_argument("--tol", type=float, default=DEFAULT_TOL, help="relative tolerance (default: %(default)g)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.tol) and args.tol >= 0.0):
+        raise ConfigError(f"--tol must be a finite number >= 0, got {args.tol}")
+    report = replay_run(args.run_dir, algorithm=args.algorithm, tol=args.tol)
+    mismatches = report.mismatches or []
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=1))
+    else:
+        print(
+            f"replayed {report.checked} decision(s) of {report.looks} look(s) through {report.algorithm}: "
+            f"{len(mismatches)} differ; {report.undecided} look(s) had no decision; "
+            f"largest agreeing difference {report.max_rel_error:.3g} x scale"
+        )
+        for m in mismatches[:MAX_SHOWN]:
+            print(
+                f"  robot {m.robot_id} look {m.look_msg_id} (event {m.look_seq}): logged {m.logged_case} "
+                f"-> {m.logged_destination}, replayed {m.replayed_case} -> {m.replayed_destination} "
+                f"(off by {m.distance:.3g})"
+            )
+        if len(mismatches) > MAX_SHOWN:
+            print(f"  ... and {len(mismatches) - MAX_SHOWN} more (--json lists all)")
+    return 0 if not mismatches else 1
