@@ -9,8 +9,10 @@ long moves first, so every Look interpolates them mid-move) and a bare echo
 server process whose queryable answers at once with a payload of the size of
 an N-robot snapshot. A separate prober process then alternates Looks (as robot
 0) and bare queries, ``--samples`` of each after a warm-up, and reports
-percentiles of the round trips. Every process is a Zenoh client of the same
-router, so both round trips cross the same two hops. Prints a table and one
+percentiles of the round trips, and the world process's CPU time per Look
+(user + system, all its threads: Zenoh's, the scheduler's 20 Hz state, the
+log thread). Every process is a Zenoh client of the same router, so both
+round trips cross the same two hops. Prints a table and one
 JSON line per N; asserts nothing. Run on a quiet machine for figures worth quoting.
 """
 
@@ -125,6 +127,12 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             proc.wait()
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
@@ -162,12 +170,19 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
                 "move", robot_id=k, msg_id=1, look_msg_id=0, displacement=[0.0, 0.0, 1.0], case="bench"
             )
             _ask(router, keys.move, move)
+        idle0 = _cpu_s(procs[0].pid)
+        time.sleep(1.0)  # the world's idle cost (Zenoh's threads, the 20 Hz state), to subtract
+        idle_cpu_per_s = _cpu_s(procs[0].pid) - idle0
+        cpu0, echo0, t0 = _cpu_s(procs[0].pid), _cpu_s(procs[1].pid), time.monotonic()
         out = subprocess.run(
             [sys.executable, str(me), "--role", "probe", "--endpoint", endpoint, "--run-id", run_id,
              "--samples", str(samples), "--warmup", str(max(samples // 10, 50))],
             cwd=REPO, capture_output=True, text=True, timeout=600, check=True,
         )  # fmt: skip
         data = json.loads(out.stdout.strip().splitlines()[-1])
+        probe_s = time.monotonic() - t0
+        world_cpu_s = _cpu_s(procs[0].pid) - cpu0
+        echo_cpu_s = _cpu_s(procs[1].pid) - echo0
         status = _ask(router, keys.world_control, messages.encode("control", command="status"))
         _ask(router, keys.world_control, messages.encode("control", command="stop", reason="stopped"))
         procs[0].wait(timeout=20.0)
@@ -186,6 +201,10 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
         "bare_p50_us": _pct(bare, 50),
         "bare_p99_us": _pct(bare, 99),
         "ratio_p50": statistics.median(look) / statistics.median(bare),
+        "world_cpu_us_per_look": world_cpu_s / (len(look) + max(samples // 10, 50)) * 1e6,
+        "world_idle_cpu_share": idle_cpu_per_s,
+        "probe_s": probe_s,
+        "echo_cpu_us_per_query": echo_cpu_s / (len(look) + max(samples // 10, 50)) * 1e6,
         "log_bytes": (run_dir / "events.jsonl").stat().st_size,
     }
 
@@ -207,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         return probe_main(args.endpoint, args.run_id, args.samples, args.warmup)
     endpoint = free_loopback_endpoint()
     print(f"{'N':>4} {'moving':>6} {'snapshot B':>10} {'look p50 us':>11} {'look p99 us':>11} "
-          f"{'bare p50 us':>11} {'bare p99 us':>11} {'p50 ratio':>9}")  # fmt: skip
+          f"{'bare p50 us':>11} {'bare p99 us':>11} {'p50 ratio':>9} {'world CPU us/look':>17} "
+          f"{'echo CPU us/q':>13} {'world idle CPU':>14}")  # fmt: skip
     rows = []
     with open_session(router_spec([endpoint])) as router, tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
@@ -215,7 +235,9 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print(f"{n:>4} {row['moving']:>6} {row['snapshot_bytes']:>10} {row['look_p50_us']:>11.0f} "
                   f"{row['look_p99_us']:>11.0f} {row['bare_p50_us']:>11.0f} {row['bare_p99_us']:>11.0f} "
-                  f"{row['ratio_p50']:>9.2f}", flush=True)  # fmt: skip
+                  f"{row['ratio_p50']:>9.2f} {row['world_cpu_us_per_look']:>17.0f} "
+                  f"{row['echo_cpu_us_per_query']:>13.0f} {row['world_idle_cpu_share']:>13.1%}",
+                  flush=True)  # fmt: skip
     for row in rows:
         print(json.dumps(row))
     return 0
