@@ -35,7 +35,9 @@ STEP_KINDS = ("run_start", "move_start", "move_end", "crash")
 
 def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
     run_dir = tmp / f"n{n}"
-    sim = simulate(run_dir, make_config(scenario="ball", n=n, seed=seed, run_id=f"bench-{n}"), max_events=max_events)
+    config = make_config(scenario="ball", n=n, seed=seed, run_id=f"bench-{n}")
+    # The swarm keeps cycling after it gathers (as with --until time-limit): a sustained rate.
+    sim = simulate(run_dir, config, max_events=max_events, until_gathered=False, time_limit_s=3600.0)
     events = sim.events
     initial = np.array(sim.config.positions)
     path = run_dir / "recording.rrd"
@@ -43,26 +45,34 @@ def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
     recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
     matcher = DecisionMatcher(RULES[sim.config.algorithm], use_telemetry=False)
     step_s: list[float] = []
-    t_all = time.perf_counter()
+    step_cpu_s: list[float] = []
+    t_all, cpu_all = time.perf_counter(), time.process_time()
     for e in events:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         recorder.log_event(e)
         for ready in matcher.on_event(e):
             recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
         if e["kind"] in STEP_KINDS:
             step_s.append(time.perf_counter() - t0)
+            step_cpu_s.append(time.thread_time() - c0)
     rec.flush()
     rec.disconnect()
     total_s = time.perf_counter() - t_all
+    # Process CPU includes Rerun's own encoder and writer threads.
+    cpu_s = time.process_time() - cpu_all
     run_min = (float(events[-1]["t_s"]) - float(events[0]["t_s"])) / 60.0
     size = path.stat().st_size
     step_s.sort()
+    step_cpu_s.sort()
     return {
         "robots": n,
         "events": len(events),
         "steps": len(step_s),
         "step_p50_ms": 1e3 * statistics.median(step_s),
         "step_p99_ms": 1e3 * step_s[int(0.99 * (len(step_s) - 1))],
+        "step_cpu_p50_ms": 1e3 * statistics.median(step_cpu_s),
+        "step_cpu_p99_ms": 1e3 * step_cpu_s[int(0.99 * (len(step_cpu_s) - 1))],
+        "process_cpu_per_step_ms": 1e3 * cpu_s / len(step_s),
         "events_per_s": len(events) / total_s,
         "run_min": run_min,
         "size_mib": size / 2**20,
@@ -78,16 +88,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     print(
-        f"{'robots':>6} {'events':>7} {'steps':>6} {'step p50 ms':>11} {'step p99 ms':>11} "
-        f"{'events/s':>9} {'run min':>8} {'MiB':>7} {'MiB/min':>8} {'KiB/step':>8}"
+        f"{'robots':>6} {'events':>7} {'steps':>6} {'wall p50':>9} {'wall p99':>9} {'cpu p50':>8} {'cpu p99':>8} "
+        f"{'proc cpu':>8} {'events/s':>9} {'run min':>8} {'MiB':>6} {'MiB/min':>8} {'KiB/step':>8}"
     )
+    print("(per step, ms: wall and this thread's CPU; proc cpu: process CPU per step, Rerun's threads included)")
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.robots:
             r = bench(n, max_events=args.events, seed=args.seed, tmp=Path(tmp))
             print(
-                f"{r['robots']:>6} {r['events']:>7} {r['steps']:>6} {r['step_p50_ms']:>11.3f} "
-                f"{r['step_p99_ms']:>11.3f} {r['events_per_s']:>9.0f} {r['run_min']:>8.3f} {r['size_mib']:>7.2f} "
-                f"{r['mib_per_min']:>8.1f} {r['kib_per_step']:>8.2f}",
+                f"{r['robots']:>6} {r['events']:>7} {r['steps']:>6} {r['step_p50_ms']:>9.3f} {r['step_p99_ms']:>9.3f} "
+                f"{r['step_cpu_p50_ms']:>8.3f} {r['step_cpu_p99_ms']:>8.3f} {r['process_cpu_per_step_ms']:>8.3f} "
+                f"{r['events_per_s']:>9.0f} {r['run_min']:>8.3f} {r['size_mib']:>6.2f} {r['mib_per_min']:>8.1f} "
+                f"{r['kib_per_step']:>8.2f}",
                 flush=True,
             )
     return 0

@@ -8,8 +8,10 @@ frame with Z up:
     world/robots             every robot, one batched Points3D (alive, moving, crashed), labelled
     world/trails             one segment per finished or cut-short move; the blueprint accumulates them
     world/gathering_point    where the swarm gathered
-    world/decision/...       the latest decision: robot, top plane, circle S, cone and V,
-                             triangle and T, target, tied candidates
+    world/decision/top_plane the latest decision's top plane
+    world/decision/points    its robot, top positions, V, T, tied candidates and target (labelled)
+    world/decision/lines     its circle S (co-circle or minimum enclosing, by colour and label),
+                             the 45-degree cone, the equilateral triangle, the move
     metrics/...              diameter, distinct positions, positions on the top plane,
                              top height, cycles done, live robots
     events                   a text log of starts, crashes, rejections, gatherings and ends
@@ -52,19 +54,15 @@ METRICS = {
     "metrics/live_robots": "live robots",
 }
 
-DECISION_PARTS = (
-    "robot",
-    "top_plane",
-    "top_positions",
-    "circle",
-    "cone",
-    "vertex",
-    "triangle",
-    "peak",
-    "target",
-    "move",
-    "candidates",
-)
+PART_COLOURS = {
+    "robot": (255, 255, 255),
+    "top": (250, 220, 120),
+    "cone": (0, 160, 160),
+    "V": (0, 255, 255),
+    "T": (255, 140, 0),
+    "tied": (255, 0, 255),
+    "target": (255, 255, 0),
+}
 
 
 def blueprint() -> rrb.Blueprint:
@@ -205,80 +203,74 @@ class SwarmRecorder:
                 self.rec.log(path, rr.Scalars(float(value)))
 
     def log_decision(self, geometry: DecisionGeometry, *, seq: int, t_s: float) -> None:
-        """Log one decision's geometry at the time of its ``decision`` event; parts it
-        lacks (no circle, no peak, ...) are cleared so the view never shows a stale one."""
+        """Log one decision's geometry at the time of its ``decision`` event.
+
+        Three entities, each logged whole every time (so a part that this decision
+        lacks disappears, even when decisions arrive out of time order):
+        ``top_plane`` (a square at the top height), ``points`` (the robot, the top
+        positions, V, T, the tied candidates and the target, each labelled) and
+        ``lines`` (the circle S, the cone's generators, the triangle, the move).
+        """
         self._set_time(seq=seq, t_s=t_s)
         g, rec, r = geometry, self.rec, self.robot_radius
         base = "world/decision"
-        drawn: set[str] = {"robot", "top_plane", "top_positions", "target", "move"}
-        rec.log(
-            f"{base}/robot",
-            rr.Points3D([g.pos], radii=[r * 1.6], colors=[(255, 255, 255)], labels=[f"robot {g.robot_id}: {g.case}"]),
-        )
-        extent = self._plane_extent(g)
+        cx, cy, half = self._plane_extent()
         rec.log(
             f"{base}/top_plane",
             rr.Boxes3D(
-                centers=[[extent[0], extent[1], g.top_height]],
-                half_sizes=[[extent[2], extent[2], 0.0]],
+                centers=[[cx, cy, g.top_height]],
+                half_sizes=[[half, half, 0.0]],
                 colors=[(250, 220, 120, 60)],
                 fill_mode="TransparentFillMajorWireframe",
                 labels=[f"top plane z = {g.top_height:.4g}"],
             ),
         )
-        rec.log(f"{base}/top_positions", rr.Points3D(g.top_positions, radii=r * 1.2, colors=[(250, 220, 120)]))
+        points: list[np.ndarray] = [g.pos[None, :], g.top_positions]
+        colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * len(g.top_positions)
+        radii = [r * 1.6] + [r * 1.2] * len(g.top_positions)
+        labels = [f"robot {g.robot_id}: {g.case}"] + ["top plane"] * len(g.top_positions)
+        strips: list[np.ndarray] = []
+        strip_colours: list[tuple[int, int, int]] = []
+        strip_labels: list[str] = []
         if g.circle_centre is not None and g.circle_radius is not None and g.circle_kind is not None:
-            drawn.add("circle")
-            rec.log(
-                f"{base}/circle",
-                rr.LineStrips3D(
-                    [circle_polyline(g.circle_centre, g.circle_radius)],
-                    colors=[CIRCLE_COLOURS.get(g.circle_kind, (200, 200, 200))],
-                    labels=[CIRCLE_NAMES.get(g.circle_kind, g.circle_kind)],
-                ),
-            )
+            strips.append(circle_polyline(g.circle_centre, g.circle_radius))
+            strip_colours.append(CIRCLE_COLOURS.get(g.circle_kind, (200, 200, 200)))
+            strip_labels.append(CIRCLE_NAMES.get(g.circle_kind, g.circle_kind))
             if g.cone_vertex is not None:
-                drawn |= {"cone", "vertex"}
-                rec.log(
-                    f"{base}/cone",
-                    rr.LineStrips3D(
-                        cone_lines(g.circle_centre, g.circle_radius, g.cone_vertex), colors=[(0, 160, 160)]
-                    ),
-                )
-                rec.log(
-                    f"{base}/vertex",
-                    rr.Points3D([g.cone_vertex], radii=[r * 1.4], colors=[(0, 255, 255)], labels=["V"]),
-                )
+                cone = cone_lines(g.circle_centre, g.circle_radius, g.cone_vertex)
+                strips += cone
+                strip_colours += [PART_COLOURS["cone"]] * len(cone)
+                strip_labels += ["45-degree cone"] * len(cone)
+                points.append(g.cone_vertex[None, :])
+                colours.append(PART_COLOURS["V"])
+                radii.append(r * 1.4)
+                labels.append("V")
         if g.triangle_peak is not None and len(g.top_positions) >= 2:
-            drawn |= {"triangle", "peak"}
-            rec.log(
-                f"{base}/triangle",
-                rr.LineStrips3D([triangle_polyline(g.top_positions, g.triangle_peak)], colors=[(255, 140, 0)]),
-            )
-            rec.log(
-                f"{base}/peak", rr.Points3D([g.triangle_peak], radii=[r * 1.4], colors=[(255, 140, 0)], labels=["T"])
-            )
+            strips.append(triangle_polyline(g.top_positions, g.triangle_peak))
+            strip_colours.append(PART_COLOURS["T"])
+            strip_labels.append("equilateral triangle")
+            points.append(g.triangle_peak[None, :])
+            colours.append(PART_COLOURS["T"])
+            radii.append(r * 1.4)
+            labels.append("T")
         if len(g.candidates) > 1:
-            drawn.add("candidates")
-            rec.log(
-                f"{base}/candidates",
-                rr.Points3D(g.candidates, radii=r * 1.3, colors=[(255, 0, 255)], labels=["tied"] * len(g.candidates)),
-            )
-        rec.log(
-            f"{base}/target", rr.Points3D([g.destination], radii=[r * 1.4], colors=[(255, 255, 0)], labels=["target"])
-        )
-        rec.log(
-            f"{base}/move",
-            rr.Arrows3D(origins=[g.pos], vectors=[g.destination - g.pos], colors=[(255, 255, 0)], radii=[r * 0.3]),
-        )
-        # Every missing part is cleared, not only those the previous decision drew:
-        # decisions may be logged out of time order (telemetry arrives late).
-        for part in DECISION_PARTS:
-            if part not in drawn:
-                rec.log(f"{base}/{part}", rr.Clear(recursive=False))
+            points.append(g.candidates)
+            colours += [PART_COLOURS["tied"]] * len(g.candidates)
+            radii += [r * 1.3] * len(g.candidates)
+            labels += ["tied"] * len(g.candidates)
+        points.append(g.destination[None, :])
+        colours.append(PART_COLOURS["target"])
+        radii.append(r * 1.4)
+        labels.append("target")
+        if not np.array_equal(g.destination, g.pos):
+            strips.append(np.vstack([g.pos, g.destination]))
+            strip_colours.append(PART_COLOURS["target"])
+            strip_labels.append("move")
+        rec.log(f"{base}/points", rr.Points3D(np.vstack(points), colors=colours, radii=radii, labels=labels))
+        rec.log(f"{base}/lines", rr.LineStrips3D(strips, colors=strip_colours, labels=strip_labels))
         self.decisions += 1
 
-    def _plane_extent(self, g: DecisionGeometry) -> tuple[float, float, float]:
+    def _plane_extent(self) -> tuple[float, float, float]:
         """Centre (x, y) and half side of a square covering the swarm seen from above."""
         pts = self.state.positions
         lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)

@@ -168,19 +168,29 @@ class SwarmState:
             return NOTHING
         if kind == "move_start":
             moved = self._place(robot_id, event.get("from"))
+            stop_at = _point(event.get("stop_at"))
+            if stop_at is not None and np.array_equal(stop_at, self.positions[robot_id]):
+                # A null move (or one truncated to nothing) ends where it starts, at once:
+                # nothing to draw, and its move_end adds no trail.
+                return Change(positions=moved, moved=moved)
             self.move_from[robot_id] = self.positions[robot_id].copy()
             self.moving[robot_id] = True
             return Change(positions=True, moved=moved)
         if kind == "move_end":
-            start = self.move_from.pop(robot_id, self.positions[robot_id].copy())
+            before = self.positions[robot_id].copy()
+            start = self.move_from.pop(robot_id, None)
             moved = self._place(robot_id, event.get("pos"))
+            was_moving = bool(self.moving[robot_id])
             self.moving[robot_id] = False
             if self._null_move_of.get(robot_id) == event.get("msg_id"):
                 del self._null_move_of[robot_id]
             else:
                 self.cycles[robot_id] += 1
             end = self.positions[robot_id].copy()
-            return Change(positions=True, moved=moved, counts=True, segment=(robot_id, start, end))
+            if start is None and not moved:
+                return Change(positions=was_moving, counts=True)
+            segment = (robot_id, before if start is None else start, end)
+            return Change(positions=True, moved=moved, counts=True, segment=segment)
         if kind == "crash":
             start = self.move_from.pop(robot_id, None)
             moved = self._place(robot_id, event.get("pos"))

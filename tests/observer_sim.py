@@ -56,8 +56,18 @@ def make_config(
     )
 
 
-def simulate(run_dir: Path, config: RunConfig, *, time_limit_s: float = 30.0, max_events: int = 20000) -> SimRun:
-    """Run ``config`` to gathering (or the limit) and write ``run_dir/{config.json,events.jsonl}``."""
+def simulate(
+    run_dir: Path,
+    config: RunConfig,
+    *,
+    time_limit_s: float = 30.0,
+    max_events: int = 20000,
+    until_gathered: bool = True,
+) -> SimRun:
+    """Run ``config`` to gathering (or the limit) and write ``run_dir/{config.json,events.jsonl}``.
+
+    With ``until_gathered`` False the swarm keeps cycling (null moves) until
+    ``time_limit_s`` or ``max_events``, as ``gather3d run --until time-limit`` does."""
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir / "config.json")
     rule = RULES[config.algorithm]
@@ -82,19 +92,23 @@ def simulate(run_dir: Path, config: RunConfig, *, time_limit_s: float = 30.0, ma
             positions=model.initial_positions.tolist(),
         )
         model.start(t_s=0.0)
-        done = False
+        done = gathered = False
         while not done and log._seq < max_events:
             due = model.next_due_s()
             k = int(np.argmin(next_action))
             t = float(next_action[k])
             if due is not None and due <= t:
                 for out in model.complete_due(due):
-                    done |= _log_outcome(log, out, next_action, clocks)
+                    gathered |= _log_outcome(log, out, next_action, clocks)
+                done = gathered and until_gathered
                 continue
             if t > time_limit_s:
                 break
             for out in model.complete_due(t):
-                done |= _log_outcome(log, out, next_action, clocks)
+                gathered |= _log_outcome(log, out, next_action, clocks)
+            done = gathered and until_gathered
+            if done:
+                break
             if not model.alive[k]:
                 next_action[k] = math.inf
                 pending.pop(k, None)
@@ -193,6 +207,20 @@ def rrd_rows(path: Path, entity: str, component: str) -> list[tuple[int, Any]]:
     return out
 
 
+def labelled_rows(path: Path, entity: str, archetype: str) -> list[tuple[int, dict[str, Any]]]:
+    """Rows of a labelled Points3D or LineStrips3D entity as ``(seq, {label: [items]})``."""
+    field = "positions" if archetype == "Points3D" else "strips"
+    items = dict(rrd_rows(path, entity, f"{archetype}:{field}"))
+    labels = dict(rrd_rows(path, entity, f"{archetype}:labels"))
+    out: list[tuple[int, dict[str, Any]]] = []
+    for seq in sorted(items):
+        parts: dict[str, Any] = {}
+        for label, item in zip(labels.get(seq, []), items[seq], strict=True):
+            parts.setdefault(label, []).append(item)
+        out.append((seq, parts))
+    return out
+
+
 def rrd_entities(path: Path) -> set[str]:
     """The entity paths of a recording (needs its footer)."""
     from rerun.chunk import RrdReader
@@ -200,6 +228,28 @@ def rrd_entities(path: Path) -> set[str]:
     return {str(p) for p in RrdReader(path).store().schema().entity_paths()}
 
 
+def _real_moves(events: list[Event]) -> set[tuple[int, int]]:
+    return {(e["robot_id"], e["msg_id"]) for e in events if e["kind"] == "move_start" and e["stop_at"] != e["from"]}
+
+
 def frame_events(events: list[Event]) -> list[Event]:
-    """The events after which the robots' point cloud is logged again."""
-    return [e for e in events if e["kind"] in ("run_start", "move_start", "move_end", "crash")]
+    """The events after which the robots' point cloud is logged again: the start, crashes,
+    and the start and end of every move that goes somewhere (null moves change nothing)."""
+    real = _real_moves(events)
+    return [
+        e
+        for e in events
+        if e["kind"] in ("run_start", "crash")
+        or (e["kind"] in ("move_start", "move_end") and (e["robot_id"], e["msg_id"]) in real)
+    ]
+
+
+def trail_events(events: list[Event]) -> list[Event]:
+    """The events that add a trail segment: the end of every real move, and crashes in mid-move."""
+    real = _real_moves(events)
+    return [
+        e
+        for e in events
+        if (e["kind"] == "move_end" and (e["robot_id"], e["msg_id"]) in real)
+        or (e["kind"] == "crash" and e["mid_move"])
+    ]

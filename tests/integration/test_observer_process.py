@@ -25,7 +25,7 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import SimRun, frame_events, make_config, rrd_entities, rrd_rows, simulate
+from observer_sim import SimRun, frame_events, labelled_rows, make_config, rrd_entities, rrd_rows, simulate
 
 from gather3d import messages
 from gather3d.config import CrashSpec
@@ -164,16 +164,17 @@ def test_live_recording_equals_the_rebuilt_one(swarm: Swarm, observer_dir: Path,
     assert [s for s, _ in live_rows] == [e["seq"] for e in frame_events(events)]
     rebuilt_rows = rrd_rows(rebuilt, "/world/robots", "Points3D:positions")
     np.testing.assert_array_equal(np.array(live_rows[-1][1]), np.array(rebuilt_rows[-1][1]))
-    # Decision geometry from telemetry equals the recomputed one, within float32.
-    for entity, component in (
-        ("/world/decision/target", "Points3D:positions"),
-        ("/world/decision/vertex", "Points3D:positions"),
-        ("/world/decision/circle", "LineStrips3D:strips"),
-    ):
-        a, b = rrd_rows(live, entity, component), rrd_rows(rebuilt, entity, component)
+    # Decision geometry from telemetry equals the recomputed one, within float32
+    # (as sets: the robots list tied and top positions in their own frame's order).
+    for entity, archetype in (("/world/decision/points", "Points3D"), ("/world/decision/lines", "LineStrips3D")):
+        a, b = labelled_rows(live, entity, archetype), labelled_rows(rebuilt, entity, archetype)
         assert [s for s, _ in a] == [s for s, _ in b], entity
-        for (_, va), (_, vb) in zip(a, b, strict=True):
-            np.testing.assert_allclose(np.array(va, dtype=float), np.array(vb, dtype=float), atol=1e-5)
+        for (seq, pa), (_, pb) in zip(a, b, strict=True):
+            assert pa.keys() == pb.keys(), (entity, seq)
+            for label in pa:
+                va = sorted(np.array(x, dtype=float).ravel().round(4).tolist() for x in pa[label])
+                vb = sorted(np.array(x, dtype=float).ravel().round(4).tolist() for x in pb[label])
+                np.testing.assert_allclose(va, vb, atol=2e-4, err_msg=f"{entity} {label} at seq {seq}")
 
 
 def _frames_on_disk(path: Path) -> int:

@@ -21,7 +21,7 @@ from run_helpers import assert_all_live_gathered, start_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import frame_events, rrd_entities, rrd_rows
+from observer_sim import frame_events, labelled_rows, rrd_entities, rrd_rows
 
 from gather3d.metrics import final_state
 
@@ -107,7 +107,8 @@ def test_a_run_without_observer_can_be_recorded_and_viewed_later(spawn: Callable
     viewer, recording = done.stdout.split()
     assert Path(viewer).is_file()
     assert Path(recording) == run.out / "recording.rrd"
-    assert "/world/decision/triangle" in rrd_entities(Path(recording))
+    lines = labelled_rows(Path(recording), "/world/decision/lines", "LineStrips3D")
+    assert any("equilateral triangle" in parts for _, parts in lines)
     version = subprocess.run([viewer, "--version"], capture_output=True, text=True, timeout=60, check=False)
     assert version.returncode == 0
     assert "rerun" in version.stdout.lower()

@@ -10,7 +10,16 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import SimRun, frame_events, make_config, rrd_entities, rrd_rows, simulate
+from observer_sim import (
+    SimRun,
+    frame_events,
+    labelled_rows,
+    make_config,
+    rrd_entities,
+    rrd_rows,
+    simulate,
+    trail_events,
+)
 
 from gather3d.config import CrashSpec
 from gather3d.errors import ConfigError
@@ -37,13 +46,9 @@ def test_recording_has_every_entity(run: SimRun) -> None:
         "/world/trails",
         "/world/gathering_point",
         "/events",
-        "/world/decision/robot",
         "/world/decision/top_plane",
-        "/world/decision/circle",
-        "/world/decision/cone",
-        "/world/decision/vertex",
-        "/world/decision/target",
-        "/world/decision/move",
+        "/world/decision/points",
+        "/world/decision/lines",
         "/metrics/diameter/all",
         "/metrics/diameter/live",
         "/metrics/distinct_positions",
@@ -74,7 +79,7 @@ def test_every_frame_holds_the_replayed_positions(run: SimRun) -> None:
 
 def test_trails_add_one_segment_per_move(run: SimRun) -> None:
     rows = rrd_rows(run.run_dir / "recording.rrd", "/world/trails", "LineStrips3D:strips")
-    moves = [e for e in run.events if e["kind"] == "move_end" or (e["kind"] == "crash" and e["mid_move"])]
+    moves = trail_events(run.events)
     assert [seq for seq, _ in rows] == [e["seq"] for e in moves]
     assert all(len(strips) == 1 and len(strips[0]) == 2 for _, strips in rows)
     for (_, strips), e in zip(rows, moves, strict=True):
@@ -91,13 +96,16 @@ def test_metrics_and_decisions_follow_the_log(run: SimRun) -> None:
     cycles = [v[0] for _, v in rrd_rows(path, "/metrics/cycles_done", "Scalars:scalars")]
     assert cycles == sorted(cycles)
     assert cycles[-1] == sum(e["kind"] == "move_end" for e in run.events)
-    targets = rrd_rows(path, "/world/decision/target", "Points3D:positions")
     decisions = [e for e in run.events if e["kind"] == "decision"]
-    assert [s for s, _ in targets] == [e["seq"] for e in decisions]
-    for (_, pts), e in zip(targets, decisions, strict=True):
-        np.testing.assert_allclose(pts[0], e["destination"], rtol=1e-6, atol=1e-6)
-    circles = rrd_rows(path, "/world/decision/circle", "LineStrips3D:labels")
-    assert any("co-circularity" in v[0] for _, v in circles)
+    points = labelled_rows(path, "/world/decision/points", "Points3D")
+    assert [s for s, _ in points] == [e["seq"] for e in decisions]
+    for (_, parts), e in zip(points, decisions, strict=True):
+        np.testing.assert_allclose(parts["target"], [e["destination"]], rtol=1e-6, atol=1e-6)
+        assert [k for k in parts if k.startswith("robot ")] == [f"robot {e['robot_id']}: {e['case']}"]
+        assert ("V" in parts) == (e["case"] == "to_cone_vertex")
+    lines = labelled_rows(path, "/world/decision/lines", "LineStrips3D")
+    assert any("S: circle of co-circularity" in parts for _, parts in lines)
+    assert any("45-degree cone" in parts for _, parts in lines)
 
 
 def test_rebuild_refuses_a_directory_without_a_log(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import SimRun, make_config, simulate
+from observer_sim import SimRun, frame_events, make_config, simulate, trail_events
 
 from gather3d import messages
 from gather3d.config import CrashSpec
@@ -73,20 +73,22 @@ def test_replay_catches_up_after_lost_events(crash_run: SimRun) -> None:
 
 def test_changes_mark_frames_and_trail_segments(crash_run: SimRun) -> None:
     state = SwarmState.initial(crash_run.config.positions)
-    segments = 0
-    frames = 0
+    frames, segments = [], []
     for e in crash_run.events:
         change = state.apply(e)
-        frames += change.positions
+        if change.positions:
+            frames.append(e["seq"])
         if change.segment is not None:
-            robot_id, _start, end = change.segment
+            robot_id, start, end = change.segment
             assert robot_id == e["robot_id"]
             np.testing.assert_array_equal(end, np.array(e["pos"]))
-            segments += 1
-    kinds = [e["kind"] for e in crash_run.events]
-    assert frames == sum(k in ("run_start", "move_start", "move_end", "crash") for k in kinds)
-    mid_move_crashes = sum(1 for e in crash_run.events if e["kind"] == "crash" and e["mid_move"])
-    assert segments == kinds.count("move_end") + mid_move_crashes
+            assert not np.array_equal(start, end)
+            segments.append(e["seq"])
+    assert frames == [e["seq"] for e in frame_events(crash_run.events)]
+    assert segments == [e["seq"] for e in trail_events(crash_run.events)]
+    # Null moves change no frame: the swarm cycles on after gathering without redrawing.
+    assert any(e["kind"] == "move_start" and e["stop_at"] == e["from"] for e in crash_run.events)
+    assert len(frames) < sum(e["kind"] in ("move_start", "move_end") for e in crash_run.events)
 
 
 @pytest.mark.parametrize("run_name", ["crash_run", "two_top_run"])
