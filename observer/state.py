@@ -189,11 +189,12 @@ class SwarmState:
             end = self.positions[robot_id].copy()
             if start is None and not moved:
                 return Change(positions=was_moving, counts=True)
-            segment = (robot_id, before if start is None else start, end)
-            return Change(positions=True, moved=moved, counts=True, segment=segment)
+            return Change(
+                positions=True, moved=moved, counts=True, segment=(robot_id, before if start is None else start, end)
+            )
         if kind == "crash":
             start = self.move_from.pop(robot_id, None)
-            moved = self._place(robot_id, event.get("pos"))
+            self._place(robot_id, event.get("pos"))
             self.alive[robot_id] = False
             self.moving[robot_id] = False
             segment = None if start is None else (robot_id, start, self.positions[robot_id].copy())
