@@ -1,8 +1,9 @@
 """Observer logging cost per step, and recording size per minute of run, at 10, 100 and 200 robots.
 
-A step is one event that changes what the 3D view shows (run_start, move_start,
-move_end, crash): the robots' cloud, a trail segment, the figures that changed,
-plus the decision geometry logged with it. The event logs are real ones: the
+A step is one event that changes what the 3D view shows (the start, a crash,
+the start or end of a move that goes somewhere): the robots' cloud, a trail
+segment, the figures that changed. Decisions (their geometry) and null moves
+are timed apart; "per event" is the mean over every event of the log. The event logs are real ones: the
 world's pure model driven by each robot's own Compute step and clock
 (tests/observer_sim.py), so their ``t_s`` follows the runtime's clock model
 and "per minute" means per minute of run time. Everything goes through the
@@ -30,12 +31,11 @@ from gather3d.rule import RULES
 from observer.matching import DecisionMatcher
 from observer.recording import SwarmRecorder, open_recording, robot_radius_for
 
-STEP_KINDS = ("run_start", "move_start", "move_end", "crash")
-
 
 def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
     run_dir = tmp / f"n{n}"
-    config = make_config(scenario="ball", n=n, seed=seed, run_id=f"bench-{n}")
+    # Truncation "min": every move longer than delta stops at delta, so the swarm makes many real steps.
+    config = make_config(scenario="ball", n=n, seed=seed, truncation="min", run_id=f"bench-{n}")
     # The swarm keeps cycling after it gathers (as with --until time-limit): a sustained rate.
     sim = simulate(run_dir, config, max_events=max_events, until_gathered=False, time_limit_s=3600.0)
     events = sim.events
@@ -46,15 +46,18 @@ def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
     matcher = DecisionMatcher(RULES[sim.config.algorithm], use_telemetry=False)
     step_s: list[float] = []
     step_cpu_s: list[float] = []
+    decision_cpu_s: list[float] = []
     t_all, cpu_all = time.perf_counter(), time.process_time()
     for e in events:
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0, c0, frames = time.perf_counter(), time.thread_time(), recorder.frames
         recorder.log_event(e)
-        for ready in matcher.on_event(e):
-            recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
-        if e["kind"] in STEP_KINDS:
+        if recorder.frames > frames:
             step_s.append(time.perf_counter() - t0)
             step_cpu_s.append(time.thread_time() - c0)
+        c1 = time.thread_time()
+        for ready in matcher.on_event(e):
+            recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
+            decision_cpu_s.append(time.thread_time() - c1)
     rec.flush()
     rec.disconnect()
     total_s = time.perf_counter() - t_all
@@ -72,7 +75,8 @@ def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
         "step_p99_ms": 1e3 * step_s[int(0.99 * (len(step_s) - 1))],
         "step_cpu_p50_ms": 1e3 * statistics.median(step_cpu_s),
         "step_cpu_p99_ms": 1e3 * step_cpu_s[int(0.99 * (len(step_cpu_s) - 1))],
-        "process_cpu_per_step_ms": 1e3 * cpu_s / len(step_s),
+        "decision_cpu_p50_ms": 1e3 * statistics.median(decision_cpu_s),
+        "process_cpu_per_event_ms": 1e3 * cpu_s / len(events),
         "events_per_s": len(events) / total_s,
         "run_min": run_min,
         "size_mib": size / 2**20,
@@ -89,15 +93,19 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     print(
         f"{'robots':>6} {'events':>7} {'steps':>6} {'wall p50':>9} {'wall p99':>9} {'cpu p50':>8} {'cpu p99':>8} "
-        f"{'proc cpu':>8} {'events/s':>9} {'run min':>8} {'MiB':>6} {'MiB/min':>8} {'KiB/step':>8}"
+        f"{'decision':>8} {'per event':>9} {'events/s':>9} {'run min':>8} {'MiB':>6} {'MiB/min':>8} {'KiB/step':>8}"
     )
-    print("(per step, ms: wall and this thread's CPU; proc cpu: process CPU per step, Rerun's threads included)")
+    print(
+        "(ms per step: wall and the logging thread's CPU; decision: CPU p50 per decision recomputed and logged; "
+        "per event: process CPU, Rerun's threads included)"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.robots:
             r = bench(n, max_events=args.events, seed=args.seed, tmp=Path(tmp))
             print(
                 f"{r['robots']:>6} {r['events']:>7} {r['steps']:>6} {r['step_p50_ms']:>9.3f} {r['step_p99_ms']:>9.3f} "
-                f"{r['step_cpu_p50_ms']:>8.3f} {r['step_cpu_p99_ms']:>8.3f} {r['process_cpu_per_step_ms']:>8.3f} "
+                f"{r['step_cpu_p50_ms']:>8.3f} {r['step_cpu_p99_ms']:>8.3f} {r['decision_cpu_p50_ms']:>8.3f} "
+                f"{r['process_cpu_per_event_ms']:>9.3f} "
                 f"{r['events_per_s']:>9.0f} {r['run_min']:>8.3f} {r['size_mib']:>6.2f} {r['mib_per_min']:>8.1f} "
                 f"{r['kib_per_step']:>8.2f}",
                 flush=True,

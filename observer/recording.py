@@ -21,6 +21,7 @@ Every call must come from one thread: Rerun's time is per thread.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,8 @@ from observer.decisions import DecisionGeometry, circle_polyline, cone_lines, tr
 from observer.state import Change, SwarmState
 
 APP_ID = "gather3d"
+METRICS_PERIOD_S = 0.05
+"""The configuration's figures are computed at most this often (seconds of run time)."""
 TIMELINES = ("time", "seq")
 
 IDLE, MOVING, CRASHED = 0, 1, 2
@@ -119,6 +122,8 @@ class SwarmRecorder:
         n = self.state.n_robots
         self._labels = [f"robot {k}" for k in range(n)]
         self._last_metrics: dict[str, float] = {}
+        self._figures_stale = False
+        self._figures_t_s = -math.inf
         self._log_static()
 
     def _log_static(self) -> None:
@@ -148,7 +153,7 @@ class SwarmRecorder:
             colour = TRAIL_COLOURS[bool(self.state.alive[robot_id])]
             self.rec.log("world/trails", rr.LineStrips3D([np.vstack([start, end])], colors=[colour]))
         kind = event.get("kind")
-        self._log_metrics(change, final=kind == "run_end")
+        self._log_metrics(change, t_s=t_s, now=kind in ("run_start", "crash", "gathered", "run_end"))
         if kind == "gathered" and self.state.gathering_point is not None:
             self.rec.log(
                 "world/gathering_point",
@@ -178,11 +183,20 @@ class SwarmRecorder:
         self.rec.log("world/robots", points)
         self.frames += 1
 
-    def _log_metrics(self, change: Change, *, final: bool) -> None:
-        """Log the figures that changed (plots draw steps between points); all of them at
-        the run's end, so that every line reaches it."""
+    def _log_metrics(self, change: Change, *, t_s: float, now: bool) -> None:
+        """Log the figures that changed (plots draw steps between points).
+
+        The configuration's figures (O(n^2) for the diameter) are computed at most
+        once per ``METRICS_PERIOD_S`` of run time, and at once at the start, a
+        crash, the gathering and the end; at the end every figure is logged again
+        so that every line reaches it. This depends on the events only, so the
+        live recording and a rebuilt one agree.
+        """
         values: dict[str, float] = {}
-        if change.moved:
+        self._figures_stale |= change.moved
+        if self._figures_stale and (now or t_s - self._figures_t_s >= METRICS_PERIOD_S):
+            self._figures_stale = False
+            self._figures_t_s = t_s
             m = self.state.metrics()
             values |= {
                 "metrics/diameter/all": m.diameter,
@@ -198,7 +212,7 @@ class SwarmRecorder:
             if self._last_metrics.get(path) != value:
                 self._last_metrics[path] = value
                 self.rec.log(path, rr.Scalars(float(value)))
-        if final:
+        if now and self.state.ended is not None:
             for path, value in self._last_metrics.items():
                 self.rec.log(path, rr.Scalars(float(value)))
 
