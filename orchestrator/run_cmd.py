@@ -49,6 +49,10 @@ CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
 ZENOH_FILE = "zenoh.json"
 STATUS_PERIOD_S = 0.1
+ROBOT_NICE = 19
+"""Robots run at the lowest CPU priority, below the world and the router, which serve
+them all: with many more robots than cores, equal shares starve the world (measured
+at 100 robots on 2 cores: the world got a quarter of a core and Looks queued)."""
 
 
 def add_parser(sub: Any) -> None:
@@ -288,7 +292,7 @@ class RunDriver:
             self.abort.wait(STATUS_PERIOD_S)
 
     def _robot_args(self, robot_id: int) -> list[str]:
-        args = ["--robot-id", str(robot_id)]
+        args = ["--robot-id", str(robot_id), "--nice", str(ROBOT_NICE)]
         if self.robot_stats:
             args += ["--stats-out", str(self.out / "stats" / f"robot-{robot_id}.json")]
         return args

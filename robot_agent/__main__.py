@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -35,6 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-id", type=int, required=True, help="this robot's index in the run")
     p.add_argument(
         "--stats-out", type=Path, default=None, metavar="FILE", help="write loop counts and query round trips as JSON"
+    )
+    p.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        metavar="INCREMENT",
+        help="lower this process's CPU priority (the world and the router serve every robot: when robots "
+        "outnumber the cores they must not starve them)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
@@ -70,6 +79,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    if args.nice > 0:
+        os.nice(args.nice)
     try:
         config = RunConfig.load(args.config)
         if not 0 <= args.robot_id < config.n_robots:

@@ -1,0 +1,262 @@
+"""The running swarm: Look round trips from robot processes, throughput, CPU, memory, readiness.
+
+    .venv/bin/python bench/bench_swarm.py [--sizes 10 100 200] [--window 8] [--clock-scale 1]
+
+For each N it runs the real thing, ``gather3d run --robots N`` (the seeded
+``ball`` scenario, a world and N robot processes on an embedded router), kept
+cycling for ``--window`` seconds after the start (``--until time-limit``), with
+``--robot-stats`` so that every robot records the round trip of each of its
+Look and Move queries. Beside the swarm, in the same run and through the same
+router, a prober process alternates a bare query, answered at once by an echo
+server process with a payload of the size of an N-robot snapshot (two client
+hops, like a Look, but no world behind it), and a real Look (as robot 0: only
+the world's gathering judgement of robot 0 is disturbed while it probes). The
+prober runs at the robots' CPU priority (``ROBOT_NICE``). While the run goes
+the bench samples, from ``/proc``, the world's CPU time and every robot's
+memory (resident, proportional share, private).
+
+Prints one table row and one JSON line per N: Look p50/p99 as the robots
+measured them (this includes each robot's own wait for a core: with 100
+Python robots on two cores they queue for the CPU), the prober's bare query
+and Look p50s and their ratio (what the world adds), swarm cycles per second
+(whole cycles in the event log over the run), world CPU (share of one core),
+robot memory (median RSS, PSS, private), the time until N robots were ready,
+and whether and when the swarm gathered. Asserts nothing. Run on a quiet
+machine for figures worth quoting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from orchestrator.run_cmd import ROBOT_NICE
+
+REPO = Path(__file__).resolve().parents[1]
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+ECHO = r"""
+import sys, time, zenoh
+from transport.session import SessionSpec, open_session
+endpoint, key, size = sys.argv[1], sys.argv[2], int(sys.argv[3])
+reply = b"x" * size
+with open_session(SessionSpec(mode="client", connect=(endpoint,))) as session:
+    q = session.declare_queryable(key, lambda query: query.reply(query.key_expr, reply))
+    token = session.liveliness().declare_token(key + "/alive")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+"""
+
+PROBE = r"""
+import json, os, sys, threading, time, zenoh
+from gather3d import messages
+from transport.session import SessionSpec, open_session
+endpoint, key, vision = sys.argv[1:4]
+duration_s, period_s = float(sys.argv[4]), float(sys.argv[5])
+os.nice(int(sys.argv[6]))  # the robots' priority: every round trip waits for a core alike
+with open_session(SessionSpec(mode="client", connect=(endpoint,))) as session:
+    seen = threading.Event()
+    sub = session.liveliness().declare_subscriber(key + "/alive", lambda s: seen.set(), history=True)
+    seen.wait(20.0)
+    bare, looks = [], []
+    msg_id = 10**9
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        t0 = time.perf_counter()
+        if [r for r in session.get(key, payload=b"ping", timeout=5.0) if r.ok is not None]:
+            bare.append(time.perf_counter() - t0)
+        time.sleep(period_s)
+        msg_id += 1
+        t0 = time.perf_counter()
+        look = messages.encode("look", robot_id=0, msg_id=msg_id)
+        if [r for r in session.get(vision, payload=look, timeout=5.0) if r.ok is not None]:
+            looks.append(time.perf_counter() - t0)
+        time.sleep(period_s)
+    sub.undeclare()
+print(json.dumps({"bare": bare, "looks": looks}))
+"""
+
+
+def pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    return s[min(len(s) - 1, int(q * len(s)))]
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+
+
+def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
+    """(VmRSS, Pss, RssAnon) in MB: resident memory, its fair share (shared pages split
+    among the processes mapping them: the robots share numpy's and zenoh's libraries),
+    and the private part."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+        rollup = Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()
+    except OSError:
+        return None
+    kb = {ln.split(":")[0]: int(ln.split()[1]) for ln in lines if ln.startswith(("VmRSS", "RssAnon"))}
+    pss = next((int(ln.split()[1]) for ln in rollup if ln.startswith("Pss:")), 0)
+    return kb.get("VmRSS", 0) / 1024.0, pss / 1024.0, kb.get("RssAnon", 0) / 1024.0
+
+
+def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with log.open("wb") as out:
+        return subprocess.Popen(
+            [sys.executable, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+
+
+def stop(p: subprocess.Popen[bytes]) -> None:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            p.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text: str | None = None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists() and (text is None or text in path.read_text(errors="replace")):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict[str, Any]:
+    out = tmp / f"swarm-{n}"
+    run_args = ["-m", "orchestrator", "run", "--robots", str(n), "--scenario", "ball", "--seed", "1",
+                "--until", "time-limit", "--time-limit", str(window_s), "--robot-stats", "--quiet",
+                "--clock-scale", str(clock_scale), "--out", str(out)]  # fmt: skip
+    run = spawn(run_args, tmp / f"run-{n}.log")
+    helpers: list[subprocess.Popen[bytes]] = []
+    samples: list[tuple[float, float]] = []  # (wall, world cpu s)
+    rss: list[tuple[float, float, float]] = []
+    try:
+        if not wait_file(out / "events.jsonl", run, 60.0 + 0.5 * n, '"kind":"run_start"'):
+            raise SystemExit(f"N={n}: the run did not start:\n{(tmp / f'run-{n}.log').read_text()[-3000:]}")
+        attach = json.loads((out / "zenoh.json").read_text())
+        pids = json.loads((out / "processes.json").read_text())
+        key = f"bench/{attach['run_id']}/echo"
+        snapshot_bytes = 9 * 3 * n + 40  # msgpack: a float64 is 9 bytes
+        helpers.append(spawn(["-c", ECHO, attach["connect"], key, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
+        probe_s = max(1.0, window_s - 2.0)
+        vision = f"gather3d/run/{attach['run_id']}/world/vision"
+        probe_args = ["-c", PROBE, attach["connect"], key, vision, str(probe_s), "0.005", str(ROBOT_NICE)]
+        probe = spawn(probe_args, tmp / f"probe-{n}.log")
+        helpers.append(probe)
+        world_pid = pids["world"]
+        robot_pids = [pid for name, pid in pids.items() if name.startswith("robot-")]
+        while run.poll() is None:
+            cpu = proc_cpu_s(world_pid)
+            if cpu is not None:
+                samples.append((time.monotonic(), cpu))
+            if len(rss) < n and len(samples) >= 4:  # once, mid-run
+                rss = [r for r in (proc_rss_mb(p) for p in robot_pids) if r is not None]
+            time.sleep(0.25)
+        probe.wait(timeout=30.0)
+        probed = json.loads((tmp / f"probe-{n}.log").read_text().strip().splitlines()[-1])
+        bare, probe_looks = probed["bare"], probed["looks"]
+    finally:
+        for h in helpers:
+            stop(h)
+        stop(run)
+    summary = json.loads((out / "summary.json").read_text())
+    looks: list[float] = []
+    for f in sorted((out / "stats").glob("robot-*.json")):
+        looks.extend(json.loads(f.read_text())["look_rtt_s"])
+    cpu_share = float("nan")
+    if len(samples) >= 2:
+        (t0, c0), (t1, c1) = samples[0], samples[-1]
+        cpu_share = (c1 - c0) / (t1 - t0) if t1 > t0 else float("nan")
+    cycles = sum(summary["cycles_per_robot"])
+    run_t = summary["run_t_s"] or float("nan")
+    return {
+        "n": n,
+        "look_p50_ms": 1e3 * pct(looks, 0.50),
+        "look_p99_ms": 1e3 * pct(looks, 0.99),
+        "looks": len(looks),
+        "probe_look_p50_ms": 1e3 * pct(probe_looks, 0.50),
+        "probe_look_p99_ms": 1e3 * pct(probe_looks, 0.99),
+        "bare_p50_ms": 1e3 * pct(bare, 0.50),
+        "bare_p99_ms": 1e3 * pct(bare, 0.99),
+        "bare_queries": len(bare),
+        "probe_look_over_bare_p50": pct(probe_looks, 0.5) / pct(bare, 0.5) if bare else float("nan"),
+        "cycles_per_s": cycles / run_t,
+        "world_cpu_share": cpu_share,
+        "robot_rss_mb_median": statistics.median(r[0] for r in rss) if rss else float("nan"),
+        "robot_pss_mb_median": statistics.median(r[1] for r in rss) if rss else float("nan"),
+        "robot_private_mb_median": statistics.median(r[2] for r in rss) if rss else float("nan"),
+        "ready_s": summary["orchestrator"]["ready_s"],
+        "gathered": summary["gathered"],
+        "gathered_t_s": summary["gathered_t_s"],
+        "epochs": summary["epochs"],
+        "rejected": summary["rejected_total"],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 200])
+    ap.add_argument("--window", type=float, default=8.0, help="seconds each swarm runs after its start")
+    ap.add_argument("--clock-scale", type=float, default=1.0, help="robots' waits (0: none)")
+    args = ap.parse_args()
+    print(f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}; window {args.window} s; "
+          f"clock scale {args.clock_scale}")  # fmt: skip
+    cols = ["N", "look p50", "p99", "bare p50", "p99", "probe look", "ratio", "cyc/s", "world cpu", "rss MB",
+            "pss MB", "priv MB", "ready s", "gathered"]  # fmt: skip
+    widths = [4, 9, 8, 9, 8, 10, 6, 7, 9, 7, 7, 7, 7, 9]
+    head = " ".join(f"{c:>{w}}" for c, w in zip(cols, widths, strict=True))
+    print(head)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
+        for n in args.sizes:
+            r = bench_one(n, window_s=args.window, clock_scale=args.clock_scale, tmp=Path(tmp))
+            rows.append(r)
+            g = f"{r['gathered_t_s']:.2f}s" if r["gathered"] else "no"
+            mem = " ".join(
+                f"{r[k]:>7.1f}" for k in ("robot_rss_mb_median", "robot_pss_mb_median", "robot_private_mb_median")
+            )
+            cells = [
+                f"{n}",
+                f"{r['look_p50_ms']:.2f}ms",
+                f"{r['look_p99_ms']:.1f}ms",
+                f"{r['bare_p50_ms']:.2f}ms",
+                f"{r['bare_p99_ms']:.1f}ms",
+                f"{r['probe_look_p50_ms']:.2f}ms",
+                f"{r['probe_look_over_bare_p50']:.2f}",
+                f"{r['cycles_per_s']:.0f}",
+                f"{100 * r['world_cpu_share']:.0f}%",
+                *mem.split(),
+                f"{r['ready_s']:.1f}",
+                g,
+            ]
+            print(" ".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=True)), flush=True)
+    for r in rows:
+        print(json.dumps(r))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
