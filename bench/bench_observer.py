@@ -9,13 +9,21 @@ world's pure model driven by each robot's own Compute step and clock
 and "per minute" means per minute of run time. Everything goes through the
 observer's one logging module, as the live process and ``gather3d record`` do.
 
-    .venv/bin/python bench/bench_observer.py [--robots 10 100 200] [--events 6000]
+With ``--real SECONDS`` it also runs real swarms (``gather3d run --until
+time-limit``, world, robots and observer processes on this machine) and
+reports what the live observer did: the events the world logged per second,
+the observer's logging time per event, what it dropped, and the recording's
+size per minute of that run.
+
+    .venv/bin/python bench/bench_observer.py [--robots 10 100 200] [--events 6000] [--real 20]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -85,11 +93,35 @@ def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
     }
 
 
+def bench_real(n: int, *, window_s: float, tmp: Path) -> dict[str, float]:
+    out = tmp / f"real-{n}"
+    cmd = [sys.executable, "-m", "orchestrator", "run", "--robots", str(n), "--scenario", "ball", "--seed", "1",
+           "--until", "time-limit", "--time-limit", str(window_s), "--quiet", "--out", str(out)]  # fmt: skip
+    repo = Path(__file__).resolve().parents[1]
+    subprocess.run(cmd, cwd=repo, timeout=window_s + 120 + n, check=False, stdout=subprocess.DEVNULL)
+    stats = json.loads((out / "observer.json").read_text())
+    lines = (out / "events.jsonl").read_text().splitlines()
+    run_s = json.loads(lines[-1])["t_s"]
+    size = (out / "recording.rrd").stat().st_size
+    return {
+        "robots": n,
+        "events": len(lines),
+        "events_per_s": len(lines) / run_s,
+        "received": stats["events"],
+        "dropped": stats["dropped"] + stats["seq_gaps"],
+        "logging_ms_per_event": 1e3 * stats["logging_s"] / max(stats["events"], 1),
+        "from_telemetry": stats["decisions_from_telemetry"],
+        "recomputed": stats["decisions_recomputed"],
+        "mib_per_min": size / 2**20 / (run_s / 60.0),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=int, nargs="+", default=[10, 100, 200])
     p.add_argument("--events", type=int, default=6000, help="event log length per size (default: %(default)s)")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--real", type=float, default=0.0, metavar="SECONDS", help="also time real runs this long")
     args = p.parse_args(argv)
     print(
         f"{'robots':>6} {'events':>7} {'steps':>6} {'wall p50':>9} {'wall p99':>9} {'cpu p50':>8} {'cpu p99':>8} "
@@ -110,6 +142,20 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['kib_per_step']:>8.2f}",
                 flush=True,
             )
+        if args.real > 0:
+            print(f"\nreal runs ({args.real:g} s of swarm cycling each, observer on):")
+            print(
+                f"{'robots':>6} {'events':>7} {'events/s':>9} {'received':>9} {'lost':>6} {'log ms/event':>12} "
+                f"{'telemetry':>9} {'recomputed':>10} {'MiB/min':>8}"
+            )
+            for n in args.robots:
+                q = bench_real(n, window_s=args.real, tmp=Path(tmp))
+                print(
+                    f"{q['robots']:>6} {q['events']:>7} {q['events_per_s']:>9.0f} {q['received']:>9} "
+                    f"{q['dropped']:>6} {q['logging_ms_per_event']:>12.3f} {q['from_telemetry']:>9} "
+                    f"{q['recomputed']:>10} {q['mib_per_min']:>8.1f}",
+                    flush=True,
+                )
     return 0
 
 
