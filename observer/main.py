@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="also stream to a Rerun viewer spawned for this run")
     p.add_argument("--viewer-url", default=None, metavar="URL", help="also stream to the Rerun viewer at URL")
     p.add_argument("--queue", type=int, default=20000, help="inbox capacity before the oldest is dropped")
+    p.add_argument("--nice", type=int, default=0, metavar="INCREMENT", help="lower this process's CPU priority")
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_session_args(p)
     return p
@@ -130,6 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    if args.nice > 0:
+        os.nice(args.nice)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -24,6 +24,11 @@ from transport.session import SessionSpec
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 30.0
+OBSERVER_NICE = 10
+"""Below the world and the router (which serve everyone), above the robots (nice 19):
+it is one process against up to hundreds of robots, and at their priority it would
+get a robot's share of the CPU and drop most frames. Its load is bounded by the
+event rate, and it never blocks anyone: a slow observer drops frames."""
 
 
 class ObserverLauncher:
@@ -40,7 +45,7 @@ class ObserverLauncher:
 
     def start(self, group: ProcessGroup, *, config_path: Path, out: Path, child: SessionSpec, viewer: bool) -> Child:
         """Start ``python -m observer`` as the group's child ``observer``."""
-        args = ["--config", str(config_path), "--out", str(out), *child.to_args()]
+        args = ["--config", str(config_path), "--out", str(out), "--nice", str(OBSERVER_NICE), *child.to_args()]
         if viewer:
             args.append("--viewer")
         self.child = group.start("observer", "observer", args)
