@@ -160,9 +160,10 @@ class WorldModel:
     """Ground truth of one run: positions, motions, crashes, cycles and the gathering judgement.
 
     Robot k starts at ``initial_positions[k]``, static, alive, not joined. A
-    move of requested length L from a robot's position travels
-    ``truncated_length(L)`` at ``speed`` world units per second along the
-    straight line to its destination (see :meth:`begin_move`).
+    move travels, at ``speed`` world units per second along the straight line
+    to its destination, as far as the truncation policy lets it (see
+    :meth:`begin_move`). ``contact_tol`` is :func:`contact_tolerance` of the
+    initial positions.
     """
 
     def __init__(
