@@ -261,15 +261,20 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
     """Merge points closer than ``eps`` (transitively) into one, as a robot without
     multiplicity detection sees them.
 
-    Each group becomes its mean, except the group holding ``points[keep]`` (the
-    observing robot), which becomes exactly ``points[keep]`` so that "stay
-    where I am" stays exact. The mean is taken as ``first + mean(p - first)``
-    so that a group of exact duplicates becomes exactly that point. Returns
-    the merged points, in order of first appearance, and the index of
-    ``keep``'s group among them.
+    Each group becomes the mean of its *distinct* points (so how many robots
+    share a point does not weigh in), taken as ``first + mean(p - first)`` so
+    that a group of exact duplicates becomes exactly that point; except the
+    group holding ``points[keep]`` (the observing robot), which becomes exactly
+    ``points[keep]`` so that "stay where I am" stays exact. Returns the merged
+    points, in order of first appearance, and the index of ``keep``'s group
+    among them.
     """
     n = len(points)
     if n < 2:
+        return points, keep
+    # Fast path (the common case): no two X within eps, so nothing coincides.
+    xs_sorted = np.sort(points[:, 0])
+    if not np.any(xs_sorted[1:] - xs_sorted[:-1] <= eps):
         return points, keep
     # Exact duplicates always share a group: sweep over the distinct points only
     # (a gathered swarm is hundreds of copies of one point: the sweep would be
@@ -281,9 +286,7 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
     # and only sweep positions whose next X is that close need a look at all.
     order = np.argsort(uniq[:, 0], kind="stable")
     xs = uniq[order, 0]
-    starts = np.flatnonzero(np.diff(xs) <= eps)
-    if len(starts) == 0 and nu == n:
-        return points, keep
+    starts = np.flatnonzero(xs[1:] - xs[:-1] <= eps)
     parent = list(range(nu))
 
     def root(a: int) -> int:
@@ -308,14 +311,17 @@ def merge_coincident(points: Array, *, eps: float, keep: int) -> tuple[Array, in
     if len(set(roots)) == n:
         return points, keep
     group_of: dict[int, int] = {}
-    members: list[list[int]] = []
-    for a, r in enumerate(roots):
+    distinct: list[list[int]] = []  # per group, its distinct points (indices into uniq)
+    seen: set[int] = set()
+    for u, r in zip(inverse.tolist(), roots, strict=True):
         if r not in group_of:
-            group_of[r] = len(members)
-            members.append([])
-        members[group_of[r]].append(a)
+            group_of[r] = len(distinct)
+            distinct.append([])
+        if u not in seen:
+            seen.add(u)
+            distinct[group_of[r]].append(u)
     merged = np.array(
-        [points[m[0]] + (points[m] - points[m[0]]).mean(axis=0) if len(m) > 1 else points[m[0]] for m in members],
+        [uniq[m[0]] + (uniq[m] - uniq[m[0]]).mean(axis=0) if len(m) > 1 else uniq[m[0]] for m in distinct],
         dtype=np.float64,
     )
     keep_group = group_of[roots[keep]]

@@ -208,3 +208,23 @@ def test_snapshot_scale_invariances() -> None:
     # Between the configuration's diameter and twice it.
     diameter = max(np.linalg.norm(a - b) for a, b in itertools.combinations(points, 2))
     assert diameter <= expected <= 2.0 * diameter
+
+
+def test_merge_ignores_how_many_robots_share_a_point() -> None:
+    # Group {A, A, A, B} with B 0.6e-9 from A: the representative is the mean of the
+    # distinct points A and B, (A + B) / 2, not (3A + B) / 4.
+    a, b = [1.0, 2.0, 3.0], [1.0, 2.0, 3.0 + 0.6e-9]
+    merged, k = merge_coincident(np.array([a, a, [9.0, 9.0, 9.0], a, b]), eps=1e-9, keep=2)
+    assert k == 1
+    assert merged[0].tolist() == pytest.approx([1.0, 2.0, 3.0 + 0.3e-9], abs=1e-15)
+    assert merged[1].tolist() == [9.0, 9.0, 9.0]
+
+
+def test_merge_of_a_gathered_swarm() -> None:
+    # Hundreds of robots on one point and a few elsewhere: as many groups as distinct points.
+    rng = np.random.default_rng(2)
+    others = rng.normal(size=(5, 3))
+    p = np.vstack([np.repeat([[0.5, 0.5, 0.5]], 800, axis=0), others, others[:2]])
+    merged, k = merge_coincident(p, eps=1e-9, keep=803)
+    assert merged.tolist() == [[0.5, 0.5, 0.5], *others.tolist()]
+    assert k == 4
