@@ -378,7 +378,7 @@ class WorldModel:
         if d.shape != (3,) or not np.all(np.isfinite(d)):
             raise ValueError(f"displacement must be 3 finite numbers, got {displacement!r}")
         start = self._pos[robot_id].copy()
-        full = float(np.linalg.norm(d))
+        full = math.hypot(*d.tolist())  # no underflow for tiny displacements (unlike a sum of squares)
         null_move = not np.any(d)
         actual = self._truncated_length(full)
         truncated = actual < full

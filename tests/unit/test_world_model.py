@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.tolerance import REL_TOL
@@ -322,3 +325,45 @@ def test_snapshot_holds_every_robot_and_is_shuffled() -> None:
         orders.add(tuple(snap[:, 0].tolist()))
         assert look.pos_in_world == (0.0, 1.0, 2.0)
     assert len(orders) > 5
+
+
+finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False, allow_infinity=False)
+
+
+@given(
+    displacement=st.tuples(finite, finite, finite),
+    truncation=st.sampled_from(["rigid", "random", "min"]),
+    delta=st.floats(min_value=0.01, max_value=20.0),
+    frac=st.floats(min_value=0.0, max_value=1.0),
+    seed=st.integers(min_value=0, max_value=2**32),
+)
+def test_every_move_obeys_its_policy_and_moves_along_its_segment(
+    displacement: tuple[float, float, float], truncation: str, delta: float, frac: float, seed: int
+) -> None:
+    m = model(truncation, delta=delta, seed=seed)
+    start, done = move(m, 0, displacement, t_s=0.0)
+    full = math.hypot(*displacement)
+    if start.null_move:
+        assert [type(o) for o in done] == [MoveEnd]  # ended at once
+        assert m.positions_at(1.0)[0].tolist() == LINE[0].tolist()
+        return
+    assert start.requested_distance == pytest.approx(full)
+    if full <= delta or truncation == "rigid":
+        assert start.actual_distance == full
+        assert not start.truncated
+    elif truncation == "min":
+        assert start.actual_distance == delta
+    else:
+        assert delta <= start.actual_distance <= full
+    assert start.t_end_s == pytest.approx(start.actual_distance / m.speed)
+    t = frac * start.t_end_s
+    if t < start.t_end_s:  # mid-move: nothing is due yet
+        assert m.complete_due(t) == []
+    here = m.positions_at(t)[0]
+    travelled = float(np.linalg.norm(here - LINE[0]))
+    assert travelled == pytest.approx(m.speed * t, abs=1e-9 * (1.0 + full))
+    if full > 0.0:
+        # On the ray towards the requested destination.
+        np.testing.assert_allclose(here, LINE[0] + np.asarray(displacement) * (travelled / full), atol=1e-9)
+    (end,) = [o for o in done + m.complete_due(start.t_end_s + 1.0) if isinstance(o, MoveEnd)]
+    assert end.distance == pytest.approx(start.actual_distance, abs=1e-9 * (1.0 + full)) or end.snapped
