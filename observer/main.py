@@ -60,13 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace) -> None:
+def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray) -> None:
     url = args.viewer_url
     if args.viewer:
         rr.spawn(connect=False, recording=rec)
         url = url or "rerun+http://127.0.0.1:9876/proxy"
     if url:
-        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint())
+        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint(initial))
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
@@ -75,8 +75,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / RECORDING_FILE
     initial = np.array(config.positions, dtype=np.float64)
-    rec = open_recording(path, run_id=config.run_id)
-    _sinks(rec, path, args)
+    rec = open_recording(path, run_id=config.run_id, initial_positions=initial)
+    _sinks(rec, path, args, initial)
     recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
     inbox = Inbox(args.queue)
     observer = LiveObserver(

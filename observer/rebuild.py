@@ -62,7 +62,7 @@ def rebuild_recording(run_dir: Path, *, out: Path | None = None) -> RebuildStats
     target = out if out is not None else run_dir / RECORDING_FILE
     partial = target.with_name(target.name + ".partial")
     initial = np.array(config.positions, dtype=np.float64)
-    rec = open_recording(partial, run_id=config.run_id)
+    rec = open_recording(partial, run_id=config.run_id, initial_positions=initial)
     try:
         recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
         for event in events:

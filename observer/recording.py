@@ -43,7 +43,7 @@ ROBOT_CLASSES = [
     (MOVING, "moving", (40, 200, 120)),
     (CRASHED, "crashed", (220, 40, 40)),
 ]
-TRAIL_COLOURS = {True: (130, 170, 230), False: (230, 120, 120)}
+TRAIL_COLOURS = {True: (150, 150, 150), False: (200, 110, 110)}
 CIRCLE_COLOURS = {"co_circle": (0, 200, 200), "min_enclosing": (200, 0, 200)}
 CIRCLE_NAMES = {"co_circle": "S: circle of co-circularity", "min_enclosing": "S: minimum enclosing circle"}
 
@@ -68,8 +68,22 @@ PART_COLOURS = {
 }
 
 
-def blueprint() -> rrb.Blueprint:
-    """The default layout: the 3D view (Z up, trails accumulated) beside the plots."""
+def eye_for(initial_positions: np.ndarray) -> rrb.EyeControls3D:
+    """An orbit camera framing the run: the initial swarm and the room above it where
+    the robots climb (a cone's vertex is at most a horizontal radius above the top)."""
+    pts = np.asarray(initial_positions, dtype=np.float64).reshape(-1, 3)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = max(float((hi - lo).max()), 1e-6)
+    hi = hi + np.array([0.0, 0.0, 0.5 * float((hi - lo)[:2].max())])
+    target = (lo + hi) / 2.0
+    direction = np.array([1.0, -1.3, 0.8])
+    position = target + 1.5 * max(span, float((hi - lo).max())) * direction / np.linalg.norm(direction)
+    return rrb.EyeControls3D(position=position.tolist(), look_target=target.tolist(), eye_up=[0.0, 0.0, 1.0])
+
+
+def blueprint(initial_positions: np.ndarray | None = None) -> rrb.Blueprint:
+    """The default layout: the 3D view (Z up, trails accumulated, framed on the swarm
+    when ``initial_positions`` are given) beside the plots."""
     trail_ranges = rrb.VisibleTimeRanges(
         [
             rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
@@ -87,7 +101,12 @@ def blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="/world", name="swarm", overrides={"/world/trails": trail_ranges}),
+                rrb.Spatial3DView(
+                    origin="/world",
+                    name="swarm",
+                    overrides={"/world/trails": trail_ranges},
+                    eye_controls=None if initial_positions is None else eye_for(initial_positions),
+                ),
                 rrb.TextLogView(origin="/events", name="events"),
                 row_shares=[5, 1],
             ),
@@ -95,14 +114,16 @@ def blueprint() -> rrb.Blueprint:
             column_shares=[3, 2],
         ),
         rrb.TimePanel(timeline="time"),
-        collapse_panels=False,
+        # The 3D view and the plots get the room; the panels are a click away.
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
 
 
-def open_recording(path: Path, *, run_id: str) -> rr.RecordingStream:
+def open_recording(path: Path, *, run_id: str, initial_positions: np.ndarray | None = None) -> rr.RecordingStream:
     """A recording stream saving to ``path`` (with the default blueprint)."""
     rec = rr.RecordingStream(APP_ID, recording_id=run_id)
-    rec.save(path, default_blueprint=blueprint())
+    rec.save(path, default_blueprint=blueprint(initial_positions))
     return rec
 
 
@@ -151,7 +172,10 @@ class SwarmRecorder:
         if change.segment is not None:
             robot_id, start, end = change.segment
             colour = TRAIL_COLOURS[bool(self.state.alive[robot_id])]
-            self.rec.log("world/trails", rr.LineStrips3D([np.vstack([start, end])], colors=[colour]))
+            self.rec.log(
+                "world/trails",
+                rr.LineStrips3D([np.vstack([start, end])], colors=[colour], radii=[self.robot_radius * 0.2]),
+            )
         kind = event.get("kind")
         self._log_metrics(change, t_s=t_s, now=kind in ("run_start", "crash", "gathered", "run_end"))
         if kind == "gathered" and self.state.gathering_point is not None:
@@ -242,7 +266,9 @@ class SwarmRecorder:
         points: list[np.ndarray] = [g.pos[None, :], g.top_positions]
         colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * len(g.top_positions)
         radii = [r * 1.6] + [r * 1.2] * len(g.top_positions)
-        labels = [f"robot {g.robot_id}: {g.case}"] + ["top plane"] * len(g.top_positions)
+        # Only the robot, V, T, the tied and the target are named: the top positions
+        # are told by their colour (names on every one of them hide the view).
+        labels = [f"robot {g.robot_id}: {g.case}"] + [""] * len(g.top_positions)
         strips: list[np.ndarray] = []
         strip_colours: list[tuple[int, int, int]] = []
         strip_labels: list[str] = []
@@ -254,7 +280,7 @@ class SwarmRecorder:
                 cone = cone_lines(g.circle_centre, g.circle_radius, g.cone_vertex)
                 strips += cone
                 strip_colours += [PART_COLOURS["cone"]] * len(cone)
-                strip_labels += ["45-degree cone"] * len(cone)
+                strip_labels += ["45-degree cone"] + [""] * (len(cone) - 1)
                 points.append(g.cone_vertex[None, :])
                 colours.append(PART_COLOURS["V"])
                 radii.append(r * 1.4)
@@ -281,7 +307,10 @@ class SwarmRecorder:
             strip_colours.append(PART_COLOURS["target"])
             strip_labels.append("move")
         rec.log(f"{base}/points", rr.Points3D(np.vstack(points), colors=colours, radii=radii, labels=labels))
-        rec.log(f"{base}/lines", rr.LineStrips3D(strips, colors=strip_colours, labels=strip_labels))
+        rec.log(
+            f"{base}/lines",
+            rr.LineStrips3D(strips, colors=strip_colours, labels=strip_labels, radii=[r * 0.25] * len(strips)),
+        )
         self.decisions += 1
 
     def _plane_extent(self) -> tuple[float, float, float]:
@@ -294,10 +323,10 @@ class SwarmRecorder:
 
 
 def robot_radius_for(positions: np.ndarray) -> float:
-    """A point radius that reads well at the swarm's scale (1.5% of its initial diameter)."""
+    """A point radius that reads well at the swarm's scale (2.5% of its initial extent)."""
     pts = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     span = float(np.ptp(pts, axis=0).max()) if len(pts) > 1 else 1.0
-    return max(span, 1e-6) * 0.015
+    return max(span, 1e-6) * 0.025
 
 
 def _describe(event: Event) -> str:
