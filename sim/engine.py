@@ -152,7 +152,8 @@ class SimEngine:
         self.rule = RULES[config.algorithm]
         self.clock = SimClock()
         self._inbox = _Inbox(self.clock)
-        self.core = WorldCore(config, out_dir=out_dir, sink=self._inbox, clock=self.clock)
+        # The log written inline: there are no queries to keep waiting, and a thread hand-off per event costs.
+        self.core = WorldCore(config, out_dir=out_dir, sink=self._inbox, clock=self.clock, log_in_thread=False)
         self.model = self.core.model
         self.robots: list[SimRobot] = []
         for k in range(config.n_robots):
@@ -189,9 +190,10 @@ class SimEngine:
             self.clock.t_s = max(self.clock.t_s, due)
             with self.core.lock:
                 self.core.tick()
-        self.clock.t_s = t_s
-        with self.core.lock:
-            self.core.tick()
+        if self.clock.t_s != t_s or self.model.now_s != t_s:
+            self.clock.t_s = t_s
+            with self.core.lock:
+                self.core.tick()
         return self.take_ended()
 
     def take_ended(self) -> list[MoveEnded]:
@@ -265,7 +267,9 @@ class SimEngine:
 
     def settled(self) -> bool:
         """The zenoh orchestrator's stop test: the world judges the swarm gathered and no planned crash is pending."""
-        return self.model.pending_crashes == 0 and self.model.gathering_point() is not None
+        # The judgement can only hold once the model has announced it (``gathered_points``): cheap test first.
+        m = self.model
+        return m.pending_crashes == 0 and bool(m.gathered_points) and m.gathering_point() is not None
 
     def exhausted(self) -> bool:
         """The Look budget is spent (a guard against rules that loop at one instant)."""

@@ -1,0 +1,135 @@
+"""Robot cycles per second: the sim engine against the zenoh engine, in one run; prints figures, asserts nothing.
+
+    .venv/bin/python bench/bench_engines.py [--sizes 10,100,1000] [--zenoh-sizes 10,100]
+                                            [--schedulers async,fsync,midmove] [--repeats 3]
+
+Sim: for each n and scheduler, a ``ball`` swarm with ``min`` truncation and a
+tiny delta (so it cycles for a long time without gathering) runs until
+``--cycles`` robot cycles (moves sent) or a simulated-time budget; the figure
+is cycles per wall second of the scheduler loop (median over ``--repeats``),
+with the wall time spent in the rule (``plan_move``: frame maps and the rule)
+per cycle and everything else per cycle (world core: message coding, model,
+event log). The bare rule cost per decision on one snapshot of the same n is
+measured beside it. Zenoh: ``gather3d run --until time-limit`` with n robot
+processes; cycles are the summary's whole cycles over the run's time (the
+swarm keeps cycling: null moves once gathered). n = 1,000 is not run on the
+zenoh engine: 1,000 robot processes need ~40 GB of RSS and a router refuses
+sessions past about 350 (docs/performance.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gather3d.rule import gathering3d
+from gather3d.scenarios import SCENARIOS
+from orchestrator.run_options import RunRequest, resolve
+from sim.engine import SimEngine
+from sim.schedulers import make_scheduler
+
+
+def bare_rule_us(n: int) -> float:
+    p = SCENARIOS["ball"].positions(n, seed=1)
+    calls = max(20, 20_000 // n)
+    t0 = time.perf_counter()
+    for k in range(calls):
+        gathering3d(p, self_index=k % n)
+    return (time.perf_counter() - t0) / calls * 1e6
+
+
+def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
+    config = resolve(RunRequest(robots=n, scenario="ball", seed=1, truncation="min", delta=0.001, run_id="bench"))
+    out = Path(tempfile.mkdtemp(prefix="bench-sim-"))
+    try:
+        engine = SimEngine(config, out_dir=out, max_cycles_per_robot=max(1, cycles // n))
+        engine.start()
+        t0 = time.perf_counter()
+        make_scheduler(scheduler, config).drive(engine)
+        wall = time.perf_counter() - t0
+        engine.stop("stopped")
+        moves = engine.stats.moves
+        log_mb = (out / "events.jsonl").stat().st_size / 1e6
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    return {
+        "cycles": moves,
+        "cycles_per_s": moves / wall,
+        "rule_us": engine.stats.rule_s / max(engine.stats.looks, 1) * 1e6,
+        "other_us": (wall - engine.stats.rule_s) / max(moves, 1) * 1e6,
+        "log_mb": log_mb,
+    }
+
+
+def zenoh_rate(n: int, *, seconds: float) -> dict[str, float] | str:
+    out = Path(tempfile.mkdtemp(prefix="bench-zenoh-")) / "run"
+    cmd = [sys.executable, "-m", "orchestrator", "run", "-n", str(n), "--scenario", "ball", "--seed", "1"]
+    cmd += ["--truncation", "min", "--until", "time-limit", "--time-limit", str(seconds), "--no-observer", "-q"]
+    cmd += ["--out", str(out)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 120 + 0.3 * n, check=False)
+        summary_path = out / "summary.json"
+        if not summary_path.exists():
+            return f"no summary (exit {proc.returncode}): {proc.stderr.strip()[-200:]}"
+        s = json.loads(summary_path.read_text())
+    finally:
+        shutil.rmtree(out.parent, ignore_errors=True)
+    cycles = sum(s["cycles_per_robot"])
+    return {"cycles": cycles, "cycles_per_s": cycles / max(s["run_t_s"], 1e-9), "run_t_s": s["run_t_s"]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="10,100,1000")
+    ap.add_argument("--zenoh-sizes", default="10,100")
+    ap.add_argument("--schedulers", default="async,fsync,midmove")
+    ap.add_argument("--cycles", type=int, default=20_000, help="sim cycles per measurement (n = 10; scaled down)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--zenoh-seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    sizes = [int(v) for v in args.sizes.split(",") if v]
+    zsizes = [int(v) for v in args.zenoh_sizes.split(",") if v]
+    print(f"{'engine':<8} {'scheduler':<9} {'n':>5} {'cycles/s':>10} {'rule us':>9} {'other us':>9} "
+          f"{'bare rule us':>12} {'cycles':>7} {'log MB':>7}")  # fmt: skip
+    sim_at: dict[int, float] = {}
+    for n in sizes:
+        bare = bare_rule_us(n)
+        # Fewer cycles for big swarms: every Look logs all n positions (the event log grows as n x cycles).
+        cycles = max(2 * n, int(args.cycles * min(1.0, 10 / n) * (4 if n >= 100 else 1)))
+        for sched in args.schedulers.split(","):
+            runs = [sim_rate(n, sched, cycles=cycles) for _ in range(args.repeats if n <= 100 else 1)]
+            med = sorted(runs, key=lambda r: r["cycles_per_s"])[len(runs) // 2]
+            spread = [r["cycles_per_s"] for r in runs]
+            if sched == "async":
+                sim_at[n] = statistics.median(spread)
+            print(
+                f"{'sim':<8} {sched:<9} {n:>5} {med['cycles_per_s']:>10,.0f} {med['rule_us']:>9.0f} "
+                f"{med['other_us']:>9.0f} {bare:>12.0f} {int(med['cycles']):>7} {med['log_mb']:>7.1f}"
+                + (f"   (min..max {min(spread):,.0f}..{max(spread):,.0f})" if len(runs) > 1 else "")
+            )
+    for n in zsizes:
+        z = zenoh_rate(n, seconds=args.zenoh_seconds)
+        if isinstance(z, str):
+            print(f"{'zenoh':<8} {'async':<9} {n:>5}   failed: {z}")
+            continue
+        ratio = f"   sim async / zenoh = {sim_at[n] / z['cycles_per_s']:.1f}x" if n in sim_at else ""
+        print(f"{'zenoh':<8} {'async':<9} {n:>5} {z['cycles_per_s']:>10,.0f} {'':>9} {'':>9} {'':>12} "
+              f"{int(z['cycles']):>7} {'':>7}{ratio}")  # fmt: skip
+    for n in sizes:
+        if n not in zsizes:
+            print(f"{'zenoh':<8} {'async':<9} {n:>5}   not run (see the docstring: {n} robot processes)")
+    print(f"machine: {np.__name__} {np.__version__}, python {sys.version.split()[0]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
