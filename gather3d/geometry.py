@@ -26,10 +26,14 @@ _MEC_SLACK = 1e-12
 _SHUFFLE_FROM = 16
 
 # From this many points on, points strictly inside the polygon of the extreme
-# points in 32 directions are dropped before Welzl (Akl-Toussaint): they
-# cannot touch the MEC. 32 directions leave under 1% of a uniform disc.
+# points in 8, then 32 directions are dropped before Welzl (Akl-Toussaint):
+# they cannot touch the MEC. The octagon drops ~90% of a uniform disc cheaply;
+# the 32-gon, run on the survivors only (hull points always survive), leaves
+# under 1%.
 _PREFILTER_FROM = 64
-_PREFILTER_DIRS = np.array([[math.cos(k * math.pi / 16.0), math.sin(k * math.pi / 16.0)] for k in range(32)])
+_PREFILTER_DIRS = tuple(
+    np.array([[math.cos(2.0 * math.pi * k / m), math.sin(2.0 * math.pi * k / m)] for k in range(m)]) for m in (8, 32)
+)
 
 # Scans of at least this many points run in numpy, shorter ones in Python.
 _VECTOR_FROM = 48
@@ -92,15 +96,24 @@ def circumcircle(a: Array, b: Array, c: Array) -> Circle2 | None:
 
 
 def _drop_interior(xy: Array) -> Array:
-    """The points of ``xy`` not strictly inside the polygon of its extremes in 32 directions.
+    """The points of ``xy`` not strictly inside the polygons of its extremes in 8, then 32 directions.
 
     Every dropped point is interior to the convex hull, hence strictly inside the
     minimum enclosing circle: the circle of what is kept is the same circle.
-    Points within a relative 1e-9 of the polygon's edges are kept, so rounding
-    never drops a hull point.
     """
-    # Broadcasting, not a matrix product: no BLAS threads for a (n, 2) x (2, 32) product.
-    proj = xy[:, 0:1] * _PREFILTER_DIRS[None, :, 0] + xy[:, 1:2] * _PREFILTER_DIRS[None, :, 1]
+    for dirs in _PREFILTER_DIRS:
+        if len(xy) < _PREFILTER_FROM:
+            break  # Welzl on this few points is cheaper than another pass
+        xy = _drop_inside_polygon(xy, dirs)
+    return xy
+
+
+def _drop_inside_polygon(xy: Array, dirs: Array) -> Array:
+    """The points of ``xy`` not strictly inside the polygon of its extreme points along ``dirs``
+    (unit vectors in counter-clockwise order). Points within a relative 1e-9 of the
+    polygon's edges are kept, so rounding never drops a hull point."""
+    # Broadcasting, not a matrix product: no BLAS threads for a (n, 2) x (2, m) product.
+    proj = xy[:, 0:1] * dirs[None, :, 0] + xy[:, 1:2] * dirs[None, :, 1]
     ext: list[int] = []
     for k in np.argmax(proj, axis=0).tolist():
         if not ext or ext[-1] != k:
@@ -113,10 +126,10 @@ def _drop_interior(xy: Array) -> Array:
     edge = np.roll(poly, -1, axis=0) - poly
     extent = float(np.max(proj.max(axis=0) - proj.min(axis=0)))
     margin = 1e-9 * extent * np.hypot(edge[:, 0], edge[:, 1])
-    rel_x = xy[:, 0:1] - poly[None, :, 0]
-    rel_y = xy[:, 1:2] - poly[None, :, 1]
-    cross = edge[None, :, 0] * rel_y - edge[None, :, 1] * rel_x
-    inside = np.all(cross > margin[None, :], axis=1)
+    inside = np.ones(len(xy), dtype=np.bool_)
+    for (px, py), (ex, ey), m in zip(poly.tolist(), edge.tolist(), margin.tolist(), strict=True):
+        # Strictly left of every counter-clockwise edge, by more than the margin.
+        inside &= ex * (xy[:, 1] - py) - ey * (xy[:, 0] - px) > m
     kept: Array = xy[~inside]
     return kept
 

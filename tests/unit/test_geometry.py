@@ -228,3 +228,13 @@ def test_merge_of_a_gathered_swarm() -> None:
     merged, k = merge_coincident(p, eps=1e-9, keep=803)
     assert merged.tolist() == [[0.5, 0.5, 0.5], *others.tolist()]
     assert k == 4
+
+
+def test_min_enclosing_circle_of_many_cocircular_points() -> None:
+    # Every point is on the hull, so the prefilter keeps all; the circle is the one they lie on.
+    a = np.random.default_rng(4).uniform(0.0, 2.0 * math.pi, size=400)
+    xy = np.column_stack([3.0 * np.cos(a) - 1.0, 3.0 * np.sin(a) + 2.0])
+    assert len(_drop_interior(xy)) == 400
+    mec = min_enclosing_circle(xy)
+    assert (mec.centre_x, mec.centre_y, mec.radius) == pytest.approx((-1.0, 2.0, 3.0), abs=1e-3)
+    assert np.all(mec.distances(xy) <= mec.radius * (1 + 1e-9))
