@@ -244,13 +244,15 @@ def test_a_killed_robot_process_is_a_crash_mid_move(
     assert status["positions"][0] == crash["pos"]
 
 
-def test_sigterm_leaves_a_complete_log_ending_with_run_end(start_world: Callable[..., World]) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_leaves_a_complete_log_ending_with_run_end(start_world: Callable[..., World], signum: int) -> None:
     world = start_world()
     assert world.control("start")[0]
     assert world.move(1, 1, [0.0, 0.0, 0.0])[0]  # a null move: one whole cycle at once
     wait_for(lambda: world.kinds("move_end"), what="the null move's end")
-    world.child.signal_group(signal.SIGTERM)
+    world.child.signal_group(signum)
     assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
+    assert "Traceback" not in world.child.output()
     events = world.events()
     assert [e["kind"] for e in events] == ["run_start", "decision", "move_start", "move_end", "run_end"]
     assert [e["seq"] for e in events] == list(range(len(events)))
