@@ -306,10 +306,23 @@ class SwarmRecorder:
             strips.append(np.vstack([g.pos, g.destination]))
             strip_colours.append(PART_COLOURS["target"])
             strip_labels.append("move")
-        rec.log(f"{base}/points", rr.Points3D(np.vstack(points), colors=colours, radii=radii, labels=labels))
+        rec.log(
+            f"{base}/points",
+            rr.Points3D(
+                np.vstack(points),
+                colors=np.array(colours, dtype=np.uint8),
+                radii=np.array(radii, dtype=np.float32),
+                labels=labels,
+            ),
+        )
         rec.log(
             f"{base}/lines",
-            rr.LineStrips3D(strips, colors=strip_colours, labels=strip_labels, radii=[r * 0.25] * len(strips)),
+            rr.LineStrips3D(
+                strips,
+                colors=np.array(strip_colours, dtype=np.uint8).reshape(-1, 3),
+                labels=strip_labels,
+                radii=np.full(len(strips), r * 0.25, dtype=np.float32),
+            ),
         )
         self.decisions += 1
 
