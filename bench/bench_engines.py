@@ -6,7 +6,8 @@
 Sim: for each n and scheduler, a ``ball`` swarm with ``min`` truncation and a
 tiny delta (so it cycles for a long time without gathering) runs until
 ``--cycles`` robot cycles (moves sent) or a simulated-time budget; the figure
-is cycles per wall second of the scheduler loop (median over ``--repeats``),
+is cycles per wall second of the scheduler loop (median over ``--repeats``)
+and per CPU second of this process (what one core does, on a shared machine),
 with the wall time spent in the rule (``plan_move``: frame maps and the rule)
 per cycle and everything else per cycle (world core: message coding, model,
 event log). The bare rule cost per decision on one snapshot of the same n is
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -53,9 +55,9 @@ def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
     try:
         engine = SimEngine(config, out_dir=out, max_cycles_per_robot=max(1, cycles // n))
         engine.start()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         make_scheduler(scheduler, config).drive(engine)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         engine.stop("stopped")
         moves = engine.stats.moves
         log_mb = (out / "events.jsonl").stat().st_size / 1e6
@@ -64,6 +66,7 @@ def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
     return {
         "cycles": moves,
         "cycles_per_s": moves / wall,
+        "cycles_per_cpu_s": moves / cpu,
         "rule_us": engine.stats.rule_s / max(engine.stats.looks, 1) * 1e6,
         "other_us": (wall - engine.stats.rule_s) / max(moves, 1) * 1e6,
         "log_mb": log_mb,
@@ -98,7 +101,7 @@ def main() -> int:
     args = ap.parse_args()
     sizes = [int(v) for v in args.sizes.split(",") if v]
     zsizes = [int(v) for v in args.zenoh_sizes.split(",") if v]
-    print(f"{'engine':<8} {'scheduler':<9} {'n':>5} {'cycles/s':>10} {'rule us':>9} {'other us':>9} "
+    print(f"{'engine':<8} {'scheduler':<9} {'n':>5} {'cycles/s':>10} {'per CPU s':>10} {'rule us':>9} {'other us':>9} "
           f"{'bare rule us':>12} {'cycles':>7} {'log MB':>7}")  # fmt: skip
     sim_at: dict[int, float] = {}
     for n in sizes:
@@ -112,7 +115,8 @@ def main() -> int:
             if sched == "async":
                 sim_at[n] = statistics.median(spread)
             print(
-                f"{'sim':<8} {sched:<9} {n:>5} {med['cycles_per_s']:>10,.0f} {med['rule_us']:>9.0f} "
+                f"{'sim':<8} {sched:<9} {n:>5} {med['cycles_per_s']:>10,.0f} {med['cycles_per_cpu_s']:>10,.0f} "
+                f"{med['rule_us']:>9.0f} "
                 f"{med['other_us']:>9.0f} {bare:>12.0f} {int(med['cycles']):>7} {med['log_mb']:>7.1f}"
                 + (f"   (min..max {min(spread):,.0f}..{max(spread):,.0f})" if len(runs) > 1 else "")
             )
@@ -122,12 +126,13 @@ def main() -> int:
             print(f"{'zenoh':<8} {'async':<9} {n:>5}   failed: {z}")
             continue
         ratio = f"   sim async / zenoh = {sim_at[n] / z['cycles_per_s']:.1f}x" if n in sim_at else ""
-        print(f"{'zenoh':<8} {'async':<9} {n:>5} {z['cycles_per_s']:>10,.0f} {'':>9} {'':>9} {'':>12} "
+        print(f"{'zenoh':<8} {'async':<9} {n:>5} {z['cycles_per_s']:>10,.0f} {'':>10} {'':>9} {'':>9} {'':>12} "
               f"{int(z['cycles']):>7} {'':>7}{ratio}")  # fmt: skip
     for n in sizes:
         if n not in zsizes:
             print(f"{'zenoh':<8} {'async':<9} {n:>5}   not run (see the docstring: {n} robot processes)")
-    print(f"machine: {np.__name__} {np.__version__}, python {sys.version.split()[0]}")
+    load = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, load {load:.1f}, numpy {np.__version__}, python {sys.version.split()[0]}")
     return 0
 
 

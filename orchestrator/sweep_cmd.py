@@ -11,9 +11,10 @@ every scalar summary metric). Sim runs go to a pool of ``workers`` processes;
 zenoh runs (``gather3d run`` subprocesses, 1 + n processes each) at most
 ``zenoh_workers`` at a time. Progress and an ETA go to stderr.
 
-Resumable: run again with the same FILE and OUT and the rows already in
+Resumable: run again with the same FILE and OUT and the finished rows in
 ``results.jsonl`` are kept, not redone (a run cut off half-way leaves no row
-and is redone from scratch). With ``expect = "gathered"`` every row is
+and is redone from scratch; an ``error`` row is tried again, and the later
+line for a key wins). With ``expect = "gathered"`` every row is
 checked (every live robot gathered) and failures are listed with the command
 that reproduces each.
 
@@ -281,7 +282,8 @@ def run_sweep(
     runs_dir.mkdir(exist_ok=True)
     results = out / RESULTS_JSONL
     wanted = {p.key for p in spec.runs}
-    done = {r["key"]: r for r in read_rows(results) if r.get("key") in wanted}
+    # Finished rows are kept; error rows (a zenoh run that failed to start, say) are tried again.
+    done = {r["key"]: r for r in read_rows(results) if r.get("key") in wanted and r.get("status") == "ok"}
     todo = [p for p in spec.runs if p.key not in done]
     bar = SweepProgress(stream, total=len(spec.runs), already=len(done), enabled=progress)
     if progress and done:

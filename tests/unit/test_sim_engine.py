@@ -166,3 +166,24 @@ def test_the_time_limit_is_simulated_time(tmp_path: Path) -> None:
 def test_an_unknown_scheduler_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="unknown scheduler 'lockstep'"):
         run_sim(_config(), out_dir=tmp_path, scheduler="lockstep")
+
+
+def test_gather3d_run_engine_sim_writes_the_run_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from orchestrator.cli import main
+
+    out = tmp_path / "cli"
+    args = ["run", "--engine", "sim", "--scheduler", "ssync", "-n", "6", "--scenario", "two-top", "--seed", "2"]
+    args += ["--run-id", "cli-run"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert "gathered (ssync, simulated)" in capsys.readouterr().out
+    assert {p.name for p in out.iterdir()} >= {"config.json", "events.jsonl", "summary.json"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["gathered"]
+    assert summary["scheduler"] == "ssync"
+    # The resolved config reruns the same run (under the same run id: a rerun otherwise gets a fresh one).
+    again = tmp_path / "again"
+    assert main(["run", "--engine", "sim", "--scheduler", "ssync", "--config", str(out / "config.json"),
+                 "--run-id", "cli-run", "--out", str(again), "-q"]) == 0  # fmt: skip
+    assert (again / "events.jsonl").read_bytes() == (out / "events.jsonl").read_bytes()
+    assert main(["run", "--scheduler", "fsync", "--out", str(tmp_path / "no")]) == 2
+    assert "needs --engine sim" in capsys.readouterr().err
