@@ -8,10 +8,10 @@ tiny delta (so it cycles for a long time without gathering) runs until
 ``--cycles`` robot cycles (moves sent) or a simulated-time budget; the figure
 is cycles per wall second of the scheduler loop (median over ``--repeats``)
 and per CPU second of this process (what one core does, on a shared machine),
-with the wall time spent in the rule (``plan_move``: frame maps and the rule)
-per cycle and everything else per cycle (world core: message coding, model,
-event log). The bare rule cost per decision on one snapshot of the same n is
-measured beside it. Zenoh: ``gather3d run --until time-limit`` with n robot
+with the CPU time spent in the Compute step (``plan_move``: frame maps and
+the rule) per cycle and all the rest per cycle (world core: message coding,
+model, event log; the scheduler). The bare rule's CPU time per decision on
+one snapshot of the same n is measured beside it. Zenoh: ``gather3d run --until time-limit`` with n robot
 processes; cycles are the summary's whole cycles over the run's time (the
 swarm keeps cycling: null moves once gathered). n = 1,000 is not run on the
 zenoh engine: 1,000 robot processes need ~40 GB of RSS and a router refuses
@@ -41,12 +41,13 @@ from sim.schedulers import make_scheduler
 
 
 def bare_rule_us(n: int) -> float:
+    """CPU microseconds per decision of the bare rule on one ``ball`` snapshot of n robots."""
     p = SCENARIOS["ball"].positions(n, seed=1)
     calls = max(20, 20_000 // n)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(calls):
         gathering3d(p, self_index=k % n)
-    return (time.perf_counter() - t0) / calls * 1e6
+    return (time.process_time() - t0) / calls * 1e6
 
 
 def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
@@ -67,8 +68,8 @@ def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
         "cycles": moves,
         "cycles_per_s": moves / wall,
         "cycles_per_cpu_s": moves / cpu,
-        "rule_us": engine.stats.rule_s / max(engine.stats.looks, 1) * 1e6,
-        "other_us": (wall - engine.stats.rule_s) / max(moves, 1) * 1e6,
+        "rule_us": engine.stats.rule_cpu_s / max(engine.stats.looks, 1) * 1e6,
+        "other_us": (cpu - engine.stats.rule_cpu_s) / max(moves, 1) * 1e6,
         "log_mb": log_mb,
     }
 

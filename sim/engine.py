@@ -134,8 +134,8 @@ class SimStats:
     looks: int = 0
     moves: int = 0
     refusals: int = 0
-    rule_s: float = 0.0
-    """Wall seconds spent in the rule (plan_move), for profiling."""
+    rule_cpu_s: float = 0.0
+    """CPU seconds spent in the Compute step (plan_move: frame maps and the rule), for profiling."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -224,9 +224,9 @@ class SimEngine:
         self.stats.looks += 1
         msg = messages.decode(reply.payload, expect="snapshot")
         points_rel = np.asarray(msg["points_rel"], dtype=np.float64).reshape(-1, 3)
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: on a shared machine wall time measures the neighbours
         plan = plan_move(points_rel, frame=robot.frame, rule=self.rule)
-        self.stats.rule_s += time.perf_counter() - t0
+        self.stats.rule_cpu_s += time.process_time() - t0
         return Pending(msg_id, plan)
 
     def move(self, robot_id: int, pending: Pending) -> float | None:
@@ -319,7 +319,7 @@ def run_sim(config: RunConfig, *, out_dir: Path, scheduler: str = "async", write
     summary["sim"] = {
         "looks": engine.stats.looks,
         "moves": engine.stats.moves,
-        "rule_s": engine.stats.rule_s,
+        "rule_cpu_s": engine.stats.rule_cpu_s,
         "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
         **engine.stats.extra,
     }
