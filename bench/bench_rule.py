@@ -5,16 +5,21 @@
 For snapshots of 10, 100 and 1,000 positions (the built-in ``ball`` scenario
 and ``random-cocircular-top``, which exercises the co-circle branch), each
 repeat times a fixed set of seeded snapshots decided for robot 0 and reports
-decisions per second; the figure printed is the median over repeats, with the
-spread (min..max). Then it pipes ``--lines`` ten-point snapshots through the
-real ``gather3d decide`` console script and reports lines per second (median
-of three runs). Run on a quiet machine for figures worth quoting.
+decisions per second, both per second of this process's CPU time (the
+figure to quote on a shared, busy machine: other processes' load barely moves
+it) and per second of wall time; each is the median over repeats, with the
+spread (min..max) of the CPU figure. Then it pipes ``--lines`` ten-point
+snapshots through the real ``gather3d decide`` console script and reports
+lines per second of the child's CPU time and of wall time (median of three
+runs; the wall time includes interpreter start-up).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -28,7 +33,7 @@ from gather3d.rule import gathering3d, gathering3d_mec
 from gather3d.scenarios import SCENARIOS
 
 
-def _rate(rule_name: str, scenario: str, n: int, *, repeats: int) -> tuple[float, float, float]:
+def _rate(rule_name: str, scenario: str, n: int, *, repeats: int) -> tuple[float, float, float, float]:
     rule = {"gathering3d": gathering3d, "gathering3d-mec": gathering3d_mec}[rule_name]
     snaps = [SCENARIOS[scenario].positions(n, seed=seed) for seed in range(20)]
     # Enough calls per repeat that one repeat takes roughly 0.2 s.
@@ -37,16 +42,18 @@ def _rate(rule_name: str, scenario: str, n: int, *, repeats: int) -> tuple[float
         rule(p, self_index=0)
     per_call = (time.perf_counter() - t0) / len(snaps)
     calls = max(len(snaps), int(0.2 / per_call))
-    rates = []
+    cpu_rates, wall_rates = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         for c in range(calls):
             rule(snaps[c % len(snaps)], self_index=0)
-        rates.append(calls / (time.perf_counter() - t0))
-    return statistics.median(rates), min(rates), max(rates)
+        cpu_rates.append(calls / (time.process_time() - c0))
+        wall_rates.append(calls / (time.perf_counter() - t0))
+    return statistics.median(cpu_rates), min(cpu_rates), max(cpu_rates), statistics.median(wall_rates)
 
 
 def _decide_batch(lines: int, *, runs: int) -> tuple[float, float]:
+    """(median child CPU seconds, median wall seconds) of ``gather3d decide`` on ``lines`` lines."""
     exe = shutil.which("gather3d", path=str(Path(sys.executable).parent))
     if exe is None:
         raise SystemExit("bench_rule: the gather3d console script is not installed next to this python")
@@ -55,15 +62,17 @@ def _decide_batch(lines: int, *, runs: int) -> tuple[float, float]:
         json.dumps({"points": rng.normal(size=(10, 3)).round(6).tolist(), "self": int(rng.integers(10))}) + "\n"
         for _ in range(lines)
     ).encode()
-    walls = []
+    cpus, walls = [], []
     for _ in range(runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         out = subprocess.run([exe, "decide"], input=payload, capture_output=True, check=True)
         walls.append(time.perf_counter() - t0)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
         if out.stdout.count(b"\n") != lines:
             raise SystemExit("bench_rule: decide did not answer every line")
-    wall = statistics.median(walls)
-    return wall, lines / wall
+    return statistics.median(cpus), statistics.median(walls)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,14 +80,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=7, help="timed repeats per case (median reported)")
     parser.add_argument("--lines", type=int, default=10_000, help="lines in the decide batch")
     args = parser.parse_args(argv)
-    print(f"{'rule':<16} {'scenario':<22} {'n':>5} {'decisions/s (median)':>21} {'min..max':>18}")
+    print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"{'rule':<16} {'scenario':<22} {'n':>5} {'decisions/CPU-s':>16} {'min..max':>17} {'decisions/wall-s':>17}")
     for scenario in ("ball", "random-cocircular-top"):
         for n in (10, 100, 1000):
             for rule_name in ("gathering3d", "gathering3d-mec"):
-                med, lo, hi = _rate(rule_name, scenario, n, repeats=args.repeats)
-                print(f"{rule_name:<16} {scenario:<22} {n:>5} {med:>21,.0f} {lo:>8,.0f}..{hi:<8,.0f}")
-    wall, rate = _decide_batch(args.lines, runs=3)
-    print(f"gather3d decide: {args.lines:,} ten-point lines in {wall:.2f} s (median of 3) = {rate:,.0f} lines/s")
+                med, lo, hi, wall_med = _rate(rule_name, scenario, n, repeats=args.repeats)
+                print(
+                    f"{rule_name:<16} {scenario:<22} {n:>5} {med:>16,.0f} {lo:>8,.0f}..{hi:<8,.0f} {wall_med:>17,.0f}"
+                )
+    cpu, wall = _decide_batch(args.lines, runs=3)
+    print(
+        f"gather3d decide: {args.lines:,} ten-point lines: {cpu:.2f} CPU-s ({args.lines / cpu:,.0f} lines/CPU-s), "
+        f"{wall:.2f} s wall ({args.lines / wall:,.0f} lines/s), median of 3"
+    )
+    print(f"load average at end: {os.getloadavg()[0]:.1f}")
     return 0
 
 
