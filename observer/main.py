@@ -45,6 +45,7 @@ log = logging.getLogger("observer")
 
 STATS_FILE = "observer.json"
 READY_LINE = "observer: READY"
+WORLD_GONE_GRACE_S = 1.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,12 +91,18 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     def on_telemetry(sample: zenoh.Sample) -> None:
         inbox.put(TELEMETRY, sample.payload.to_bytes())
 
+    def stop_now() -> None:
+        stop.set()
+        inbox.wake()
+
     def on_world(sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
             if world_seen.is_set():
-                log.info("the world's token is gone: stopping")
-                stop.set()
-                inbox.wake()
+                # The world's last events (run_end) may still be on their way: a grace period.
+                log.info("the world's token is gone: stopping in %.1f s", WORLD_GONE_GRACE_S)
+                timer = threading.Timer(WORLD_GONE_GRACE_S, stop_now)
+                timer.daemon = True
+                timer.start()
         else:
             world_seen.set()
 
@@ -117,7 +124,10 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
         finally:
             session.close()
     finally:
-        rec.flush()
+        try:
+            rec.flush()
+        except Exception as exc:  # a viewer that went away makes flush raise; the file is still closed below
+            log.warning("flushing the recording: %s", exc)
         rec.disconnect()
         stats = {"recording": str(path), **observer.stats()}
         (args.out / STATS_FILE).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")

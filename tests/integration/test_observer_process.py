@@ -71,9 +71,15 @@ class Swarm:
                 if m is not None:
                     self._telemetry[m["robot_id"]].put(messages.encode("decision", **m))
 
+    def world_gone(self) -> None:
+        """The world process ends: its liveliness token goes away."""
+        self._world_token.undeclare()
+        self._world_token = None
+
     def close(self) -> None:
         for entity in (self._sub, self._world_token, self._events, *self._telemetry.values()):
-            entity.undeclare()
+            if entity is not None:
+                entity.undeclare()
         self.session.close()
 
 
@@ -222,3 +228,21 @@ def test_frames_reach_the_file_as_they_come_and_a_signal_keeps_them(
         assert stats["events"] == half + 1
     else:
         assert code == -signal.SIGKILL
+
+
+@pytest.mark.integration
+def test_the_observer_stops_when_the_world_is_gone(swarm: Swarm, observer_dir: Path) -> None:
+    events = swarm.run.events
+    half = events[len(events) // 2]["seq"]
+    proc = _start_observer(swarm, observer_dir)
+    try:
+        _wait_ready(swarm, proc)
+        swarm.play(upto=half)
+        swarm.world_gone()
+        assert proc.wait(timeout=30) == 0
+    finally:
+        _stop(proc)
+    stats = json.loads((observer_dir / "observer.json").read_text())
+    assert stats["ended"] is None
+    assert stats["events"] == half + 1
+    assert "/world/robots" in rrd_entities(observer_dir / "recording.rrd")
