@@ -21,7 +21,7 @@ from gather3d.config import RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
 
 # Fast runs: a short crossing time keeps every case to a few seconds.
-FAST = ["--quiet"]
+FAST = ["--quiet", "--no-observer"]
 
 
 @dataclass

@@ -60,7 +60,9 @@ def test_a_signal_to_gather3d_run_stops_everything(
 def test_bad_messages_are_rejected_counted_and_the_run_still_gathers(
     spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
-    run = start_run(spawn, tmp_path, ["--robots", "4", "--scenario", "unique-top", "--speed", "1.5"])
+    # Speed 0.5: the first climbs take about six seconds, so a robot seen moving is still moving
+    # when the impersonated move arrives.
+    run = start_run(spawn, tmp_path, ["--robots", "4", "--scenario", "unique-top", "--speed", "0.5"])
     wait_for(lambda: (run.out / "zenoh.json").exists(), timeout_s=30.0, what="zenoh.json")
     attach = json.loads((run.out / "zenoh.json").read_text())
     keys = RunKeys(attach["run_id"])

@@ -216,3 +216,15 @@ def test_every_registered_rule_runs_in_the_loop() -> None:
     for name, rule in RULES.items():
         plan = plan_move(np.array(UNIQUE_TOP) - UNIQUE_TOP[1], frame=LocalFrame(yaw_rad=1.0), rule=rule)
         np.testing.assert_allclose(plan.displacement_in_world, np.subtract(UNIQUE_TOP[0], UNIQUE_TOP[1]), err_msg=name)
+
+
+def test_the_robot_process_refuses_a_bad_config_in_one_line(tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    from robot_agent.__main__ import main
+
+    missing = ["--config", str(tmp_path / "none.json"), "--robot-id", "0", "--connect", "tcp/127.0.0.1:9"]
+    assert main(missing) == 2
+    assert capsys.readouterr().err.strip() == f"robot_agent: error: no run config at {tmp_path / 'none.json'}"
+    config = RunConfig(run_id="t", seed=0, positions=((0.0, 0.0, 0.0),), delta=0.1)
+    config.save(tmp_path / "config.json")
+    assert main(["--config", str(tmp_path / "config.json"), "--robot-id", "3", "--connect", "tcp/127.0.0.1:9"]) == 2
+    assert "is not a robot of this run" in capsys.readouterr().err
