@@ -9,11 +9,12 @@ Times in the log are simulated seconds; ``wall_s`` is what the run cost.
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
-from sim.engine import run_sim
+from sim.engine import SimEngine, run_sim
 from sim.schedulers import SCHEDULERS
 
 ENGINES = ("zenoh", "sim")
@@ -29,9 +30,29 @@ def check_engine(engine: str, scheduler: str) -> None:
         raise ConfigError(f"--scheduler {scheduler} needs --engine sim (the zenoh engine is async by nature)")
 
 
+class _Progress:
+    """One stderr line at most every second of wall time: simulated time, cycles, who is alive and moving."""
+
+    def __init__(self) -> None:
+        self._last = time.monotonic()
+
+    def __call__(self, engine: SimEngine) -> None:
+        now = time.monotonic()
+        if now - self._last < 1.0:
+            return
+        self._last = now
+        m = engine.model
+        print(
+            f"sim t {engine.now_s:.3f} s: {int(m.cycles.sum())} cycles, {int(m.alive.sum())}/{m.n_robots} alive, "
+            f"{int(m.moving.sum())} moving",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False) -> int:
     """Run ``config`` on the sim engine into ``out``; exit status 0 when gathered, 1 otherwise."""
-    result = run_sim(config, out_dir=out, scheduler=scheduler)
+    result = run_sim(config, out_dir=out, scheduler=scheduler, progress=None if quiet else _Progress())
     s = result.summary
     if quiet:
         return 0 if s["gathered"] else 1

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ from robot_agent.compute import Plan, plan_move
 from world.core import WorldCore
 
 SUMMARY_FILE = "summary.json"
+PROGRESS_EVERY = 500
 DEFAULT_MAX_CYCLES_PER_ROBOT = 20_000
 """Guard against a rule that never settles at one instant of simulated time: Looks per robot, then stop."""
 
@@ -162,6 +164,8 @@ class SimEngine:
             self.robots.append(SimRobot(k, frame, RobotClock(rng, config.clock)))
             self.core.on_robot_token(k, present=True)
         self.stats = SimStats()
+        self.on_progress: Callable[[SimEngine], None] | None = None
+        """Called every ``PROGRESS_EVERY`` Looks (a long run shows progress; the run never depends on it)."""
         self.max_looks = max_cycles_per_robot * config.n_robots
         self.time_limit_s = config.time_limit_s
         self._started = False
@@ -222,6 +226,8 @@ class SimEngine:
             self._refused(robot, reply.payload)
             return None
         self.stats.looks += 1
+        if self.on_progress is not None and self.stats.looks % PROGRESS_EVERY == 0:
+            self.on_progress(self)
         msg = messages.decode(reply.payload, expect="snapshot")
         points_rel = np.asarray(msg["points_rel"], dtype=np.float64).reshape(-1, 3)
         t0 = time.process_time()  # CPU time: on a shared machine wall time measures the neighbours
@@ -293,7 +299,14 @@ class SimResult:
     stats: SimStats
 
 
-def run_sim(config: RunConfig, *, out_dir: Path, scheduler: str = "async", write_summary: bool = True) -> SimResult:
+def run_sim(
+    config: RunConfig,
+    *,
+    out_dir: Path,
+    scheduler: str = "async",
+    write_summary: bool = True,
+    progress: Callable[[SimEngine], None] | None = None,
+) -> SimResult:
     """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
 
     Writes ``events.jsonl`` and (``write_summary``) ``summary.json``; the
@@ -305,6 +318,7 @@ def run_sim(config: RunConfig, *, out_dir: Path, scheduler: str = "async", write
     sched = make_scheduler(scheduler, config)
     t0 = time.perf_counter()
     engine = SimEngine(config, out_dir=out_dir)
+    engine.on_progress = progress
     engine.start()
     try:
         reason = sched.drive(engine)
