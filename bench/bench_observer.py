@@ -93,15 +93,20 @@ def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
     }
 
 
-def bench_real(n: int, *, window_s: float, tmp: Path) -> dict[str, float]:
+def bench_real(n: int, *, window_s: float, tmp: Path) -> dict[str, float] | None:
+    """The live observer's figures in a real run of ``n`` robots, or None if the run failed."""
     out = tmp / f"real-{n}"
     cmd = [sys.executable, "-m", "orchestrator", "run", "--robots", str(n), "--scenario", "ball", "--seed", "1",
            "--until", "time-limit", "--time-limit", str(window_s), "--quiet", "--out", str(out)]  # fmt: skip
     repo = Path(__file__).resolve().parents[1]
     subprocess.run(cmd, cwd=repo, timeout=window_s + 120 + n, check=False, stdout=subprocess.DEVNULL)
+    if not (out / "observer.json").exists() or not (out / "events.jsonl").exists():
+        return None
     stats = json.loads((out / "observer.json").read_text())
     lines = (out / "events.jsonl").read_text().splitlines()
     run_s = json.loads(lines[-1])["t_s"]
+    if run_s <= 0.0:
+        return None
     size = (out / "recording.rrd").stat().st_size
     return {
         "robots": n,
@@ -150,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
             )
             for n in args.robots:
                 q = bench_real(n, window_s=args.real, tmp=Path(tmp))
+                if q is None:
+                    print(f"{n:>6} the run failed (see the error above)", flush=True)
+                    continue
                 print(
                     f"{q['robots']:>6} {q['events']:>7} {q['events_per_s']:>9.0f} {q['received']:>9} "
                     f"{q['dropped']:>6} {q['logging_ms_per_event']:>12.3f} {q['from_telemetry']:>9} "
