@@ -27,22 +27,30 @@ EVENT, TELEMETRY = "event", "telemetry"
 
 
 class Inbox:
-    """A bounded FIFO of ``(channel, payload)``; a put into a full inbox drops the oldest."""
+    """A bounded FIFO of ``(channel, payload)``: at most ``capacity`` items and
+    ``max_bytes`` of payload (a Look event carries every robot's position); a put
+    into a full inbox drops the oldest items and counts them."""
 
-    def __init__(self, capacity: int) -> None:
-        if capacity < 1:
-            raise ValueError(f"inbox capacity must be >= 1, got {capacity}")
-        self._items: deque[tuple[str, bytes]] = deque(maxlen=capacity)
+    def __init__(self, capacity: int, *, max_bytes: int = 64 * 2**20) -> None:
+        if capacity < 1 or max_bytes < 1:
+            raise ValueError(f"inbox capacity and max_bytes must be >= 1, got {capacity}, {max_bytes}")
+        self._items: deque[tuple[str, bytes]] = deque()
         self._cond = threading.Condition()
+        self.capacity = capacity
+        self.max_bytes = max_bytes
+        self._bytes = 0
         self.received = 0
         self.dropped = 0
 
     def put(self, channel: str, payload: bytes) -> None:
         with self._cond:
-            if len(self._items) == self._items.maxlen:
-                self.dropped += 1
             self._items.append((channel, payload))
+            self._bytes += len(payload)
             self.received += 1
+            while len(self._items) > 1 and (len(self._items) > self.capacity or self._bytes > self.max_bytes):
+                _, old = self._items.popleft()
+                self._bytes -= len(old)
+                self.dropped += 1
             self._cond.notify()
 
     def take(self, *, timeout_s: float) -> list[tuple[str, bytes]]:
@@ -52,6 +60,7 @@ class Inbox:
                 self._cond.wait(timeout_s)
             out = list(self._items)
             self._items.clear()
+            self._bytes = 0
             return out
 
     def wake(self) -> None:

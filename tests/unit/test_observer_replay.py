@@ -192,6 +192,12 @@ def test_inbox_drops_the_oldest_when_full() -> None:
     assert (inbox.received, inbox.dropped) == (5, 2)
     assert [p for _, p in inbox.take(timeout_s=0.0)] == [b"\x02", b"\x03", b"\x04"]
     assert inbox.take(timeout_s=0.0) == []
+    # Bounded in bytes too: three 40-byte payloads do not fit in 100 bytes.
+    small = Inbox(100, max_bytes=100)
+    for k in range(3):
+        small.put("event", bytes([k]) * 40)
+    assert small.dropped == 1
+    assert [p[0] for _, p in small.take(timeout_s=0.0)] == [1, 2]
 
 
 def test_live_observer_skips_malformed_messages(tmp_path: Path, crash_run: SimRun) -> None:
