@@ -29,7 +29,7 @@ import numpy as np
 
 from gather3d.decision_io import decision_to_dict
 from gather3d.geometry import Array
-from gather3d.rule import RULES, Decision, Rule
+from gather3d.rule import RULES, Case, Decision, Rule
 
 _FLOAT_MAX = sys.float_info.max
 
@@ -108,8 +108,19 @@ def explain(decision: Decision) -> str:
         lines.append(f"the robot is on S: it climbs the 45-degree cone to its vertex V = {_fmt(d.cone_vertex)}")
     if d.triangle_peak is not None:
         lines.append(f"two positions on top: it climbs to the equilateral triangle's peak T = {_fmt(d.triangle_peak)}")
+    if d.case is Case.TO_CIRCLE_FROM_INSIDE:
+        lines.append("the robot is inside S: it goes to the nearest position of CS (3D distance)")
+    elif d.case is Case.TO_CIRCLE_FROM_BELOW:
+        lines.append("the robot is below the top plane: it goes to the nearest position of CS (3D distance)")
+    elif d.case is Case.TO_CLOSEST_OF_TWO:
+        lines.append("the robot is below the top plane: it goes to the nearer of the two top positions")
+    elif d.case is Case.TO_UNIQUE_TOP:
+        lines.append("the robot is below the top plane: it goes to the one top position")
     if len(d.candidates) > 1:
-        lines.append(f"{len(d.candidates)} candidates tied for ClosestPoint: " + ", ".join(map(_fmt, d.candidates)))
+        lines.append(
+            f"{len(d.candidates)} candidates tied for ClosestPoint (the smallest X, Y, Z in this frame wins): "
+            + ", ".join(map(_fmt, d.candidates))
+        )
     verb = "stays where it is (null move)" if d.is_null_move else f"moves to {_fmt(d.destination)}"
     lines.append(f"case {d.case.value}: the robot {verb}")
     return "\n".join(lines)

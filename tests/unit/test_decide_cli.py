@@ -70,6 +70,17 @@ def test_explain_prints_reasons_for_a_person() -> None:
         json.loads(text.splitlines()[1])
 
 
+def test_explain_names_the_tie_and_the_inside_robot() -> None:
+    # MEC variant on (-2,0), (2,0), (0,0.5): the apex is inside S and tied between the ends.
+    obtuse = [[-2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.5, 0.0]]
+    out = decide((line(obtuse, 2) + "\n").encode(), "--explain", "--algorithm", "gathering3d-mec")
+    text = out.stdout.decode()
+    assert "S is the minimum enclosing circle: centre (0, 0, 0), radius 2" in text
+    assert "the robot is inside S" in text
+    assert "2 candidates tied for ClosestPoint" in text
+    assert "case to_circle_from_inside: the robot moves to (-2, 0, 0)" in text
+
+
 BAD_LINES: list[tuple[bytes, str]] = [
     (b'{"points": [[0, 0, 0]], "self": 0', "malformed JSON"),
     (b"[1, 2, 3]", "expected an object"),
