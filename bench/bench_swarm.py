@@ -3,14 +3,16 @@
     .venv/bin/python bench/bench_swarm.py [--sizes 10 100 200] [--window 8] [--clock-scale 1]
 
 For each N it runs the real thing, ``gather3d run --robots N`` (the seeded
-``ball`` scenario, a world and N robot processes on an embedded router), kept
+``ball`` scenario, a world and N robot processes on an embedded router, no
+observer), kept
 cycling for ``--window`` seconds after the start (``--until time-limit``), with
 ``--robot-stats`` so that every robot records the round trip of each of its
 Look and Move queries. Beside the swarm, in the same run and through the same
 router, a prober process alternates a bare query, answered at once by an echo
 server process with a payload of the size of an N-robot snapshot (two client
-hops, like a Look, but no world behind it), and a real Look (as robot 0: only
-the world's gathering judgement of robot 0 is disturbed while it probes). The
+hops, like a Look, but no world behind it), and a real Look (as robot 0: it
+starts once the swarm has gathered, since its Looks keep the world from judging
+robot 0's cycles; so it measures Looks of N robots at one point). The
 prober runs at the robots' CPU priority (``ROBOT_NICE``). While the run goes
 the bench samples, from ``/proc``, the world's CPU time and every robot's
 memory (resident, proportional share, private).
@@ -147,7 +149,7 @@ def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text:
 def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict[str, Any]:
     out = tmp / f"swarm-{n}"
     run_args = ["-m", "orchestrator", "run", "--robots", str(n), "--scenario", "ball", "--seed", "1",
-                "--until", "time-limit", "--time-limit", str(window_s), "--robot-stats", "--quiet",
+                "--until", "time-limit", "--time-limit", str(window_s), "--robot-stats", "--quiet", "--no-observer",
                 "--clock-scale", str(clock_scale), "--out", str(out)]  # fmt: skip
     run = spawn(run_args, tmp / f"run-{n}.log")
     helpers: list[subprocess.Popen[bytes]] = []
@@ -161,7 +163,11 @@ def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict
         key = f"bench/{attach['run_id']}/echo"
         snapshot_bytes = 9 * 3 * n + 40  # msgpack: a float64 is 9 bytes
         helpers.append(spawn(["-c", ECHO, attach["connect"], key, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
-        probe_s = max(1.0, window_s - 2.0)
+        t_start = time.monotonic()
+        # The prober's Looks (as robot 0) would keep the world from judging robot 0's cycles:
+        # it starts once the swarm has gathered (or half-way through the window).
+        wait_file(out / "events.jsonl", run, window_s / 2.0, '"kind":"gathered"')
+        probe_s = max(1.0, window_s - (time.monotonic() - t_start) - 1.5)
         vision = f"gather3d/run/{attach['run_id']}/world/vision"
         probe_args = ["-c", PROBE, attach["connect"], key, vision, str(probe_s), "0.005", str(ROBOT_NICE)]
         probe = spawn(probe_args, tmp / f"probe-{n}.log")
