@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from proc_helpers import REPO, Child
-from run_helpers import assert_all_live_gathered, start_run
+from run_helpers import Run, assert_all_live_gathered, start_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -53,9 +53,10 @@ def _not_blank(png: Path) -> None:
 
 
 def test_a_run_is_recorded_live_rebuilt_alike_and_reported(spawn: Callable[..., Child], tmp_path: Path) -> None:
-    run = start_run(
-        spawn, tmp_path, ["--robots", "7", "--scenario", "cocircular-top", "--seed", "4", "--crash", "6@0.2"]
-    )
+    # Not start_run: its fast options turn the observer off, and this run is about it.
+    out = tmp_path / "run"
+    args = ["--robots", "7", "--scenario", "cocircular-top", "--seed", "4", "--crash", "6@0.2", "--quiet"]
+    run = Run(child=spawn(["-m", "orchestrator", "run", "--out", str(out), *args], name="run"), out=out)
     summary = assert_all_live_gathered(run)
     events = run.events()
     assert any(e["kind"] == "crash" for e in events)
