@@ -250,7 +250,7 @@ class RunDriver:
             raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
         robots = [group.start(f"robot-{k}", "robot_agent", [*common, *self._robot_args(k)]) for k in range(n)]
         group.write_pids()
-        ready_timeout_s = 15.0 + 0.15 * n
+        ready_timeout_s = 20.0 + 0.3 * n  # ~0.25 s of CPU to start each interpreter, on a shared machine
         self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
 
         def ready() -> bool:
