@@ -13,14 +13,18 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import make_config, simulate
+from observer_sim import make_config, rrd_entities, simulate
+from observer_swarm import Swarm, start_observer, stop, wait_ready
 
 from observer.rebuild import rebuild_recording
 from orchestrator.view_cmd import viewer_binary
@@ -45,44 +49,86 @@ EXPECTED_VIEWS = {
 }
 
 
-def test_the_viewer_renders_the_recording_without_errors(tmp_path: Path) -> None:
-    import matplotlib.image
+@dataclass
+class Viewer:
+    url: str
+    client: Any
+    """A ``rerun.experimental.ViewerClient`` connected to the headless viewer."""
+
+
+@pytest.fixture
+def viewer(tmp_path: Path) -> Iterator[Viewer]:
+    """The viewer shipped with rerun-sdk, headless on a free loopback port."""
     from rerun.experimental import ViewerClient
 
-    sim = simulate(tmp_path / "run", make_config(scenario="cocircular-top", n=7, seed=8, run_id="viewer-test"))
-    rebuild_recording(sim.run_dir)
-    cone_seq = next(e["seq"] for e in sim.events if e["kind"] == "decision" and e["case"] == "to_cone_vertex")
     port = int(free_loopback_endpoint().rsplit(":", 1)[1])
     cmd = [str(viewer_binary()), "--headless", "--port", str(port), "--window-size", "960x540", "--bind", "127.0.0.1"]
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
     with (tmp_path / "viewer.log").open("wb") as log:
-        viewer = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         deadline = time.monotonic() + 60.0
         client = None
         while client is None:
             try:
-                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                client = ViewerClient.connect(url)
             except Exception:
-                assert viewer.poll() is None, (tmp_path / "viewer.log").read_text(errors="replace")
+                assert proc.poll() is None, (tmp_path / "viewer.log").read_text(errors="replace")
                 assert time.monotonic() < deadline, "the headless viewer did not answer in 60 s"
                 time.sleep(0.2)
-        client.open(str(sim.run_dir / "recording.rrd"))
-        client.set_time("seq", sequence=cone_seq, play_state="paused")
-        state = client.get_state()
-        while state.loading or {v.name for v in state.views} != EXPECTED_VIEWS:
-            assert time.monotonic() < deadline, f"views: {[v.name for v in state.views]}"
-            time.sleep(0.2)
-            state = client.get_state()
-        time.sleep(2.0)  # the software rasterizer needs a moment for the first frames
-        png = client.take_screenshot()
-        reports = {v.name: v.reports for v in client.get_state().views if v.reports}
-        assert reports == {}
+        yield Viewer(url=url, client=client)
     finally:
-        os.killpg(viewer.pid, signal.SIGKILL)
-        viewer.wait(timeout=10)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+
+
+def test_the_viewer_renders_the_recording_without_errors(viewer: Viewer, tmp_path: Path) -> None:
+    import matplotlib.image
+
+    sim = simulate(tmp_path / "run", make_config(scenario="cocircular-top", n=7, seed=8, run_id="viewer-test"))
+    rebuild_recording(sim.run_dir)
+    cone_seq = next(e["seq"] for e in sim.events if e["kind"] == "decision" and e["case"] == "to_cone_vertex")
+    client = viewer.client
+    client.open(str(sim.run_dir / "recording.rrd"))
+    client.set_time("seq", sequence=cone_seq, play_state="paused")
+    deadline = time.monotonic() + 60.0
+    state = client.get_state()
+    while state.loading or {v.name for v in state.views} != EXPECTED_VIEWS:
+        assert time.monotonic() < deadline, f"views: {[v.name for v in state.views]}"
+        time.sleep(0.2)
+        state = client.get_state()
+    time.sleep(2.0)  # the software rasterizer needs a moment for the first frames
+    png = client.take_screenshot()
+    reports = {v.name: v.reports for v in client.get_state().views if v.reports}
+    assert reports == {}
     image = matplotlib.image.imread(io.BytesIO(png), format="png")
     assert image.shape[:2] == (540, 960)
     pixels = (image[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
     # The 3D view and six plots drew many colours, not a blank or an error screen.
     assert len(np.unique(pixels, axis=0)) > 200
     (tmp_path / "screenshot.png").write_bytes(png)
+
+
+def test_the_observer_streams_a_run_to_a_live_viewer_and_still_writes_the_file(viewer: Viewer, tmp_path: Path) -> None:
+    sim = simulate(tmp_path / "run", make_config(scenario="two-top", n=5, seed=3, run_id="viewer-live"))
+    out = tmp_path / "live"
+    out.mkdir()
+    swarm = Swarm(sim)
+    try:
+        proc = start_observer(swarm, out, "--viewer-url", viewer.url)
+        try:
+            wait_ready(swarm, proc)
+            swarm.play()
+            assert proc.wait(timeout=60) == 0
+        finally:
+            stop(proc)
+    finally:
+        swarm.close()
+    assert "/world/robots" in rrd_entities(out / "recording.rrd")
+    deadline = time.monotonic() + 30.0
+    while True:
+        recordings = [r for r in viewer.client.get_state().recordings if "viewer-live" in str(r.store_id)]
+        if recordings and {"seq", "time"} <= {t.name for t in recordings[0].timelines}:
+            break
+        assert time.monotonic() < deadline, f"the viewer shows {viewer.client.get_state().recordings}"
+        time.sleep(0.2)
