@@ -123,7 +123,8 @@ def main() -> int:
             )
     for n in zsizes:
         z = zenoh_rate(n, seconds=args.zenoh_seconds)
-        if isinstance(z, str):
+        if isinstance(z, str) or z["cycles"] == 0:
+            z = z if isinstance(z, str) else f"no whole cycle in {z['run_t_s']:.1f} s (robots not ready in time?)"
             print(f"{'zenoh':<8} {'async':<9} {n:>5}   failed: {z}")
             continue
         ratio = f"   sim async / zenoh = {sim_at[n] / z['cycles_per_s']:.1f}x" if n in sim_at else ""
