@@ -32,7 +32,7 @@ import rerun as rr
 import zenoh
 
 from gather3d.config import RunConfig
-from gather3d.errors import Gather3dError
+from gather3d.errors import ConfigError, Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
 from observer.live import EVENT, TELEMETRY, Inbox, LiveObserver
@@ -73,6 +73,19 @@ def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initia
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
     config = RunConfig.load(args.config)
     keys = RunKeys(config.run_id)
+    spec = spec_from_args(args)  # bad flags fail here, before anything is written
+    if config.algorithm not in RULES:
+        raise ConfigError(f"unknown algorithm {config.algorithm!r} in {args.config}")
+    session = open_session(spec)
+    try:
+        return _observe(args, config, keys, session, stop)
+    finally:
+        session.close()
+
+
+def _observe(
+    args: argparse.Namespace, config: RunConfig, keys: RunKeys, session: zenoh.Session, stop: threading.Event
+) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / RECORDING_FILE
     initial = np.array(config.positions, dtype=np.float64)
@@ -106,24 +119,19 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
         else:
             world_seen.set()
 
+    entities: list[Any] = []
     try:
-        session = open_session(spec_from_args(args))
-        try:
-            entities: list[Any] = [
-                session.declare_subscriber(keys.world_events, on_event),
-                session.declare_subscriber(keys.telemetry_pattern, on_telemetry),
-                session.liveliness().declare_subscriber(keys.world_alive, on_world, history=True),
-            ]
-            entities.append(session.liveliness().declare_token(keys.observer_alive))
-            print(READY_LINE, flush=True)
-            try:
-                observer.run(stop)
-            finally:
-                for entity in reversed(entities):
-                    entity.undeclare()
-        finally:
-            session.close()
+        entities += [
+            session.declare_subscriber(keys.world_events, on_event),
+            session.declare_subscriber(keys.telemetry_pattern, on_telemetry),
+            session.liveliness().declare_subscriber(keys.world_alive, on_world, history=True),
+        ]
+        entities.append(session.liveliness().declare_token(keys.observer_alive))
+        print(READY_LINE, flush=True)
+        observer.run(stop)
     finally:
+        for entity in reversed(entities):
+            entity.undeclare()
         try:
             rec.flush()
         except Exception as exc:  # a viewer that went away makes flush raise; the file is still closed below
