@@ -175,17 +175,30 @@ def looks_seeing_motion(events: Sequence[Event]) -> int:
         elif kind == "crash":
             for key in [k for k in starts if k[0] == e["robot_id"]]:
                 intervals.append((starts.pop(key), float(e["t_s"]), key[0]))
-    if not intervals:
+    intervals = [(a, b, r) for a, b, r in intervals if b > a]
+    looks = [(float(e["t_s"]), int(e["robot_id"])) for e in events if e["kind"] == "look"]
+    if not intervals or not looks:
         return 0
-    iv = np.array([(a, b) for a, b, _ in intervals])
-    owner = np.array([r for _, _, r in intervals])
-    count = 0
-    for e in events:
-        if e["kind"] == "look":
-            t = float(e["t_s"])
-            inside = (iv[:, 0] < t) & (t < iv[:, 1]) & (owner != e["robot_id"])
-            count += bool(inside.any())
-    return count
+    # Moves in progress at t: started before t and ending after it. Counted with
+    # sorted starts and ends (O((looks + moves) log moves)), for all robots and
+    # for the looking robot alone, whose own move does not count.
+    t_look = np.array([t for t, _ in looks])
+    who = np.array([r for _, r in looks])
+    starts_all = np.sort([a for a, _, _ in intervals])
+    ends_all = np.sort([b for _, b, _ in intervals])
+    active = np.searchsorted(starts_all, t_look, side="left") - np.searchsorted(ends_all, t_look, side="right")
+    own = np.zeros(len(looks), dtype=np.int64)
+    by_robot: dict[int, list[tuple[float, float]]] = {}
+    for a, b, r in intervals:
+        by_robot.setdefault(r, []).append((a, b))
+    for r, mine in by_robot.items():
+        sel = who == r
+        if not sel.any():
+            continue
+        a_r = np.sort([a for a, _ in mine])
+        b_r = np.sort([b for _, b in mine])
+        own[sel] = np.searchsorted(a_r, t_look[sel], side="left") - np.searchsorted(b_r, t_look[sel], side="right")
+    return int(np.count_nonzero(active - own > 0))
 
 
 def invariant_violations(events: Sequence[Event]) -> list[dict[str, Any]]:

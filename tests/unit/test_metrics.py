@@ -163,3 +163,33 @@ def test_diameter_is_blockwise_exact() -> None:
     brute = float(np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2).max())
     assert metrics.diameter(pts) == brute
     assert metrics.diameter(pts[:1]) == 0.0
+
+
+def test_looks_seeing_motion_matches_a_brute_force_count() -> None:
+    import numpy as np
+
+    rng = np.random.default_rng(4)
+    log = Log([[float(k), 0.0, 0.0] for k in range(5)])
+    moves = []
+    for m in range(60):
+        r = int(rng.integers(0, 5))
+        a = float(rng.uniform(0.0, 10.0))
+        b = a + float(rng.uniform(0.01, 1.0))
+        moves.append((a, b, r, m))
+    timeline = []
+    for a, b, r, m in moves:
+        timeline.append((a, "move_start", r, m))
+        timeline.append((b, "move_end", r, m))
+    looks = [(float(rng.uniform(0.0, 11.0)), int(rng.integers(0, 5))) for _ in range(200)]
+    timeline += [(t, "look", r, 1000 + i) for i, (t, r) in enumerate(looks)]
+    for t, kind, r, m in sorted(timeline):
+        if kind == "look":
+            log.look(t, r, m)
+        elif kind == "move_start":
+            log.add(kind, t, robot_id=r, msg_id=m, requested_distance=1.0, actual_distance=1.0, truncated=False,
+                    **{"from": [0.0, 0.0, 0.0]}, to=[0.0, 0.0, 1.0], stop_at=[0.0, 0.0, 1.0])  # fmt: skip
+        else:
+            log.add(kind, t, robot_id=r, msg_id=m, pos=[0.0, 0.0, 1.0], distance=1.0)
+    brute = sum(any(a < t < b and rr != r for a, b, rr, _ in moves) for t, r in looks)
+    assert metrics.looks_seeing_motion(log.events) == brute
+    assert 0 < brute < len(looks)

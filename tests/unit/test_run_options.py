@@ -174,3 +174,21 @@ def test_clock_scale_multiplies_every_wait_and_keeps_the_drift() -> None:
     assert slow.drift == fast.drift == base.drift
     with pytest.raises(ConfigError, match="--clock-scale"):
         resolve(RunRequest(robots=3, clock_scale=-1.0))
+
+
+def test_progress_refreshes_one_line_on_a_terminal() -> None:
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    out = Tty()
+    p = Progress(out, period_s=60.0)
+    p.show("long line")
+    p.show("short")  # every update is shown, padded over the previous one
+    p.message("note")
+    p.show("x")
+    p.done()
+    assert out.getvalue() == "\rlong line\rshort    \nnote\n\rx\n"
+    quiet = io.StringIO()
+    Progress(quiet, enabled=False).show("nothing")
+    assert quiet.getvalue() == ""
