@@ -63,6 +63,10 @@ class Inbox:
             self._bytes = 0
             return out
 
+    def empty(self) -> bool:
+        with self._cond:
+            return not self._items
+
     def wake(self) -> None:
         with self._cond:
             self._cond.notify_all()
@@ -99,7 +103,7 @@ class LiveObserver:
             t0 = time.perf_counter()
             for channel, payload in batch:
                 self.handle(channel, payload, now_s=time.monotonic())
-            self._log(self.matcher.expire(time.monotonic()))
+            self._log(self.matcher.expire(time.monotonic(), caught_up=self.inbox.empty()))
             self.logging_s += time.perf_counter() - t0
         self.finish()
 

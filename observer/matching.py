@@ -127,12 +127,18 @@ class DecisionMatcher:
         self._telemetry.clear()
         return ready
 
-    def expire(self, now_s: float) -> list[Ready]:
-        """Recompute the decisions that have waited ``wait_s`` or more for their telemetry."""
+    def expire(self, now_s: float, *, caught_up: bool = True) -> list[Ready]:
+        """Recompute the decisions that have waited ``wait_s`` or more for their telemetry.
+
+        ``caught_up`` says the caller has handled everything that has arrived: a
+        telemetry message still in the caller's queue is not late, so a caller
+        that is behind expires only decisions five times older.
+        """
+        limit_s = self.wait_s if caught_up else 5.0 * self.wait_s
         ready: list[Ready] = []
         while self._decisions:
             key, w = next(iter(self._decisions.items()))
-            if now_s - w.since_s < self.wait_s:
+            if now_s - w.since_s < limit_s:
                 break  # oldest first: the rest waited less
             del self._decisions[key]
             ready += self._recompute(w.decision, w.look)

@@ -226,6 +226,8 @@ def test_matcher_waits_for_telemetry_wait_s_then_recomputes(crash_run: SimRun) -
         ready += matcher.on_event(e, now_s=10.0)
     assert (ready, matcher.waiting) == ([], 1)
     assert matcher.expire(11.9) == []
+    # Still behind (telemetry may be queued, unread): not late yet.
+    assert matcher.expire(12.0, caught_up=False) == []
     late = matcher.expire(12.0)
     assert [(r.seq, r.geometry.source) for r in late] == [(first["seq"], "recomputed")]
     assert matcher.waiting == 0
