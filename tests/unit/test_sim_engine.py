@@ -187,3 +187,14 @@ def test_gather3d_run_engine_sim_writes_the_run_directory(tmp_path: Path, capsys
     assert (again / "events.jsonl").read_bytes() == (out / "events.jsonl").read_bytes()
     assert main(["run", "--scheduler", "fsync", "--out", str(tmp_path / "no")]) == 2
     assert "needs --engine sim" in capsys.readouterr().err
+
+
+def test_record_and_report_read_a_sim_run(tmp_path: Path) -> None:
+    from orchestrator.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "--engine", "sim", "--scheduler", "midmove", "-n", "5", "--out", str(out), "-q"]) == 0
+    assert main(["report", str(out)]) == 0
+    assert main(["record", str(out)]) == 0
+    assert (out / "report.md").read_text().count("gathered") >= 1
+    assert (out / "recording.rrd").stat().st_size > 10_000
