@@ -44,7 +44,9 @@ class AgentTimeouts:
     move_end_margin_s: float = 2.0
     retry_s: float = 0.05
     """Pause after a refused or unanswered request, before the next Look."""
-    start_poll_s: float = 1.0
+    start_poll_s: float = 5.0
+    """How long to wait for the start publication before asking the world (a fallback: the
+    subscription is declared before the token the orchestrator waits for, so it is not missed)."""
 
 
 @dataclass
