@@ -162,3 +162,23 @@ def test_the_observer_stops_when_the_world_is_gone(swarm: Swarm, observer_dir: P
     assert stats["ended"] is None
     assert stats["events"] == half + 1
     assert "/world/robots" in rrd_entities(observer_dir / "recording.rrd")
+
+
+@pytest.mark.integration
+def test_a_slow_observer_drops_and_counts_and_still_ends(swarm: Swarm, observer_dir: Path) -> None:
+    # An inbox of 20 against a burst of the whole log: the observer cannot keep up.
+    proc = start_observer(swarm, observer_dir, "--queue", "20")
+    try:
+        wait_ready(swarm, proc)
+        swarm.play()
+        # Drop-oldest keeps the newest: run_end arrives and ends the observer.
+        assert proc.wait(timeout=60) == 0
+    finally:
+        stop(proc)
+    stats = json.loads((observer_dir / "observer.json").read_text())
+    sent = len(swarm.run.events) + len(swarm.run.telemetry)
+    assert stats["received"] == sent
+    assert stats["dropped"] > 0
+    assert stats["events"] + stats["telemetry"] + stats["dropped"] == sent
+    assert stats["ended"] == "gathered"
+    assert "/world/robots" in rrd_entities(observer_dir / "recording.rrd")
