@@ -197,6 +197,7 @@ def summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
         ("gathered", "yes" if summary.get("gathered") else "no"),
         ("gathering point", _fmt_point(summary.get("gathering_point"))),
         ("end", str(summary.get("end_reason"))),
+        ("run time (s, the log's clock)", f"{float(summary.get('run_t_s') or 0.0):.3g}"),
         ("wall time (s)", f"{float(summary.get('wall_s') or 0.0):.3g}"),
         ("epochs", str(summary.get("epochs"))),
         ("cycles per robot (min / median / max)", f"{min(cycles)} / {float(np.median(cycles)):g} / {max(cycles)}"),
