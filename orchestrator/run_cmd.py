@@ -49,6 +49,8 @@ CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
 ZENOH_FILE = "zenoh.json"
 STATUS_PERIOD_S = 0.1
+STATUS_MISSES = 3
+"""Consecutive unanswered status queries (5 s each) after which the run is given up."""
 ROBOT_NICE = 19
 """Robots run at the lowest CPU priority, below the world and the router, which serve
 them all: with many more robots than cores, equal shares starve the world (measured
@@ -273,10 +275,20 @@ class RunDriver:
         self.progress.message(
             f"{n} robots ready in {self.outcome.ready_s:.1f} s; run {config.run_id} started (t_s {reply.get('t_s')})"
         )
+        missed = 0
         while not self.abort.is_set():
             if not world.running():
                 raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
-            status = client.command("status")
+            try:
+                status = client.command("status")
+                missed = 0
+            except TransportError as exc:
+                # A world starved of CPU may answer late: give up only when it stays silent.
+                missed += 1
+                log.warning("status: %s", exc)
+                if missed >= STATUS_MISSES:
+                    raise
+                continue
             self.outcome.last_status = status
             elapsed_s = time.monotonic() - t_start
             self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s))
