@@ -8,6 +8,8 @@ computed from it.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -198,3 +200,17 @@ def test_record_and_report_read_a_sim_run(tmp_path: Path) -> None:
     assert main(["record", str(out)]) == 0
     assert (out / "report.md").read_text().count("gathered") >= 1
     assert (out / "recording.rrd").stat().st_size > 10_000
+
+
+def test_the_sim_engine_needs_no_zenoh(tmp_path: Path) -> None:
+    code = (
+        "import sys; sys.modules['zenoh'] = None\n"  # any import of zenoh now fails
+        "from pathlib import Path\n"
+        "from orchestrator.run_options import RunRequest, resolve\n"
+        "from sim import run_sim\n"
+        "config = resolve(RunRequest(robots=5, seed=1, run_id='no-zenoh'))\n"
+        f"r = run_sim(config, out_dir=Path({str(tmp_path)!r}), scheduler='async')\n"
+        "assert r.summary['gathered']\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
