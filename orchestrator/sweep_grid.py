@@ -23,12 +23,14 @@ A sweep file is TOML::
 Crash kinds, with T the time one crossing of the initial diameter takes at
 the run's speed (so crashes land while robots are moving, often mid-move):
 ``random`` (f distinct robots at times uniform in [0, T]), ``top`` (every
-robot on the initial top plane, at times uniform in [0, T]; f ignored),
+robot on the initial top plane, at times uniform in [0, T]; f ignored; when
+every robot is on the top plane, the last one is spared),
 ``after`` (f robots at times uniform in [0, T] after the swarm first
 gathers), or a literal ``gather3d run --crash`` plan (``0@0.1,3@g``).
 Random picks come from the run's seed. Combinations that cannot exist (f
-above n - 1 for a live expectation, ``zenoh`` with a synchronous scheduler,
-a fixed-size scenario with another n) are dropped when the grid is expanded.
+above n - 1, ``zenoh`` with a synchronous scheduler, a fixed-size scenario
+with another n, fewer robots than a scenario needs) are dropped, and
+counted, when the grid is expanded.
 """
 
 from __future__ import annotations
