@@ -194,10 +194,8 @@ class SimEngine:
             self.clock.t_s = max(self.clock.t_s, due)
             with self.core.lock:
                 self.core.tick()
-        if self.clock.t_s != t_s or self.model.now_s != t_s:
-            self.clock.t_s = t_s
-            with self.core.lock:
-                self.core.tick()
+        # Nothing is due by t_s now; the world core brings its model to the clock at its next request.
+        self.clock.t_s = t_s
         return self.take_ended()
 
     def take_ended(self) -> list[MoveEnded]:
