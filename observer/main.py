@@ -19,12 +19,10 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -39,6 +37,7 @@ from observer.live import EVENT, TELEMETRY, Inbox, LiveObserver
 from observer.matching import DecisionMatcher
 from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
+from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("observer")
@@ -152,13 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.nice > 0:
         os.nice(args.nice)
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event()
     try:
         return run(args, stop)
     except Gather3dError as exc:

@@ -10,13 +10,10 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
-from types import FrameType
 
 from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
@@ -25,6 +22,7 @@ from gather3d.rule import RULES
 from robot_agent.agent import AgentStats, RobotAgent
 from robot_agent.clock import RobotClock, draw_frame, robot_rng
 from robot_agent.zenoh_link import ZenohWorldLink
+from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("robot_agent")
@@ -72,13 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         format=f"%(asctime)s robot {args.robot_id} %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event()
     if args.nice > 0:
         os.nice(args.nice)
     try:

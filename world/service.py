@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import zenoh
@@ -32,6 +30,7 @@ import zenoh
 from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
 from gather3d.keys import RunKeys
+from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 from world.core import Respond, WorldCore
 
@@ -145,13 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s world %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event()
     try:
         config = RunConfig.load(args.config)
         args.out.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,9 @@ In every case no process of the run is left behind, the event log ends with
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import signal
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +16,14 @@ from pathlib import Path
 import pytest
 import zenoh
 from proc_helpers import Child, ask, wait_for, wait_token
-from run_helpers import assert_all_live_gathered, assert_clean_exits, assert_nothing_left, start_run
+from run_helpers import (
+    Run,
+    assert_all_live_gathered,
+    assert_clean_exits,
+    assert_nothing_left,
+    processes_mentioning,
+    start_run,
+)
 
 from gather3d import messages
 from gather3d.keys import RunKeys
@@ -127,3 +136,23 @@ def test_a_successful_run_leaves_nothing_behind_and_reruns_from_its_config(
     assert c1.pop("run_id") != c2.pop("run_id")
     assert c1 == c2
     assert s1["n_robots"] == s2["n_robots"] == 4
+
+
+def test_children_stop_by_themselves_when_gather3d_run_is_killed(spawn: Callable[..., Child], tmp_path: Path) -> None:
+    # With the observer (start_run's fast options leave it out): it is a child like the others.
+    out = tmp_path / "run"
+    run = Run(child=spawn(["-m", "orchestrator", "run", "--out", str(out), "--quiet", *SLOW], name="run"), out=out)
+    run.wait_started()
+    wait_for(lambda: run.kinds("move_start"), timeout_s=20.0, what="a first move")
+    pids = run.pids()
+    run.child.proc.kill()  # SIGKILL to the CLI alone: no chance to stop anyone
+    run.child.proc.wait(timeout=10)
+    try:
+        # Each child notices its parent is gone within PARENT_POLL_S and shuts down.
+        wait_for(lambda: processes_mentioning(str(run.out)) == [], timeout_s=30.0, what="every child to exit")
+    finally:
+        for pid in pids.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+    assert run.events()[-1]["kind"] == "run_end"
+    assert run.events()[-1]["reason"] == "stopped"

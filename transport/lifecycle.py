@@ -1,0 +1,47 @@
+"""How every gather3d child process learns it must stop.
+
+:func:`stop_event` returns an event that is set by SIGINT, SIGTERM, or the
+death of the process's parent (the orchestrator): children run in their own
+session (``start_new_session=True``), so a ``kill -9`` of ``gather3d run``
+reaches none of them, and without this watch they would run on forever with
+no one left to stop them. A parent's death shows as a change of
+``os.getppid()`` (the orphan is re-parented to init or a subreaper).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+from types import FrameType
+
+log = logging.getLogger(__name__)
+
+PARENT_POLL_S = 0.5
+"""How often the parent is checked: an orphan stops within about this long."""
+
+
+def stop_event(*, watch_parent: bool = True) -> threading.Event:
+    """An event set on SIGINT, SIGTERM or (when ``watch_parent``) the parent's death.
+
+    Call it from the main thread (signal handlers can only be installed there).
+    """
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    if watch_parent:
+        parent_pid = os.getppid()
+
+        def watch() -> None:
+            while not stop.wait(PARENT_POLL_S):
+                if os.getppid() != parent_pid:
+                    log.warning("parent process %d is gone: stopping", parent_pid)
+                    stop.set()
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+    return stop
