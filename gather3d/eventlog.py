@@ -39,6 +39,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+import orjson
+
 from gather3d.errors import ConfigError
 
 EVENT_KINDS = frozenset(
@@ -54,7 +56,7 @@ class EventLogWriter:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._file: IO[str] = path.open("a", encoding="utf-8")
+        self._file: IO[bytes] = path.open("ab")
         self._seq = 0
 
     def write(self, kind: str, *, t_s: float, **fields: Any) -> Event:
@@ -64,7 +66,14 @@ class EventLogWriter:
         if not math.isfinite(t_s):
             raise ValueError(f"event time must be finite, got {t_s!r}")
         event: Event = {"seq": self._seq, "t_s": t_s, "kind": kind, **fields}
-        self._file.write(json.dumps(event, separators=(",", ":"), allow_nan=False) + "\n")
+        # orjson: the stdlib encoder's float-to-text made a 100-robot Look's line
+        # ~0.2 ms, the slowest part of a Look. orjson writes NaN and infinities
+        # as null, so a line holding a null is encoded again by the stdlib
+        # (allow_nan=False) to refuse them; nulls are rare (rejected messages).
+        line = orjson.dumps(event, option=orjson.OPT_SERIALIZE_NUMPY)
+        if b"null" in line:
+            json.dumps(event, allow_nan=False, default=_numpy_default)
+        self._file.write(line + b"\n")
         self._file.flush()
         self._seq += 1
         return event
@@ -79,6 +88,12 @@ class EventLogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _numpy_default(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 def read_events(path: Path) -> Iterator[Event]:
