@@ -68,10 +68,10 @@ class EventLogWriter:
         event: Event = {"seq": self._seq, "t_s": t_s, "kind": kind, **fields}
         # orjson: the stdlib encoder's float-to-text made a 100-robot Look's line
         # ~0.2 ms, the slowest part of a Look. orjson writes NaN and infinities
-        # as null, so a line holding a null is encoded again by the stdlib
-        # (allow_nan=False) to refuse them; nulls are rare (rejected messages).
+        # as null, so a line holding a null value is encoded again by the stdlib
+        # (allow_nan=False) to refuse them; null values are rare (rejected messages).
         line = orjson.dumps(event, option=orjson.OPT_SERIALIZE_NUMPY)
-        if b"null" in line:
+        if b":null" in line or b"[null" in line or b",null" in line:
             json.dumps(event, allow_nan=False, default=_numpy_default)
         self._file.write(line + b"\n")
         self._file.flush()
