@@ -269,7 +269,7 @@ class RunDriver:
         if self.observer is not None:
             self.observer.wait_ready(abort=self.abort)
         self.outcome.ready_s = time.monotonic() - t_spawn
-        reply = client.command("start")
+        reply = client.start()
         self.outcome.started = True
         t_start = time.monotonic()
         self.progress.message(

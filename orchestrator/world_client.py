@@ -23,6 +23,9 @@ from gather3d.keys import RunKeys
 
 log = logging.getLogger(__name__)
 
+ZENOH_TIMEOUT = b"Timeout"
+"""The payload of the error reply Zenoh itself gives when no queryable answered in time."""
+
 
 class WorldClient:
     """Control of the run ``keys`` over ``session`` (which the caller opens and closes)."""
@@ -82,6 +85,11 @@ class WorldClient:
             if answer is None:
                 continue
             data = answer.payload.to_bytes()
+            if reply.ok is None and data == ZENOH_TIMEOUT:
+                # Zenoh's own error reply when the queryable did not answer in time (the
+                # world starved of CPU); it is not msgpack: decoding it reads "T" as the
+                # integer 84 followed by "extra data".
+                break
             try:
                 msg = messages.decode(data, expect=("control", "error"))
             except ProtocolError as exc:
@@ -90,6 +98,28 @@ class WorldClient:
                 raise TransportError(f"world refused {command}: {msg.get('code')}: {msg.get('reason')}")
             return msg
         raise TransportError(f"world did not answer {command} within {timeout_s:.1f} s")
+
+    def start(self, *, attempts: int = 3, timeout_s: float = 10.0) -> messages.Message:
+        """Send ``start``; if the world answers too late, ask whether it started before trying again.
+
+        ``start`` is not idempotent (a second one is refused as ``already_started``), so a
+        start whose reply was lost to a timeout is confirmed with ``status``.
+        """
+        for attempt in range(1, attempts + 1):
+            try:
+                return self.command("start", timeout_s=timeout_s)
+            except TransportError as exc:
+                if "did not answer" not in str(exc):
+                    raise
+                log.warning("start, attempt %d of %d: %s", attempt, attempts, exc)
+            try:
+                status = self.command("status", timeout_s=timeout_s)
+            except TransportError as exc:
+                log.warning("status after a late start: %s", exc)
+                continue
+            if status.get("started"):
+                return {"command": "start", "t_s": None}
+        raise TransportError(f"world did not start after {attempts} attempts of {timeout_s:.0f} s")
 
     def stop_robots(self) -> None:
         """Tell every robot to stop (BLOCK: this one must not be dropped)."""
