@@ -18,6 +18,26 @@ pytestmark = pytest.mark.integration
 KEYS = RunKeys("late-world")
 
 
+ROUTED_TIMEOUT_S = 20.0
+
+
+def _wait_routed(session: zenoh.Session, key: str) -> None:
+    """Wait until ``session`` sees a queryable on ``key`` (Zenoh's matching status), or fail.
+
+    Before the declaration is routed a query finds no queryable and returns at once,
+    so a fixed number of retries can all be spent in a few milliseconds.
+    """
+    matched = threading.Event()
+    querier = session.declare_querier(key)
+    listener = querier.declare_matching_listener(lambda status: status.matching and matched.set())
+    try:
+        if not (querier.matching_status.matching or matched.wait(ROUTED_TIMEOUT_S)):
+            pytest.fail(f"no queryable on {key} routed within {ROUTED_TIMEOUT_S} s")
+    finally:
+        listener.undeclare()
+        querier.undeclare()
+
+
 @pytest.fixture
 def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     endpoint = free_loopback_endpoint()
@@ -38,15 +58,12 @@ def test_a_world_that_never_answers_is_a_timeout_not_an_undecodable_reply(
     queryable = world.declare_queryable(KEYS.world_control, held.append)
     client = WorldClient(router, keys=KEYS)
     try:
-        error = ""
-        for _ in range(20):  # until the declaration is routed, a query finds no queryable at once
-            with pytest.raises(TransportError) as info:
-                client.command("status", timeout_s=0.5)
-            error = str(info.value)
-            if held:  # this query reached the world, which kept silent: Zenoh answered "Timeout"
-                break
-        assert held, "the queryable never saw a query"
-        assert error == "world did not answer status within 0.5 s"
+        _wait_routed(router, KEYS.world_control)
+        with pytest.raises(TransportError) as info:
+            client.command("status", timeout_s=0.5)
+        # The query reached the world, which kept silent: Zenoh answered "Timeout".
+        assert len(held) == 1, "the queryable did not see exactly one query"
+        assert str(info.value) == "world did not answer status within 0.5 s"
     finally:
         held.clear()
         client.close()
@@ -69,12 +86,8 @@ def test_a_start_answered_too_late_is_confirmed_by_status(sessions: tuple[zenoh.
     queryable = world.declare_queryable(KEYS.world_control, on_control)
     client = WorldClient(router, keys=KEYS)
     try:
-        for _ in range(50):  # wait until the queryable is routed
-            try:
-                client.command("status", timeout_s=0.5)
-                break
-            except TransportError:
-                continue
+        _wait_routed(router, KEYS.world_control)
+        assert client.command("status", timeout_s=5.0)["started"] is False
         reply = client.start(attempts=2, timeout_s=0.5)
         assert reply["command"] == "start"
         assert started.is_set()
