@@ -126,7 +126,12 @@ def test_frames_reach_the_file_as_they_come_and_a_signal_keeps_them(
         deadline = time.monotonic() + 30.0
         frames = 0
         while frames < expected and time.monotonic() < deadline:
-            frames = _frames_on_disk(path)
+            try:
+                frames = _frames_on_disk(path)
+            except RuntimeError as exc:
+                # Read while the observer writes: the last message may be only half there.
+                if "exceeds file size" not in str(exc):
+                    raise
             if frames < expected:
                 time.sleep(0.05)  # polling the file, with a deadline
         assert frames == expected

@@ -97,16 +97,21 @@ def test_the_viewer_renders_the_recording_without_errors(viewer: Viewer, tmp_pat
         assert time.monotonic() < deadline, f"views: {[v.name for v in state.views]}"
         time.sleep(0.2)
         state = client.get_state()
-    time.sleep(2.0)  # the software rasterizer needs a moment for the first frames
-    png = client.take_screenshot()
+    # The software rasterizer needs a while for the first frames: screenshots until the
+    # 3D view and six plots have drawn many colours (not a blank or an error screen).
+    while True:
+        png = client.take_screenshot()
+        image = matplotlib.image.imread(io.BytesIO(png), format="png")
+        pixels = (image[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
+        colours = len(np.unique(pixels, axis=0))
+        if colours > 200:
+            break
+        assert time.monotonic() < deadline, f"the viewer drew only {colours} colours"
+        time.sleep(0.2)
+    (tmp_path / "screenshot.png").write_bytes(png)
+    assert image.shape[:2] == (540, 960)
     reports = {v.name: v.reports for v in client.get_state().views if v.reports}
     assert reports == {}
-    image = matplotlib.image.imread(io.BytesIO(png), format="png")
-    assert image.shape[:2] == (540, 960)
-    pixels = (image[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
-    # The 3D view and six plots drew many colours, not a blank or an error screen.
-    assert len(np.unique(pixels, axis=0)) > 200
-    (tmp_path / "screenshot.png").write_bytes(png)
 
 
 def test_the_observer_streams_a_run_to_a_live_viewer_and_still_writes_the_file(viewer: Viewer, tmp_path: Path) -> None:

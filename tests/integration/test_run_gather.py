@@ -61,10 +61,11 @@ def test_min_truncation_stops_long_moves_at_delta_and_robots_see_others_mid_move
         assert math.dist(e["from"], e["stop_at"]) == pytest.approx(delta)
         assert math.dist(e["stop_at"], e["to"]) > 0.0
     ends = {(e["robot_id"], e["msg_id"]): e for e in run.kinds("move_end")}
-    for e in long:
-        end = ends.get((e["robot_id"], e["msg_id"]))
-        if end is not None:  # the robot really stopped short of its destination
-            assert math.dist(end["pos"], e["from"]) == pytest.approx(delta, rel=1e-6)
+    ended = [(e, ends[(e["robot_id"], e["msg_id"])]) for e in long if (e["robot_id"], e["msg_id"]) in ends]
+    # A move still under way when the run ended has no move_end; most have one.
+    assert len(ended) >= len(long) // 2, (len(ended), len(long))
+    for e, end in ended:  # the robot really stopped short of its destination
+        assert math.dist(end["pos"], e["from"]) == pytest.approx(delta, rel=1e-6)
     assert s["truncated_moves"] == len(long)
     _assert_looks_saw_a_robot_between_its_ends(run.events())
     assert s["looks_seeing_motion"] > 0

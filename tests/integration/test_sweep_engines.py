@@ -48,8 +48,7 @@ def test_a_sweep_over_both_engines_gives_comparable_rows(spawn: Callable[..., Ch
     fields: dict[str, dict[str, set[str]]] = {}
     for r in rows:
         run_dir = Path(r["run_dir"])
-        if not run_dir.is_absolute():
-            run_dir = Path.cwd() / run_dir
+        assert run_dir == out / "runs" / r["key"]  # inside the sweep's --out, nowhere else
         events = list(read_events(run_dir / EVENTS_FILE))
         kinds = fields.setdefault(r["engine"], {})
         for e in events:
