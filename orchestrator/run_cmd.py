@@ -38,7 +38,7 @@ from orchestrator import sim_run
 from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress, status_line
-from orchestrator.run_options import RunRequest, new_run_id, resolve
+from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, resolve
 from orchestrator.world_client import WorldClient
 from sim.schedulers import SCHEDULERS
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
@@ -97,7 +97,12 @@ def add_parser(sub: Any) -> None:
         "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
     )
     p.add_argument("--out", type=Path, default=None, help="results directory (default: runs/RUN_ID)")
-    p.add_argument("--config", type=Path, default=None, help="rerun a resolved config.json (other run options ignored)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="rerun a resolved config.json, or a run directory's (other run options ignored)",
+    )
     p.add_argument("--run-id", default=None, help="run id (letters, digits, _ . -; default: run-SEED-RANDOM)")
     p.add_argument(
         "--until",
@@ -120,7 +125,13 @@ def add_parser(sub: Any) -> None:
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     if args.config is not None:
-        config = RunConfig.load(args.config)
+        path: Path = args.config
+        if path.is_dir():  # a run directory: rerun the configuration it holds
+            path = path / CONFIG_FILE
+        try:
+            config = RunConfig.load(path)
+        except OSError as exc:
+            raise ConfigError(f"--config {path}: cannot read it ({exc.strerror})") from None
         # A rerun is a new run: same configuration, its own id (runs may share a router).
         run_id = args.run_id or new_run_id(config.seed)
         return RunConfig.from_dict({**config.to_dict(), "run_id": run_id})
@@ -367,6 +378,7 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     out: Path = args.out if args.out is not None else Path("runs") / config.run_id
     sim_run.check_engine(args.engine, args.scheduler)
+    check_fleet_size(config.n_robots, engine=args.engine)
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     if args.engine == "sim":

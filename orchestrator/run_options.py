@@ -40,6 +40,10 @@ DEFAULT_DELTA_SHARE = 0.1
 """Default delta: this share of the initial diameter."""
 DEFAULT_CROSSING_S = 0.5
 """Default speed: one initial diameter in this many seconds (a 10-robot run gathers in a few seconds)."""
+MAX_ROBOTS = 10_000
+"""Largest swarm any engine accepts: resolving a run alone is quadratic in n (the initial diameter)."""
+MAX_ZENOH_ROBOTS = 500
+"""Largest swarm of the zenoh engine: every robot is a process of about 20 MB (docs/performance.md)."""
 _CRASH_STREAM = 0x43_52_41_53  # "CRAS": random crash plans draw on their own stream of the seed
 
 _ITEM = re.compile(r"^\s*(\d+)\s*@\s*(?:(g)(?:\s*\+\s*([0-9.eE+-]+))?|([0-9.eE+-]+))\s*$")
@@ -170,7 +174,20 @@ def _file_crashes(raw: Any, *, path: str, n_robots: int, seed: int, horizon_s: f
             out.append(CrashSpec(**c))
         except TypeError as exc:
             raise ConfigError(f"scenario file {path}: crashes[{i}]: {exc}") from None
+        if any(prev.robot_id == out[-1].robot_id for prev in out[:-1]):
+            raise ConfigError(f"scenario file {path}: crashes[{i}]: robot {out[-1].robot_id} is listed twice")
     return tuple(out)
+
+
+def check_fleet_size(n_robots: int, *, engine: str) -> None:
+    """Refuse a swarm too large for ``engine`` before anything is resolved or started."""
+    if n_robots > MAX_ROBOTS:
+        raise ConfigError(f"--robots {n_robots}: at most {MAX_ROBOTS} robots")
+    if engine == "zenoh" and n_robots > MAX_ZENOH_ROBOTS:
+        raise ConfigError(
+            f"--robots {n_robots}: the zenoh engine runs at most {MAX_ZENOH_ROBOTS} robots "
+            "(one ~20 MB process each); use --engine sim for more"
+        )
 
 
 def scaled_clock(scale: float) -> ClockSpec:
@@ -199,6 +216,8 @@ def resolve(req: RunRequest) -> RunConfig:
     """The :class:`RunConfig` for ``req``: scenario, defaults and crash plan resolved from the seed."""
     if req.robots is not None and req.robots < 1:
         raise ConfigError(f"--robots must be >= 1, got {req.robots}")
+    if req.robots is not None:
+        check_fleet_size(req.robots, engine="sim")
     if req.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {req.seed}")
     if req.algorithm not in RULES:
@@ -217,6 +236,7 @@ def resolve(req: RunRequest) -> RunConfig:
             f"--scenario {req.scenario!r} is neither a built-in ({', '.join(SCENARIOS)}) nor a .toml/.json file"
         )
     n = len(positions)
+    check_fleet_size(n, engine="sim")
     d0 = diameter(positions)
     size = d0 if d0 > 0.0 else 1.0
     delta = req.delta if req.delta is not None else DEFAULT_DELTA_SHARE * size

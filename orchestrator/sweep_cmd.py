@@ -11,6 +11,8 @@ every scalar summary metric). Sim runs go to a pool of ``workers`` processes;
 zenoh runs (``gather3d run`` subprocesses, 1 + n processes each) at most
 ``zenoh_workers`` at a time. Progress and an ETA go to stderr.
 
+An OUT holding rows of another grid is refused (its tables would lose
+them); a grid may grow (more seeds, more n), its finished rows kept.
 Resumable: run again with the same FILE and OUT and the finished rows in
 ``results.jsonl`` are kept, not redone (a run cut off half-way leaves no row
 and is redone from scratch; an ``error`` row is tried again, and the later
@@ -276,14 +278,27 @@ def _submit_all(spec: SweepSpec, todo: list[RunParams], runs_dir: Path) -> Itera
 def run_sweep(
     spec: SweepSpec, out: Path, *, progress: bool = True, stream: IO[str] = sys.stderr
 ) -> list[dict[str, Any]]:
-    """Run every row of ``spec`` not already in ``out/results.jsonl``; returns the rows of the grid."""
+    """Run every row of ``spec`` not already in ``out/results.jsonl``; returns the rows of the grid.
+
+    Raises :class:`ConfigError`, before anything is written, when the grid is empty or when
+    ``out`` holds rows of another grid (the tables would lose them): a grid may only grow.
+    """
+    if not spec.runs:
+        raise ConfigError(f"the grid has no run that can exist ({spec.dropped} impossible grid point(s) dropped)")
+    results = out / RESULTS_JSONL
+    wanted = {p.key for p in spec.runs}
+    previous = read_rows(results)
+    foreign = {r.get("key") for r in previous} - wanted
+    if foreign:
+        raise ConfigError(
+            f"--out {out} holds {len(foreign)} run(s) of a different sweep grid ({RESULTS_JSONL}); "
+            "choose another --out (a grid may only grow: same parameters, more values)"
+        )
     out.mkdir(parents=True, exist_ok=True)
     runs_dir = out / "runs"
     runs_dir.mkdir(exist_ok=True)
-    results = out / RESULTS_JSONL
-    wanted = {p.key for p in spec.runs}
     # Finished rows are kept; error rows (a zenoh run that failed to start, say) are tried again.
-    done = {r["key"]: r for r in read_rows(results) if r.get("key") in wanted and r.get("status") == "ok"}
+    done = {r["key"]: r for r in previous if r.get("status") == "ok"}
     todo = [p for p in spec.runs if p.key not in done]
     bar = SweepProgress(stream, total=len(spec.runs), already=len(done), enabled=progress)
     if progress and done:

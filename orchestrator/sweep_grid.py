@@ -28,9 +28,9 @@ every robot is on the top plane, the last one is spared),
 ``after`` (f robots at times uniform in [0, T] after the swarm first
 gathers), or a literal ``gather3d run --crash`` plan (``0@0.1,3@g``).
 Random picks come from the run's seed. Combinations that cannot exist (f
-above n - 1, ``zenoh`` with a synchronous scheduler, a fixed-size scenario
-with another n, fewer robots than a scenario needs) are dropped, and
-counted, when the grid is expanded.
+above n - 1, a plan naming a robot id >= n, ``zenoh`` with a synchronous
+scheduler, a fixed-size scenario with another n, fewer robots than a
+scenario needs) are dropped, and counted, when the grid is expanded.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from gather3d.metrics import diameter
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from gather3d.tolerance import REL_TOL
-from orchestrator.run_options import RunRequest, parse_crash_plan, resolve
+from orchestrator.run_options import MAX_ROBOTS, MAX_ZENOH_ROBOTS, RunRequest, parse_crash_plan, resolve
 from sim.schedulers import SCHEDULERS
 
 GRID_KEYS = ("engine", "algorithm", "n", "f", "crash", "delta", "truncation", "scheduler", "scenario", "seeds")
@@ -166,8 +166,12 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ConfigError(f"{name} must be an int >= 0, got {v!r}")
     time_limit_s = data.get("time_limit_s", 60.0)
-    if isinstance(time_limit_s, bool) or not isinstance(time_limit_s, int | float) or not time_limit_s > 0:
-        raise ConfigError(f"time_limit_s must be a number > 0, got {time_limit_s!r}")
+    if (
+        isinstance(time_limit_s, bool)
+        or not isinstance(time_limit_s, int | float)
+        or not (math.isfinite(time_limit_s) and time_limit_s > 0)
+    ):
+        raise ConfigError(f"time_limit_s must be a finite number > 0, got {time_limit_s!r}")
     expect = data.get("expect")
     if expect is not None and expect not in EXPECTATIONS:
         raise ConfigError(f"expect must be one of {', '.join(EXPECTATIONS)}, got {expect!r}")
@@ -186,6 +190,10 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     for v in ns:
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ConfigError(f"grid.n: {v!r} is not an int >= 1")
+        if v > MAX_ROBOTS:
+            raise ConfigError(f"grid.n: {v} is more than the {MAX_ROBOTS} robots a run can have")
+        if v > MAX_ZENOH_ROBOTS and "zenoh" in engines:
+            raise ConfigError(f"grid.n: {v} is more than the {MAX_ZENOH_ROBOTS} robots of a zenoh run")
     fs = _list(grid, "f")
     for v in fs:
         if v != "n-1" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
@@ -194,6 +202,11 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     for v in crashes:
         if not isinstance(v, str) or not (v in ("random", "top", "after") or "@" in v):
             raise ConfigError(f"grid.crash: {v!r} is not random, top, after or a plan like 0@0.1,2@g")
+        if "@" in v:  # a literal plan: read now, not once per row (robots beyond n are dropped below)
+            try:
+                parse_crash_plan(v, n_robots=MAX_ROBOTS, seed=0, horizon_s=1.0)
+            except ConfigError as exc:
+                raise ConfigError(f"grid.crash: {exc}") from None
     deltas = _list(grid, "delta")
     for v in deltas:
         if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
@@ -217,6 +230,7 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
         if crash == "top" or "@" in crash:
             f_int = 0  # the plan says who crashes
         ok = f_int <= max(n - 1, 0)
+        ok = ok and not ("@" in crash and _plan_robots(crash) > n - 1)
         ok = ok and not (engine == "zenoh" and sched != "async")
         ok = ok and (scenario.fixed_n is None or scenario.fixed_n == n) and n >= scenario.min_n
         if not ok:
@@ -243,6 +257,11 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     if not isinstance(name, str):
         raise ConfigError(f"name must be a string, got {name!r}")
     return SweepSpec(name=name, workers=workers, zenoh_workers=zenoh_workers, expect=expect, runs=runs, dropped=dropped)
+
+
+def _plan_robots(plan: str) -> int:
+    """The largest robot id a literal crash plan names."""
+    return max(c.robot_id for c in parse_crash_plan(plan, n_robots=MAX_ROBOTS, seed=0, horizon_s=1.0))
 
 
 def _crash_text(p: RunParams, positions: np.ndarray[Any, Any], *, horizon_s: float) -> str | None:

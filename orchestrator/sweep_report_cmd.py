@@ -155,7 +155,10 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     rows, default_out = load_rows(args.results)
     out: Path = args.out if args.out is not None else default_out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
     written = []
     for x in ("n", "f"):
         path = out / f"sweep_by_{x}.png"

@@ -1,0 +1,105 @@
+"""Bad input to the ``gather3d`` console script: one line on stderr, exit status 2, nothing written or lost.
+
+Each test runs the installed console script as a user would (a subprocess), on the
+sim engine and a few robots, so the whole user-facing path is exercised.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+GATHER3D = str(Path(sys.executable).parent / "gather3d")
+
+
+def gather3d(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [GATHER3D, *args], cwd=cwd, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL
+    )
+
+
+def refused(result: subprocess.CompletedProcess[str], *, says: str) -> None:
+    """Exit status 2 and exactly one stderr line, naming the problem (``says``), no traceback."""
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, result.stderr
+    assert len(lines) == 1, result.stderr
+    assert says in lines[0], lines[0]
+    assert "Traceback" not in result.stderr
+
+
+def test_a_huge_swarm_is_refused_at_once_not_resolved_for_minutes(tmp_path: Path) -> None:
+    result = gather3d("run", "--engine", "sim", "-n", "100000", "--out", "r", "-q", cwd=tmp_path)
+    refused(result, says="--robots 100000: at most 10000 robots")
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_zenoh_engine_refuses_more_robot_processes_than_it_can_host(tmp_path: Path) -> None:
+    result = gather3d("run", "-n", "501", "--out", "r", "-q", cwd=tmp_path)
+    refused(result, says="use --engine sim")
+    assert not (tmp_path / "r").exists()
+
+
+def test_config_takes_a_run_directory_and_names_a_directory_without_one(tmp_path: Path) -> None:
+    first = gather3d("run", "--engine", "sim", "-n", "3", "--out", "first", "-q", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    again = gather3d("run", "--engine", "sim", "--config", "first", "--out", "again", "-q", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "again" / "summary.json").exists()
+    (tmp_path / "empty").mkdir()
+    refused(gather3d("run", "--engine", "sim", "--config", "empty", "-q", cwd=tmp_path), says="empty/config.json")
+
+
+def test_a_scenario_file_crashing_one_robot_twice_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text(
+        "positions = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]\n"
+        "crashes = [{robot_id = 1, at_s = 0.1}, {robot_id = 1, at_s = 0.2}]\n"
+    )
+    result = gather3d("run", "--engine", "sim", "--scenario", "s.toml", "--out", "r", "-q", cwd=tmp_path)
+    refused(result, says="crashes[1]: robot 1 is listed twice")
+
+
+SWEEP = "workers = 0\ntime_limit_s = 5.0\n[grid]\nn = [3]\nseeds = {seeds}\n"
+
+
+def test_a_sweep_directory_of_another_grid_is_refused_and_its_tables_kept(tmp_path: Path) -> None:
+    (tmp_path / "a.toml").write_text(SWEEP.format(seeds=2))
+    assert gather3d("sweep", "a.toml", "--out", "out", "-q", cwd=tmp_path).returncode == 0
+    tables = {name: (tmp_path / "out" / name).read_bytes() for name in ("results.csv", "results.jsonl")}
+    (tmp_path / "b.toml").write_text(SWEEP.replace("n = [3]", "n = [4]").format(seeds=1))
+    refused(gather3d("sweep", "b.toml", "--out", "out", "-q", cwd=tmp_path), says="of a different sweep grid")
+    assert tables == {name: (tmp_path / "out" / name).read_bytes() for name in tables}
+    # A grown grid (more seeds) keeps the finished rows and adds the new one.
+    (tmp_path / "c.toml").write_text(SWEEP.format(seeds=3))
+    grown = gather3d("sweep", "c.toml", "--out", "out", "-q", cwd=tmp_path)
+    assert grown.returncode == 0, grown.stderr
+    assert len((tmp_path / "out" / "results.jsonl").read_text().splitlines()) == 3
+
+
+def test_bad_sweep_files_are_refused_before_anything_is_written(tmp_path: Path) -> None:
+    cases = {
+        "inf.toml": ("workers = 0\ntime_limit_s = inf\n[grid]\nn = [3]\n", "time_limit_s must be a finite number"),
+        "plan.toml": ('workers = 0\n[grid]\nn = [3]\ncrash = ["0@soon"]\n', "grid.crash: --crash: cannot read"),
+        "beyond.toml": ('workers = 0\n[grid]\nn = [3]\ncrash = ["7@0.1"]\n', "the grid has no run that can exist"),
+        "huge.toml": ("workers = 0\n[grid]\nn = [1000000]\n", "grid.n: 1000000 is more than"),
+    }
+    for name, (text, says) in cases.items():
+        (tmp_path / name).write_text(text)
+        refused(gather3d("sweep", name, "--out", f"out-{name}", "-q", cwd=tmp_path), says=says)
+        assert not (tmp_path / f"out-{name}").exists()
+
+
+def test_a_plan_beyond_a_grid_point_drops_that_point_only(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text('workers = 0\ntime_limit_s = 5.0\n[grid]\nn = [3, 5]\ncrash = ["4@0.01"]\n')
+    result = gather3d("sweep", "s.toml", "--out", "out", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "1 runs (1 impossible grid points dropped)" in result.stderr
+    assert len((tmp_path / "out" / "results.jsonl").read_text().splitlines()) == 1
+
+
+def test_sweep_report_names_an_out_that_is_a_file(tmp_path: Path) -> None:
+    (tmp_path / "a.toml").write_text(SWEEP.format(seeds=1))
+    assert gather3d("sweep", "a.toml", "--out", "out", "-q", cwd=tmp_path).returncode == 0
+    (tmp_path / "plots").write_text("mine\n")
+    refused(gather3d("sweep-report", "out", "--out", "plots", cwd=tmp_path), says="--out plots: cannot create")
+    assert (tmp_path / "plots").read_text() == "mine\n"
