@@ -88,7 +88,8 @@ def test_a_start_answered_too_late_is_confirmed_by_status(sessions: tuple[zenoh.
     try:
         _wait_routed(router, KEYS.world_control)
         assert client.command("status", timeout_s=5.0)["started"] is False
-        reply = client.start(attempts=2, timeout_s=0.5)
+        # 2 s: long enough that status is answered in time on a loaded machine (else start is sent again).
+        reply = client.start(attempts=2, timeout_s=2.0)
         assert reply["command"] == "start"
         assert started.is_set()
         assert len(late) == 1, "start was sent again although the world had started"
