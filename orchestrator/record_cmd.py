@@ -12,6 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gather3d.errors import ConfigError
+
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
@@ -20,14 +22,28 @@ def add_parser(sub: Any) -> None:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (holds events.jsonl)")
-    p.add_argument("--out", type=Path, default=None, metavar="FILE", help="write here instead of RUN_DIR/recording.rrd")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="FILE", help="write this .rrd file instead of RUN_DIR/recording.rrd"
+    )
     p.set_defaults(func=run)
+
+
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that is not a place for a recording (it would be replaced by one)."""
+    if out.suffix != ".rrd":
+        raise ConfigError(f"--out {out}: expected a .rrd file name (an existing file there is replaced)")
+    if out.is_dir():
+        raise ConfigError(f"--out {out} is a directory; give a .rrd file name")
+    if not out.parent.is_dir():
+        raise ConfigError(f"--out {out}: no directory {out.parent}")
 
 
 def run(args: argparse.Namespace) -> int:
     # Imported here: rerun takes about a second to import, other commands need not pay it.
     from observer.rebuild import rebuild_recording
 
+    if args.out is not None:
+        check_out(args.out)
     t0 = time.perf_counter()
     stats = rebuild_recording(args.run_dir, out=args.out)
     print(

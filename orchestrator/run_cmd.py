@@ -108,12 +108,19 @@ def add_parser(sub: Any) -> None:
         "--until",
         choices=("gathered", "time-limit"),
         default="gathered",
-        help="stop when gathered (default), or keep the swarm cycling until --time-limit (for measurements)",
+        help="stop when gathered (default), or keep the swarm cycling until --time-limit (for measurements; "
+        "--engine zenoh)",
     )
-    p.add_argument("--robot-stats", action="store_true", help="robots write OUT/stats/robot-K.json (query round trips)")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--robot-stats",
+        action="store_true",
+        help="robots write OUT/stats/robot-K.json (query round trips; --engine zenoh)",
+    )
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress lines (the outcome line is still printed)")
     p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
-    p.add_argument("--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns")
+    p.add_argument(
+        "--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns (--engine zenoh)"
+    )
     p.add_argument(
         "--engine", choices=sim_run.ENGINES, default="zenoh", help="zenoh: real processes; sim: simulated time"
     )
@@ -379,6 +386,12 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out if args.out is not None else Path("runs") / config.run_id
     sim_run.check_engine(args.engine, args.scheduler)
     check_fleet_size(config.n_robots, engine=args.engine)
+    if args.engine == "sim":
+        zenoh_only = [("--until time-limit", args.until == "time-limit"), ("--robot-stats", args.robot_stats)]
+        zenoh_only.append(("--viewer", args.viewer))
+        wanted = [flag for flag, given in zenoh_only if given]
+        if wanted:
+            raise ConfigError(f"{', '.join(wanted)}: zenoh engine only (drop --engine sim)")
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     if args.engine == "sim":

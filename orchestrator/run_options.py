@@ -239,6 +239,8 @@ def resolve(req: RunRequest) -> RunConfig:
     check_fleet_size(n, engine="sim")
     d0 = diameter(positions)
     size = d0 if d0 > 0.0 else 1.0
+    if req.delta is not None and not (math.isfinite(req.delta) and req.delta > 0.0):
+        raise ConfigError(f"--delta must be a finite number > 0, got {req.delta!r}")
     delta = req.delta if req.delta is not None else DEFAULT_DELTA_SHARE * size
     speed = req.speed if req.speed is not None else size / DEFAULT_CROSSING_S
     if not (math.isfinite(speed) and speed > 0.0):

@@ -51,11 +51,13 @@ class _Progress:
 
 
 def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False) -> int:
-    """Run ``config`` on the sim engine into ``out``; exit status 0 when gathered, 1 otherwise."""
+    """Run ``config`` on the sim engine into ``out``; exit status 0 when gathered, 1 otherwise.
+
+    ``quiet`` silences the progress lines, not the outcome line on stdout.
+    """
     result = run_sim(config, out_dir=out, scheduler=scheduler, progress=None if quiet else _Progress())
     s = result.summary
-    if quiet:
-        return 0 if s["gathered"] else 1
+    # Like the zenoh engine's, the outcome line is printed even with --quiet (it says where the results are).
     cycles = sum(s["cycles_per_robot"])
     rate = f"{cycles / result.wall_s:,.0f} cycles/s" if result.wall_s > 0 else ""
     if s["gathered"]:

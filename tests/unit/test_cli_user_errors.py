@@ -103,3 +103,37 @@ def test_sweep_report_names_an_out_that_is_a_file(tmp_path: Path) -> None:
     (tmp_path / "plots").write_text("mine\n")
     refused(gather3d("sweep-report", "out", "--out", "plots", cwd=tmp_path), says="--out plots: cannot create")
     assert (tmp_path / "plots").read_text() == "mine\n"
+
+
+def test_record_refuses_an_out_that_is_not_a_recording_and_keeps_the_file(tmp_path: Path) -> None:
+    assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    (tmp_path / "notes.txt").write_text("mine\n")
+    (tmp_path / "dir.rrd").mkdir()
+    refused(gather3d("record", "r", "--out", "notes.txt", cwd=tmp_path), says="expected a .rrd file name")
+    refused(gather3d("record", "r", "--out", "dir.rrd", cwd=tmp_path), says="is a directory")
+    refused(gather3d("record", "r", "--out", "nowhere/x.rrd", cwd=tmp_path), says="no directory nowhere")
+    assert (tmp_path / "notes.txt").read_text() == "mine\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.rrd", "notes.txt", "r"]
+
+
+def test_zenoh_only_options_are_refused_on_the_sim_engine(tmp_path: Path) -> None:
+    result = gather3d(
+        "run", "--engine", "sim", "-n", "3", "--until", "time-limit", "--robot-stats", "--out", "r", cwd=tmp_path
+    )
+    refused(result, says="--until time-limit, --robot-stats: zenoh engine only")
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_quiet_sim_run_still_says_how_it_ended_and_where_the_results_are(tmp_path: Path) -> None:
+    result = gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    assert result.stdout.startswith("gathered")
+    assert "results in r" in result.stdout
+
+
+def test_a_bad_delta_is_named_as_the_option(tmp_path: Path) -> None:
+    for value in ("0", "-1", "nan"):
+        result = gather3d("run", "--engine", "sim", "-n", "3", "--delta", value, "--out", "r", cwd=tmp_path)
+        refused(result, says="--delta must be a finite number > 0")
+    assert not (tmp_path / "r").exists()
