@@ -237,7 +237,10 @@ def resolve(req: RunRequest) -> RunConfig:
         )
     n = len(positions)
     check_fleet_size(n, engine="sim")
-    d0 = diameter(positions)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflowing span is reported just below
+        d0 = diameter(positions)
+    if not math.isfinite(d0):
+        raise ConfigError(f"--scenario {req.scenario}: the starting positions are too far apart for a float")
     size = d0 if d0 > 0.0 else 1.0
     if req.delta is not None and not (math.isfinite(req.delta) and req.delta > 0.0):
         raise ConfigError(f"--delta must be a finite number > 0, got {req.delta!r}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import shlex
 import subprocess
 import sys
@@ -57,7 +58,14 @@ def recording_of(target: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    command = [str(viewer_binary()), str(recording_of(args.run_dir))]
+    viewer = str(viewer_binary())
+    no_display = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if not args.print_command and sys.platform.startswith("linux") and no_display:
+        # The viewer would fail after a screenful of its own log lines.
+        raise ConfigError(
+            "no display (DISPLAY and WAYLAND_DISPLAY unset): use --print-command, run it where there is one"
+        )
+    command = [viewer, str(recording_of(args.run_dir))]
     if args.print_command:
         print(shlex.join(command))
         return 0

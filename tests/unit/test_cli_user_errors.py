@@ -6,6 +6,7 @@ sim engine and a few robots, so the whole user-facing path is exercised.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -137,3 +138,23 @@ def test_a_bad_delta_is_named_as_the_option(tmp_path: Path) -> None:
         result = gather3d("run", "--engine", "sim", "-n", "3", "--delta", value, "--out", "r", cwd=tmp_path)
         refused(result, says="--delta must be a finite number > 0")
     assert not (tmp_path / "r").exists()
+
+
+def test_a_scenario_too_wide_for_a_float_is_named_not_blamed_on_speed(tmp_path: Path) -> None:
+    (tmp_path / "wide.toml").write_text("positions = [[1e308, 0, 0], [-1e308, 0, 0]]\n")
+    result = gather3d("run", "--engine", "sim", "--scenario", "wide.toml", "--out", "r", cwd=tmp_path)
+    refused(result, says="--scenario wide.toml: the starting positions are too far apart")
+
+
+def test_view_without_a_display_says_so_in_one_line(tmp_path: Path) -> None:
+    assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    result = subprocess.run(
+        [GATHER3D, "view", "r"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60, check=False
+    )
+    refused(result, says="no display")
+    printed = subprocess.run(
+        [GATHER3D, "view", "r", "--print-command"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60
+    )
+    assert printed.returncode == 0, printed.stderr
+    assert printed.stdout.strip().endswith("r/recording.rrd")
