@@ -29,6 +29,7 @@ import zenoh
 
 from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
+from gather3d.eventlog import EVENTS_FILE
 from gather3d.keys import RunKeys
 from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
@@ -147,7 +148,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = stop_event()
     try:
         config = RunConfig.load(args.config)
-        args.out.mkdir(parents=True, exist_ok=True)
+        if (args.out / EVENTS_FILE).exists():  # the log is appended to: two runs in one would mix
+            print(f"world: error: --out {args.out} already holds an event log ({EVENTS_FILE})", file=sys.stderr)
+            return 2
+        try:
+            args.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"world: error: --out {args.out}: cannot create it ({exc.strerror})", file=sys.stderr)
+            return 2
         keys = RunKeys(config.run_id)
         session = open_session(spec_from_args(args))
     except (Gather3dError, OSError) as exc:

@@ -158,3 +158,20 @@ def test_view_without_a_display_says_so_in_one_line(tmp_path: Path) -> None:
     )
     assert printed.returncode == 0, printed.stderr
     assert printed.stdout.strip().endswith("r/recording.rrd")
+
+
+def test_the_world_process_refuses_a_directory_that_already_holds_an_event_log(tmp_path: Path) -> None:
+    assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    log = (tmp_path / "r" / "events.jsonl").read_bytes()
+    (tmp_path / "afile").write_text("mine\n")
+    for out, says in (("r", "already holds an event log"), ("afile", "--out afile: cannot create it")):
+        result = subprocess.run(
+            [sys.executable, "-m", "world", "--config", "r/config.json", "--out", out, "--connect", "tcp/127.0.0.1:9"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+        refused(result, says=says)
+    assert (tmp_path / "r" / "events.jsonl").read_bytes() == log
