@@ -61,9 +61,17 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "run",
         help="run a real gathering: a world and N robot processes over an embedded Zenoh",
-        description=__doc__.split("\n\n")[0] if __doc__ else None,
+        description="One asynchronous gathering: a world and N robot processes over an embedded Zenoh "
+        "(--engine sim: the same rules in simulated time, in this process). Results go to --out.",
+        epilog="exit status: 0 gathered, 1 not gathered (time limit, a process failed), 2 bad options, 130 interrupted",
     )
-    p.add_argument("--robots", "-n", type=int, default=None, help="number of robots (default: the scenario's, or 10)")
+    p.add_argument(
+        "--robots",
+        "-n",
+        type=int,
+        default=None,
+        help="number of robots (default: the scenario's, or 10; at most 500 on zenoh, 10000 on sim)",
+    )
     p.add_argument(
         "--scenario",
         default="ball",
@@ -75,7 +83,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--delta", type=float, default=None, help="truncation length delta (default: 0.1 x initial diameter)"
     )
-    p.add_argument("--truncation", choices=("rigid", "random", "min"), default="rigid", help="(default: %(default)s)")
+    p.add_argument(
+        "--truncation",
+        choices=("rigid", "random", "min"),
+        default="rigid",
+        help="a move longer than delta goes all the way (rigid), stops uniformly in [delta, full] (random) "
+        "or at delta (min) (default: %(default)s)",
+    )
     p.add_argument(
         "--speed", type=float, default=None, help="world units per second (default: initial diameter / 0.5 s)"
     )
@@ -92,7 +106,12 @@ def add_parser(sub: Any) -> None:
         default=1.0,
         help="multiply the robots' random waits (0: no waits between Look, Compute, Move; default: %(default)s)",
     )
-    p.add_argument("--time-limit", type=float, default=60.0, help="seconds before giving up (default: %(default)s)")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        help="seconds before giving up (simulated on --engine sim; default: %(default)s)",
+    )
     p.add_argument(
         "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
     )

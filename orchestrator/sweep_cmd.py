@@ -326,6 +326,8 @@ def add_parser(sub: Any) -> None:
         "sweep",
         help="run a grid of runs (a sweep or fault-campaign TOML file) in parallel, resumably; results as CSV/Parquet",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
+        epilog="The file's format: docs/experiments.md. Run again with the same FILE and --out to resume. "
+        "exit status: 0 every run finished (and met the expectation), 1 otherwise, 2 bad input, 130 interrupted",
     )
     p.add_argument("file", nargs="?", metavar="FILE.toml|CAMPAIGN", help="sweep file, or a built-in campaign name")
     p.add_argument("--out", type=Path, default=None, help="results directory (default: sweeps/NAME)")

@@ -175,3 +175,12 @@ def test_the_world_process_refuses_a_directory_that_already_holds_an_event_log(t
         )
         refused(result, says=says)
     assert (tmp_path / "r" / "events.jsonl").read_bytes() == log
+
+
+def test_run_and_sweep_help_state_the_exit_statuses_and_every_truncation(tmp_path: Path) -> None:
+    run_help = " ".join(gather3d("run", "--help", cwd=tmp_path).stdout.split())
+    assert "exit status: 0 gathered, 1 not gathered" in run_help
+    assert "--engine sim: the same rules in simulated time" in run_help
+    for policy in ("(rigid)", "(random)", "(min)"):
+        assert policy in run_help
+    assert "exit status: 0 every run finished" in " ".join(gather3d("sweep", "--help", cwd=tmp_path).stdout.split())
