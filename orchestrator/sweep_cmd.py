@@ -254,13 +254,13 @@ def _submit_all(spec: SweepSpec, todo: list[RunParams], runs_dir: Path) -> Itera
     futures: set[Future[dict[str, Any]]] = set()
     try:
         if zen:
-            zpool = ThreadPoolExecutor(max_workers=max(1, spec.zenoh_workers))
+            zpool = ThreadPoolExecutor(max_workers=max(1, min(spec.zenoh_workers, len(zen))))
             executors.append(zpool)
             futures |= {zpool.submit(execute_row, p, runs_dir) for p in zen}
         if sim and spec.workers > 0:
             # spawn: never fork a process that may hold threads (and, for zenoh rows, sessions).
             ctx = multiprocessing.get_context("spawn")
-            pool = ProcessPoolExecutor(max_workers=spec.workers, mp_context=ctx)
+            pool = ProcessPoolExecutor(max_workers=min(spec.workers, len(sim)), mp_context=ctx)
             executors.append(pool)
             futures |= {pool.submit(execute_row, p, runs_dir) for p in sim}
         elif sim:

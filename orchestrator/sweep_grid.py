@@ -256,6 +256,9 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     name = data.get("name", default_name)
     if not isinstance(name, str):
         raise ConfigError(f"name must be a string, got {name!r}")
+    if name.strip() in ("", ".", "..") or "/" in name or "\\" in name:
+        # The default output is sweeps/NAME: it must be one directory of its own.
+        raise ConfigError(f"name must be a non-empty directory name without / (it names sweeps/NAME), got {name!r}")
     return SweepSpec(name=name, workers=workers, zenoh_workers=zenoh_workers, expect=expect, runs=runs, dropped=dropped)
 
 

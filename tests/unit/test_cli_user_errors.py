@@ -184,3 +184,12 @@ def test_run_and_sweep_help_state_the_exit_statuses_and_every_truncation(tmp_pat
     for policy in ("(rigid)", "(random)", "(min)"):
         assert policy in run_help
     assert "exit status: 0 every run finished" in " ".join(gather3d("sweep", "--help", cwd=tmp_path).stdout.split())
+
+
+def test_a_sweep_name_that_is_not_one_directory_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "work").mkdir()
+    for name in ("", "../escaped", "."):
+        (tmp_path / "s.toml").write_text(f'name = "{name}"\nworkers = 0\n[grid]\nn = [3]\n')
+        refused(gather3d("sweep", "../s.toml", "-q", cwd=tmp_path / "work"), says="name must be a non-empty directory")
+    assert list((tmp_path / "work").iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml", "work"]
