@@ -9,6 +9,7 @@ old one and moved over it only when complete.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,8 +53,17 @@ def recomputing_matcher(config: RunConfig) -> DecisionMatcher:
     return DecisionMatcher(RULES[config.algorithm], use_telemetry=False)
 
 
-def rebuild_recording(run_dir: Path, *, out: Path | None = None) -> RebuildStats:
-    """Write ``out`` (default ``RUN_DIR/recording.rrd``) from ``RUN_DIR/events.jsonl``."""
+PROGRESS_EVERY = 500
+"""Events between two calls of a rebuild's ``progress`` callback."""
+
+
+def rebuild_recording(
+    run_dir: Path, *, out: Path | None = None, progress: Callable[[int, int], None] | None = None
+) -> RebuildStats:
+    """Write ``out`` (default ``RUN_DIR/recording.rrd``) from ``RUN_DIR/events.jsonl``.
+
+    ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` events (for a person waiting).
+    """
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
     events = list(read_events(run_dir / EVENTS_FILE))
@@ -65,7 +75,9 @@ def rebuild_recording(run_dir: Path, *, out: Path | None = None) -> RebuildStats
     rec = open_recording(partial, run_id=config.run_id, initial_positions=initial)
     try:
         recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
-        for event in events:
+        for i, event in enumerate(events):
+            if progress is not None and i % PROGRESS_EVERY == 0:
+                progress(i, len(events))
             recorder.log_event(event)
             for ready in matcher.on_event(event):
                 recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)

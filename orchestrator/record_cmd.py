@@ -8,11 +8,14 @@ Decision geometry is recomputed from each Look with the run's rule.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from gather3d.errors import ConfigError
+from orchestrator.progress import Progress
 
 
 def add_parser(sub: Any) -> None:
@@ -26,6 +29,17 @@ def add_parser(sub: Any) -> None:
         "--out", type=Path, default=None, metavar="FILE", help="write this .rrd file instead of RUN_DIR/recording.rrd"
     )
     p.set_defaults(func=run)
+
+
+def rebuild_progress(bar: Progress, *, after_s: float = 1.0) -> Callable[[int, int], None]:
+    """A rebuild's progress on ``bar``, shown once it has lasted ``after_s`` (a short rebuild stays silent)."""
+    t0 = time.perf_counter()
+
+    def show(done: int, total: int) -> None:
+        if time.perf_counter() - t0 >= after_s:
+            bar.show(f"gather3d: rebuilding the recording: {done}/{total} events ({100 * done // max(total, 1)} %)")
+
+    return show
 
 
 def check_out(out: Path) -> None:
@@ -45,7 +59,11 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_out(args.out)
     t0 = time.perf_counter()
-    stats = rebuild_recording(args.run_dir, out=args.out)
+    bar = Progress(sys.stderr, period_s=2.0)
+    try:
+        stats = rebuild_recording(args.run_dir, out=args.out, progress=rebuild_progress(bar))
+    finally:
+        bar.done()
     print(
         f"gather3d record: wrote {stats.path} from {stats.events} events "
         f"({stats.frames} frames, {stats.decisions} decisions) in {time.perf_counter() - t0:.2f} s"

@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from gather3d.errors import ConfigError
+from orchestrator.progress import Progress
+from orchestrator.record_cmd import rebuild_progress
 
 
 def add_parser(sub: Any) -> None:
@@ -51,7 +53,11 @@ def recording_of(target: Path) -> Path:
         return target
     path = target / RECORDING_FILE
     if not path.exists():
-        stats = rebuild_recording(target)
+        bar = Progress(sys.stderr, period_s=2.0)
+        try:
+            stats = rebuild_recording(target, progress=rebuild_progress(bar))
+        finally:
+            bar.done()
         # On stderr: with --print-command, stdout holds only the command.
         print(f"gather3d view: no recording yet, rebuilt {stats.path} from {stats.events} events", file=sys.stderr)
     return path

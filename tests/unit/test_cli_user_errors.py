@@ -193,3 +193,17 @@ def test_a_sweep_name_that_is_not_one_directory_is_refused(tmp_path: Path) -> No
         refused(gather3d("sweep", "../s.toml", "-q", cwd=tmp_path / "work"), says="name must be a non-empty directory")
     assert list((tmp_path / "work").iterdir()) == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml", "work"]
+
+
+def test_a_rebuild_reports_its_progress_and_a_short_record_stays_quiet(tmp_path: Path) -> None:
+    from observer.rebuild import PROGRESS_EVERY, rebuild_recording
+
+    assert gather3d("run", "--engine", "sim", "-n", "30", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    calls: list[tuple[int, int]] = []
+    stats = rebuild_recording(tmp_path / "r", out=tmp_path / "x.rrd", progress=lambda d, t: calls.append((d, t)))
+    assert stats.events > PROGRESS_EVERY
+    assert calls == [(k, stats.events) for k in range(0, stats.events, PROGRESS_EVERY)]
+    record = gather3d("record", "r", cwd=tmp_path)
+    assert record.returncode == 0, record.stderr
+    assert record.stderr == ""
+    assert record.stdout.startswith("gather3d record: wrote r/recording.rrd")
