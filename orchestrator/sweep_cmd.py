@@ -294,9 +294,14 @@ def run_sweep(
             f"--out {out} holds {len(foreign)} run(s) of a different sweep grid ({RESULTS_JSONL}); "
             "choose another --out (a grid may only grow: same parameters, more values)"
         )
-    out.mkdir(parents=True, exist_ok=True)
-    runs_dir = out / "runs"
-    runs_dir.mkdir(exist_ok=True)
+    if (out / "events.jsonl").exists():
+        raise ConfigError(f"--out {out} is a run directory (events.jsonl), not a sweep's; choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        runs_dir = out / "runs"
+        runs_dir.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot create the sweep directory ({exc.strerror})") from None
     # Finished rows are kept; error rows (a zenoh run that failed to start, say) are tried again.
     done = {r["key"]: r for r in previous if r.get("status") == "ok"}
     todo = [p for p in spec.runs if p.key not in done]

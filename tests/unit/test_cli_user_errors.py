@@ -207,3 +207,14 @@ def test_a_rebuild_reports_its_progress_and_a_short_record_stays_quiet(tmp_path:
     assert record.returncode == 0, record.stderr
     assert record.stderr == ""
     assert record.stdout.startswith("gather3d record: wrote r/recording.rrd")
+
+
+def test_a_sweep_out_that_is_a_file_or_a_run_directory_is_refused_untouched(tmp_path: Path) -> None:
+    (tmp_path / "a.toml").write_text(SWEEP.format(seeds=1))
+    (tmp_path / "afile").write_text("mine\n")
+    refused(gather3d("sweep", "a.toml", "--out", "afile", "-q", cwd=tmp_path), says="--out afile: cannot create")
+    assert (tmp_path / "afile").read_text() == "mine\n"
+    assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    before = sorted(p.name for p in (tmp_path / "r").iterdir())
+    refused(gather3d("sweep", "a.toml", "--out", "r", "-q", cwd=tmp_path), says="--out r is a run directory")
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == before
