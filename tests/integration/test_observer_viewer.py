@@ -65,7 +65,9 @@ def viewer(tmp_path: Path) -> Iterator[Viewer]:
     cmd = [str(viewer_binary()), "--headless", "--port", str(port), "--window-size", "960x540", "--bind", "127.0.0.1"]
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     with (tmp_path / "viewer.log").open("wb") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        # TMPDIR: the viewer makes a rerun-data-* directory there, which a SIGKILL leaves behind.
+        env = {**os.environ, "TMPDIR": str(tmp_path)}
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
     try:
         deadline = time.monotonic() + 60.0
         client = None
