@@ -158,6 +158,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             config = RunConfig.load(path)
         except OSError as exc:
             raise ConfigError(f"--config {path}: cannot read it ({exc.strerror})") from None
+        except ConfigError as exc:  # name the file when the message does not (a bad field)
+            raise ConfigError(str(exc) if str(path) in str(exc) else f"--config {path}: {exc}") from None
         # A rerun is a new run: same configuration, its own id (runs may share a router).
         run_id = args.run_id or new_run_id(config.seed)
         return RunConfig.from_dict({**config.to_dict(), "run_id": run_id})

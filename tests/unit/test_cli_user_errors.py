@@ -6,6 +6,7 @@ sim engine and a few robots, so the whole user-facing path is exercised.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -218,3 +219,14 @@ def test_a_sweep_out_that_is_a_file_or_a_run_directory_is_refused_untouched(tmp_
     before = sorted(p.name for p in (tmp_path / "r").iterdir())
     refused(gather3d("sweep", "a.toml", "--out", "r", "-q", cwd=tmp_path), says="--out r is a run directory")
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == before
+
+
+def test_a_config_with_a_bad_field_is_named_by_its_file(tmp_path: Path) -> None:
+    assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    data = json.loads((tmp_path / "r" / "config.json").read_text())
+    cases = {"neg.json": {"delta": -1}, "str.json": {"speed": "fast"}, "extra.json": {"colour": "red"}}
+    for name, change in cases.items():
+        (tmp_path / name).write_text(json.dumps({**data, **change}))
+        result = gather3d("run", "--engine", "sim", "--config", name, "--out", "x", cwd=tmp_path)
+        refused(result, says=f"--config {name}: ")
+    assert not (tmp_path / "x").exists()
