@@ -51,11 +51,15 @@ class _Progress:
 
 
 def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False) -> int:
-    """Run ``config`` on the sim engine into ``out``; exit status 0 when gathered, 1 otherwise.
+    """Run ``config`` on the sim engine into ``out``; exit status 0 when gathered, 1 otherwise, 130 on Ctrl-C.
 
     ``quiet`` silences the progress lines, not the outcome line on stdout.
     """
-    result = run_sim(config, out_dir=out, scheduler=scheduler, progress=None if quiet else _Progress())
+    try:
+        result = run_sim(config, out_dir=out, scheduler=scheduler, progress=None if quiet else _Progress())
+    except KeyboardInterrupt:  # run_sim has written the summary of the run so far
+        print(f"not gathered (interrupted); results in {out}")
+        return 130
     s = result.summary
     # Like the zenoh engine's, the outcome line is printed even with --quiet (it says where the results are).
     cycles = sum(s["cycles_per_robot"])

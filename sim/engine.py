@@ -318,23 +318,33 @@ def run_sim(
     engine = SimEngine(config, out_dir=out_dir)
     engine.on_progress = progress
     engine.start()
+
+    def finish(*, interrupted: bool = False) -> dict[str, Any]:
+        wall_s = time.perf_counter() - t0
+        summary = summarize(read_events(out_dir / EVENTS_FILE), wall_s=wall_s)
+        summary["engine"] = "sim"
+        summary["scheduler"] = scheduler
+        summary["interrupted"] = interrupted
+        summary["sim"] = {
+            "looks": engine.stats.looks,
+            "moves": engine.stats.moves,
+            "rule_cpu_s": engine.stats.rule_cpu_s,
+            "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
+            **engine.stats.extra,
+        }
+        if write_summary:
+            (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+        return summary
+
     try:
         reason = sched.drive(engine)
+    except KeyboardInterrupt:
+        engine.stop("stopped")
+        finish(interrupted=True)  # Ctrl-C: the results so far stay readable, as the zenoh engine's
+        raise
     except BaseException:
         engine.stop("stopped")
         raise
     engine.stop(reason)
-    wall_s = time.perf_counter() - t0
-    summary = summarize(read_events(out_dir / EVENTS_FILE), wall_s=wall_s)
-    summary["engine"] = "sim"
-    summary["scheduler"] = scheduler
-    summary["sim"] = {
-        "looks": engine.stats.looks,
-        "moves": engine.stats.moves,
-        "rule_cpu_s": engine.stats.rule_cpu_s,
-        "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
-        **engine.stats.extra,
-    }
-    if write_summary:
-        (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-    return SimResult(reason=reason, summary=summary, wall_s=wall_s, stats=engine.stats)
+    summary = finish()
+    return SimResult(reason=reason, summary=summary, wall_s=summary["wall_s"], stats=engine.stats)
