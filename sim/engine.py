@@ -304,18 +304,21 @@ def run_sim(
     scheduler: str = "async",
     write_summary: bool = True,
     progress: Callable[[SimEngine], None] | None = None,
+    max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT,
 ) -> SimResult:
     """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
 
     Writes ``events.jsonl`` and (``write_summary``) ``summary.json``; the
     summary is computed from the written log, as the zenoh engine's is, plus
-    ``engine`` = ``"sim"``, ``scheduler`` and the engine's own counters.
+    ``engine`` = ``"sim"``, ``scheduler`` and the engine's own counters
+    (``sim.look_budget_exhausted``: the guard of ``max_cycles_per_robot``
+    Looks per robot, on average, was reached).
     """
     from sim.schedulers import make_scheduler  # schedulers import this module
 
     sched = make_scheduler(scheduler, config)
     t0 = time.perf_counter()
-    engine = SimEngine(config, out_dir=out_dir)
+    engine = SimEngine(config, out_dir=out_dir, max_cycles_per_robot=max_cycles_per_robot)
     engine.on_progress = progress
     engine.start()
 
@@ -330,6 +333,8 @@ def run_sim(
             "moves": engine.stats.moves,
             "rule_cpu_s": engine.stats.rule_cpu_s,
             "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
+            # A run ended by the Look budget says "stopped", as one where nothing can happen does.
+            "look_budget_exhausted": engine.exhausted(),
             **engine.stats.extra,
         }
         if write_summary:
