@@ -1,9 +1,9 @@
 """The ``gather3d`` command line: one sub-command per module of this package.
 
 Each command module exposes ``add_parser(subparsers)`` (which registers its
-arguments and sets ``func``) and a function ``func(args) -> int``. Errors that
-gather3d raises on purpose print one line on stderr and exit with status 2;
-Ctrl-C exits with 130.
+arguments and sets ``func``) and a function ``func(args) -> int``. Bad
+arguments and the errors gather3d raises on purpose print one line on stderr
+and exit with status 2; Ctrl-C exits with 130.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import argparse
 import logging
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from gather3d import __version__
 from gather3d.errors import Gather3dError
@@ -20,8 +21,15 @@ from orchestrator import decide_cmd, record_cmd, replay_cmd, report_cmd, run_cmd
 COMMANDS = [decide_cmd, run_cmd, record_cmd, view_cmd, report_cmd, replay_cmd, sweep_cmd, sweep_report_cmd]
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (status 2), not the usage block and a line."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="gather3d",
         description="Emulate oblivious asynchronous robots gathering in 3D (Bhagat, Gan Chaudhuri, Mukhopadhyaya).",
     )

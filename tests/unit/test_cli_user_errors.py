@@ -230,3 +230,9 @@ def test_a_config_with_a_bad_field_is_named_by_its_file(tmp_path: Path) -> None:
         result = gather3d("run", "--engine", "sim", "--config", name, "--out", "x", cwd=tmp_path)
         refused(result, says=f"--config {name}: ")
     assert not (tmp_path / "x").exists()
+
+
+def test_bad_arguments_are_one_line_pointing_at_help(tmp_path: Path) -> None:
+    refused(gather3d("run", "-n", "abc", cwd=tmp_path), says="gather3d run: error: argument --robots/-n: invalid int")
+    refused(gather3d("replay", cwd=tmp_path), says="required: RUN_DIR (see gather3d replay --help)")
+    refused(gather3d("bogus", cwd=tmp_path), says="invalid choice: 'bogus'")
