@@ -39,6 +39,7 @@ from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress, status_line
 from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, resolve
+from orchestrator.view_cmd import has_display
 from orchestrator.world_client import WorldClient
 from sim.schedulers import SCHEDULERS
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
@@ -407,6 +408,8 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out if args.out is not None else Path("runs") / config.run_id
     sim_run.check_engine(args.engine, args.scheduler)
     check_fleet_size(config.n_robots, engine=args.engine)
+    if args.viewer and not has_display():
+        raise ConfigError("--viewer: no display (DISPLAY and WAYLAND_DISPLAY unset); gather3d view RUN_DIR later")
     if args.engine == "sim":
         zenoh_only = [("--until time-limit", args.until == "time-limit"), ("--robot-stats", args.robot_stats)]
         zenoh_only.append(("--viewer", args.viewer))

@@ -63,10 +63,16 @@ def recording_of(target: Path) -> Path:
     return path
 
 
+def has_display() -> bool:
+    """Whether a viewer window can open here (on Linux: DISPLAY or WAYLAND_DISPLAY is set)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def run(args: argparse.Namespace) -> int:
     viewer = str(viewer_binary())
-    no_display = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    if not args.print_command and sys.platform.startswith("linux") and no_display:
+    if not args.print_command and not has_display():
         # The viewer would fail after a screenful of its own log lines.
         raise ConfigError(
             "no display (DISPLAY and WAYLAND_DISPLAY unset): use --print-command, run it where there is one"

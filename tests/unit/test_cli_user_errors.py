@@ -236,3 +236,18 @@ def test_bad_arguments_are_one_line_pointing_at_help(tmp_path: Path) -> None:
     refused(gather3d("run", "-n", "abc", cwd=tmp_path), says="gather3d run: error: argument --robots/-n: invalid int")
     refused(gather3d("replay", cwd=tmp_path), says="required: RUN_DIR (see gather3d replay --help)")
     refused(gather3d("bogus", cwd=tmp_path), says="invalid choice: 'bogus'")
+
+
+def test_run_viewer_without_a_display_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    result = subprocess.run(
+        [GATHER3D, "run", "-n", "3", "--viewer", "--out", "r"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    refused(result, says="--viewer: no display")
+    assert not (tmp_path / "r").exists()
