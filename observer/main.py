@@ -16,6 +16,7 @@ always flushes and closes the recording, writes ``RUN_DIR/observer.json``
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import logging
 import os
@@ -60,10 +61,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def viewer_executable() -> Path:
+    """The viewer inside the rerun-sdk wheel: ``rr.spawn`` looks for ``rerun`` on PATH, which
+    lacks the venv's ``bin`` when gather3d is run as ``.venv/bin/gather3d``."""
+    spec = importlib.util.find_spec("rerun_cli")
+    path = Path(spec.origin).parent / "rerun" if spec is not None and spec.origin else None
+    if path is None or not path.exists():
+        raise ConfigError("--viewer: the Rerun viewer is not installed (no rerun_cli package): reinstall rerun-sdk")
+    return path
+
+
 def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray) -> None:
     url = args.viewer_url
     if args.viewer:
-        rr.spawn(connect=False, recording=rec)
+        rr.spawn(connect=False, recording=rec, executable_path=str(viewer_executable()))
         url = url or "rerun+http://127.0.0.1:9876/proxy"
     if url:
         rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint(initial))
