@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
+RECORDING_FILE = "recording.rrd"
 ZENOH_FILE = "zenoh.json"
 STATUS_PERIOD_S = 0.1
 STATUS_MISSES = 3
@@ -384,6 +385,13 @@ class RunDriver:
         (self.out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
         if o.error:
             print(f"gather3d run: error: {o.error}", file=sys.stderr)
+        observer = self.observer.child if self.observer is not None else None
+        if observer is not None and (observer.popen.returncode or 0) > 0:
+            print(
+                f"gather3d run: warning: the observer failed (see {self.out}/logs/observer.log), so "
+                f"{self.out}/{RECORDING_FILE} is missing or incomplete: gather3d record {self.out} rebuilds it",
+                file=sys.stderr,
+            )
         gathered = bool(summary.get("gathered"))
         if gathered != bool(o.last_status.get("gathered")) and o.started and not o.error:
             print("gather3d run: warning: the event log and the world's status disagree on gathering", file=sys.stderr)

@@ -47,3 +47,13 @@ def test_ctrl_c_during_a_sweep_keeps_the_finished_rows_in_every_table(
     assert 1 <= len(rows) < 20
     with (out / "results.csv").open(newline="") as f:
         assert [r["key"] for r in csv.DictReader(f)] == [r["key"] for r in rows]
+
+
+def test_a_run_whose_observer_failed_says_how_to_get_the_recording(spawn: Callable[..., Child], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    (out / "recording.rrd").mkdir(parents=True)  # the observer cannot create its file: it exits with an error
+    child = spawn(["-m", "orchestrator", "run", "-n", "3", "--quiet", "--out", str(out)], name="run")
+    assert child.proc.wait(timeout=120.0) == 0, child.output()
+    err = child.stderr.read_text()
+    assert f"the observer failed (see {out}/logs/observer.log)" in err
+    assert f"gather3d record {out} rebuilds it" in err
