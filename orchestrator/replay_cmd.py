@@ -129,7 +129,10 @@ def replay_run(run_dir: Path, *, algorithm: str | None = None, tol: float = DEFA
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
     config = RunConfig.load(run_dir / CONFIG_FILE)
-    return replay_events(list(read_events(run_dir / EVENTS_FILE)), config, algorithm=algorithm, tol=tol)
+    events = list(read_events(run_dir / EVENTS_FILE))
+    if not events:  # "0 of 0 differ" would read as a pass
+        raise ConfigError(f"{run_dir / EVENTS_FILE} holds no events")
+    return replay_events(events, config, algorithm=algorithm, tol=tol)
 
 
 def add_parser(sub: Any) -> None:

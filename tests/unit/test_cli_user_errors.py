@@ -264,3 +264,9 @@ def test_the_observer_spawns_the_wheel_viewer_not_one_looked_up_on_path() -> Non
     assert os.access(path, os.X_OK)
     version = subprocess.run([str(path), "--version"], capture_output=True, text=True, timeout=60, check=True)
     assert "rerun" in version.stdout.lower()
+
+
+def test_replay_of_an_empty_event_log_is_an_error_not_a_pass(tmp_path: Path) -> None:
+    assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
+    (tmp_path / "r" / "events.jsonl").write_text("")
+    refused(gather3d("replay", "r", cwd=tmp_path), says="r/events.jsonl holds no events")
