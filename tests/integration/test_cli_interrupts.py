@@ -1,4 +1,4 @@
-"""Ctrl-C on long ``gather3d`` commands: exit status 130, and what was done so far stays readable.
+"""Ctrl-C on long ``gather3d`` commands, and a failed observer: exit status and what was done stays readable.
 
 Real console-script processes in their own process group; SIGINT goes to the whole
 group, as a terminal's Ctrl-C does. Readiness is a line of output or a file, never a
