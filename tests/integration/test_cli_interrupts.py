@@ -1,8 +1,8 @@
 """Ctrl-C on long ``gather3d`` commands, and a failed observer: exit status and what was done stays readable.
 
-Real console-script processes in their own process group; SIGINT goes to the whole
-group, as a terminal's Ctrl-C does. Readiness is a line of output or a file, never a
-fixed sleep.
+Real ``python -m orchestrator`` processes (the console script's main) in their own
+process group; SIGINT goes to the whole group, as a terminal's Ctrl-C does.
+Readiness is a line of output or a file, never a fixed sleep.
 """
 
 from __future__ import annotations
