@@ -67,6 +67,8 @@ def load_rows(path: Path) -> tuple[list[dict[str, Any]], Path]:
     if not rows:
         raise ConfigError(f"{path}: the table has no rows")
     missing = [k for k in ("n", "f", "gathered", *GROUP_KEYS) if k not in rows[0]]
+    if missing and all(r.get("status") == "error" for r in rows):  # no run finished: no metric column
+        raise ConfigError(f"{path}: every one of the {len(rows)} run(s) failed (see its error column); nothing to plot")
     if missing:
         raise ConfigError(f"{path}: not a sweep results table (no column {', '.join(missing)})")
     return rows, path.parent

@@ -270,3 +270,11 @@ def test_replay_of_an_empty_event_log_is_an_error_not_a_pass(tmp_path: Path) -> 
     assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
     (tmp_path / "r" / "events.jsonl").write_text("")
     refused(gather3d("replay", "r", cwd=tmp_path), says="r/events.jsonl holds no events")
+
+
+def test_sweep_report_of_a_sweep_whose_every_run_failed_says_so(tmp_path: Path) -> None:
+    # The columns execute_row writes for a row whose run raised (no summary metric at all).
+    head = "key,engine,algorithm,n,f,crash,delta,truncation,scheduler,scenario,seed,time_limit_s,status,error"
+    row = "sw-1,zenoh,gathering3d,3,0,random,0.1,rigid,async,ball,0,5.0,error,RuntimeError: no summary"
+    (tmp_path / "results.csv").write_text(f"{head}\n{row}\n")
+    refused(gather3d("sweep-report", "results.csv", cwd=tmp_path), says="every one of the 1 run(s) failed")
