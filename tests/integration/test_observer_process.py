@@ -9,8 +9,10 @@ them.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
+import subprocess
 import sys
 import time
 import warnings
@@ -58,6 +60,20 @@ def observer_dir(tmp_path: Path) -> Path:
     return out
 
 
+def _wait_end(proc: subprocess.Popen[bytes], observer_dir: Path, *, timeout_s: float = 60.0) -> int:
+    """The observer's exit status once it ends by itself; if it does not, stop it with SIGTERM
+    (which writes observer.json) and fail with its figures: did run_end arrive at all?"""
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=30)
+        stats = observer_dir / "observer.json"
+        figures = stats.read_text() if stats.exists() else "no observer.json"
+        pytest.fail(f"the observer did not end within {timeout_s} s; after SIGTERM: {figures}")
+
+
 @pytest.mark.integration
 def test_live_recording_equals_the_rebuilt_one(swarm: Swarm, observer_dir: Path, tmp_path: Path) -> None:
     proc = start_observer(swarm, observer_dir)
@@ -65,7 +81,7 @@ def test_live_recording_equals_the_rebuilt_one(swarm: Swarm, observer_dir: Path,
         wait_ready(swarm, proc)
         swarm.play()
         # The run_end event ends the observer by itself.
-        assert proc.wait(timeout=60) == 0
+        assert _wait_end(proc, observer_dir) == 0
     finally:
         stop(proc)
     live = observer_dir / "recording.rrd"
@@ -177,7 +193,7 @@ def test_a_slow_observer_drops_and_counts_and_still_ends(swarm: Swarm, observer_
         wait_ready(swarm, proc)
         swarm.play()
         # Drop-oldest keeps the newest: run_end arrives and ends the observer.
-        assert proc.wait(timeout=60) == 0
+        assert _wait_end(proc, observer_dir) == 0
     finally:
         stop(proc)
     stats = json.loads((observer_dir / "observer.json").read_text())
