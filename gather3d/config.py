@@ -19,18 +19,58 @@ from gather3d.keys import RunKeys
 TRUNCATIONS = ("rigid", "random", "min")
 
 
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{name} must be a number, got {value!r}")
+    return float(value)
+
+
 def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
+    value = _number(name, value)
     ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
     if not ok:
         raise ConfigError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
 
 
 def _range(name: str, value: tuple[float, float], *, allow_zero: bool = True) -> None:
+    if not isinstance(value, tuple | list) or len(value) != 2:
+        raise ConfigError(f"{name} must be [low, high], got {value!r}")
     lo, hi = value
     _positive(f"{name}[0]", lo, allow_zero=allow_zero)
     _positive(f"{name}[1]", hi, allow_zero=allow_zero)
     if lo > hi:
         raise ConfigError(f"{name} must be (low, high) with low <= high, got {value!r}")
+
+
+def _list(name: str, value: Any) -> list[Any]:
+    if not isinstance(value, list | tuple):
+        raise ConfigError(f"{name} must be a list, got {value!r}")
+    return list(value)
+
+
+def _point(name: str, value: Any) -> tuple[float, float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise ConfigError(f"{name} must be [x, y, z], got {value!r}")
+    x, y, z = (_number(name, v) for v in value)
+    return x, y, z
+
+
+def _pair(name: str, value: Any) -> tuple[float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise ConfigError(f"{name} must be [low, high], got {value!r}")
+    return _number(name, value[0]), _number(name, value[1])
+
+
+def _build(cls: Any, name: str, fields: Any) -> Any:
+    """``cls(**fields)``, with unknown or missing fields reported under ``name``."""
+    if not isinstance(fields, dict):
+        raise ConfigError(f"{name} must be a table, got {fields!r}")
+    try:
+        return cls(**fields)
+    except TypeError as exc:
+        # dataclass __init__: "... got an unexpected keyword argument 'x'" / "missing ... 'x'"
+        detail = str(exc).split(") ", 1)[-1] if ") " in str(exc) else str(exc)
+        raise ConfigError(f"{name}: {detail}") from None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -121,17 +161,22 @@ class RunConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"unknown run config field(s): {', '.join(unknown)}")
-        try:
-            d = dict(data)
-            d["positions"] = tuple(tuple(float(v) for v in p) for p in d["positions"])
-            d["crashes"] = tuple(CrashSpec(**c) for c in d.get("crashes", ()))
-            if "clock" in d:
-                d["clock"] = ClockSpec(**{k: tuple(v) for k, v in d["clock"].items()})
-            if "unit_range" in d:
-                d["unit_range"] = tuple(d["unit_range"])
-            return cls(**d)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ConfigError(f"run config: {exc}") from None
+        missing = sorted(k for k in ("run_id", "seed", "positions", "delta") if k not in data)
+        if missing:
+            raise ConfigError(f"run config: missing field(s) {', '.join(missing)}")
+        d = dict(data)
+        d["positions"] = tuple(_point(f"positions[{k}]", p) for k, p in enumerate(_list("positions", d["positions"])))
+        d["crashes"] = tuple(
+            _build(CrashSpec, f"crashes[{i}]", c) for i, c in enumerate(_list("crashes", d.get("crashes", [])))
+        )
+        if "clock" in d:
+            clock = d["clock"]
+            if not isinstance(clock, dict):
+                raise ConfigError(f"clock must be a table, got {clock!r}")
+            d["clock"] = _build(ClockSpec, "clock", {k: _pair(f"clock.{k}", v) for k, v in clock.items()})
+        if "unit_range" in d:
+            d["unit_range"] = _pair("unit_range", d["unit_range"])
+        return _build(cls, "run config", d)
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
