@@ -176,7 +176,8 @@ class RunConfig:
             d["clock"] = _build(ClockSpec, "clock", {k: _pair(f"clock.{k}", v) for k, v in clock.items()})
         if "unit_range" in d:
             d["unit_range"] = _pair("unit_range", d["unit_range"])
-        return _build(cls, "run config", d)
+        config: RunConfig = _build(cls, "run config", d)
+        return config
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
