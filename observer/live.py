@@ -24,6 +24,7 @@ from observer.recording import SwarmRecorder
 log = logging.getLogger(__name__)
 
 EVENT, TELEMETRY = "event", "telemetry"
+_RUN_END = b"run_end"  # as the msgpack of an event's kind holds it
 
 
 class Inbox:
@@ -35,6 +36,7 @@ class Inbox:
         if capacity < 1 or max_bytes < 1:
             raise ValueError(f"inbox capacity and max_bytes must be >= 1, got {capacity}, {max_bytes}")
         self._items: deque[tuple[str, bytes]] = deque()
+        self._kept: list[tuple[str, bytes]] = []
         self._cond = threading.Condition()
         self.capacity = capacity
         self.max_bytes = max_bytes
@@ -44,9 +46,16 @@ class Inbox:
 
     def put(self, channel: str, payload: bytes) -> None:
         with self._cond:
+            self.received += 1
+            if channel == EVENT and _RUN_END in payload:
+                # The run's last event is what tells the observer to finish: it is never
+                # dropped. Zenoh orders nothing across keys, so telemetry sent before it
+                # may still arrive after it and would otherwise push it out.
+                self._kept.append((channel, payload))
+                self._cond.notify()
+                return
             self._items.append((channel, payload))
             self._bytes += len(payload)
-            self.received += 1
             while len(self._items) > 1 and (len(self._items) > self.capacity or self._bytes > self.max_bytes):
                 _, old = self._items.popleft()
                 self._bytes -= len(old)
@@ -54,18 +63,19 @@ class Inbox:
             self._cond.notify()
 
     def take(self, *, timeout_s: float) -> list[tuple[str, bytes]]:
-        """Everything queued, waiting up to ``timeout_s`` for something to arrive."""
+        """Everything queued (a kept ``run_end`` last), waiting up to ``timeout_s`` for something."""
         with self._cond:
-            if not self._items:
+            if not self._items and not self._kept:
                 self._cond.wait(timeout_s)
-            out = list(self._items)
+            out = list(self._items) + self._kept
             self._items.clear()
+            self._kept = []
             self._bytes = 0
             return out
 
     def empty(self) -> bool:
         with self._cond:
-            return not self._items
+            return not self._items and not self._kept
 
     def wake(self) -> None:
         with self._cond:

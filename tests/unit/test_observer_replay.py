@@ -200,6 +200,22 @@ def test_inbox_drops_the_oldest_when_full() -> None:
     assert [p[0] for _, p in small.take(timeout_s=0.0)] == [1, 2]
 
 
+def test_inbox_never_drops_run_end_even_when_telemetry_overtakes_it() -> None:
+    from gather3d import messages
+
+    inbox = Inbox(3)
+    run_end = messages.encode("event", event={"seq": 9, "t_s": 1.0, "kind": "run_end", "reason": "gathered"})
+    inbox.put("event", messages.encode("event", event={"seq": 8, "t_s": 0.9, "kind": "join", "robot_id": 0}))
+    inbox.put("event", run_end)
+    for k in range(10):  # telemetry sent earlier arrives late, and floods the inbox
+        inbox.put("telemetry", bytes([k]))
+    items = inbox.take(timeout_s=0.0)
+    assert items[-1] == ("event", run_end)
+    assert [p for c, p in items[:-1]] == [b"\x07", b"\x08", b"\x09"]
+    assert (inbox.received, inbox.dropped) == (12, 8)
+    assert inbox.empty()
+
+
 def test_live_observer_skips_malformed_messages(tmp_path: Path, crash_run: SimRun) -> None:
     from observer.live import LiveObserver
     from observer.recording import SwarmRecorder, open_recording
