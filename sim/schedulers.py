@@ -60,6 +60,18 @@ def _min_round_s(config: RunConfig) -> float:
     return config.delta / config.speed
 
 
+def _end_reason(engine: SimEngine, *, t_s: float, limit_s: float) -> str | None:
+    """Why a stepping scheduler stops before the step at ``t_s``, or None to go on."""
+    if engine.settled():
+        return "gathered"
+    if engine.exhausted():
+        return "stopped"
+    if t_s > limit_s:
+        engine.advance_to(limit_s)
+        return "time_limit"
+    return None
+
+
 class AsyncScheduler:
     """Every robot on its own clock (see module docstring)."""
 
@@ -143,13 +155,9 @@ class RoundScheduler:
         step_s = _min_round_s(self.config)
         t_s = 0.0
         while True:
-            if engine.settled():
-                return "gathered"
-            if engine.exhausted():
-                return "stopped"
-            if t_s > limit:
-                engine.advance_to(limit)
-                return "time_limit"
+            reason = _end_reason(engine, t_s=t_s, limit_s=limit)
+            if reason is not None:
+                return reason
             engine.advance_to(t_s)
             live = engine.live_robots()
             if not live:
@@ -183,13 +191,9 @@ class MidMoveScheduler:
         busy: set[int] = set()  # moving, or told nothing yet about its move's end
         t_s = 0.0
         while True:
-            if engine.settled():
-                return "gathered"
-            if engine.exhausted():
-                return "stopped"
-            if t_s > limit:
-                engine.advance_to(limit)
-                return "time_limit"
+            reason = _end_reason(engine, t_s=t_s, limit_s=limit)
+            if reason is not None:
+                return reason
             ended: list[MoveEnded] = engine.advance_to(t_s)
             for e in ended:
                 busy.discard(e.robot_id)
