@@ -141,14 +141,9 @@ class ZenohWorldLink:
 
     def look(self, *, msg_id: int, timeout_s: float) -> LookReply:
         payload = messages.encode("look", robot_id=self._robot_id, msg_id=msg_id)
-        t0 = time.perf_counter()
-        try:
-            got = _first_reply(
-                self._session.get(self._keys.vision, payload=payload, timeout=timeout_s), expect="snapshot"
-            )
-        except zenoh.ZError as exc:
-            return NoReply(f"look failed: {exc}")
-        self.look_rtt_s.append(time.perf_counter() - t0)
+        got = self._ask(
+            "look", self._keys.vision, payload, expect="snapshot", timeout_s=timeout_s, rtt_s=self.look_rtt_s
+        )
         if isinstance(got, Refused | NoReply):
             return got
         try:
@@ -168,17 +163,22 @@ class ZenohWorldLink:
             displacement=list(displacement),
             case=case,
         )
-        t0 = time.perf_counter()
-        try:
-            got = _first_reply(
-                self._session.get(self._keys.move, payload=payload, timeout=timeout_s), expect="move_ack"
-            )
-        except zenoh.ZError as exc:
-            return NoReply(f"move failed: {exc}")
-        self.move_rtt_s.append(time.perf_counter() - t0)
+        got = self._ask("move", self._keys.move, payload, expect="move_ack", timeout_s=timeout_s, rtt_s=self.move_rtt_s)
         if isinstance(got, Refused | NoReply):
             return got
         return Accepted(msg_id=msg_id)
+
+    def _ask(
+        self, what: str, key: str, payload: bytes, *, expect: str, timeout_s: float, rtt_s: array[float]
+    ) -> messages.Message | Refused | NoReply:
+        """Query ``key`` (the robot's ``what`` request); the first reply decoded, its round trip in ``rtt_s``."""
+        t0 = time.perf_counter()
+        try:
+            got = _first_reply(self._session.get(key, payload=payload, timeout=timeout_s), expect=expect)
+        except zenoh.ZError as exc:
+            return NoReply(f"{what} failed: {exc}")
+        rtt_s.append(time.perf_counter() - t0)
+        return got
 
     def wait_move_end(self, *, msg_id: int, timeout_s: float) -> bool:
         with self._cond:
