@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -41,10 +40,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from procs import cpu_s, spawn, stop
+
 from orchestrator.run_cmd import ROBOT_NICE
 
 REPO = Path(__file__).resolve().parents[1]
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 ECHO = r"""
 import sys, time, zenoh
@@ -98,14 +98,6 @@ def pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q * len(s)))]
 
 
-def proc_cpu_s(pid: int) -> float | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
-
-
 def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
     """(VmRSS, Pss, RssAnon) in MB: resident memory, its fair share (shared pages split
     among the processes mapping them: the robots share numpy's and zenoh's libraries),
@@ -118,23 +110,6 @@ def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
     kb = {ln.split(":")[0]: int(ln.split()[1]) for ln in lines if ln.startswith(("VmRSS", "RssAnon"))}
     pss = next((int(ln.split()[1]) for ln in rollup if ln.startswith("Pss:")), 0)
     return kb.get("VmRSS", 0) / 1024.0, pss / 1024.0, kb.get("RssAnon", 0) / 1024.0
-
-
-def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            [sys.executable, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-        )
-
-
-def stop(p: subprocess.Popen[bytes]) -> None:
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGTERM)
-        try:
-            p.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
 
 
 def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text: str | None = None) -> bool:
@@ -175,7 +150,7 @@ def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict
         world_pid = pids["world"]
         robot_pids = [pid for name, pid in pids.items() if name.startswith("robot-")]
         while run.poll() is None:
-            cpu = proc_cpu_s(world_pid)
+            cpu = cpu_s(world_pid)
             if cpu is not None:
                 samples.append((time.monotonic(), cpu))
             if len(rss) < n and len(samples) >= 4:  # once, mid-run

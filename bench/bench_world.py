@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
+from procs import cpu_s, spawn, stop
 
 from gather3d import messages
 from gather3d.config import RunConfig
@@ -110,27 +111,11 @@ def probe_main(endpoint: str, run_id: str, samples: int, warmup: int) -> int:
 # ------------------------------------------------------------------ driver
 
 
-def _spawn(args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
-    with log_path.open("wb") as out:
-        return subprocess.Popen(
-            [sys.executable, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
-        )
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
 def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """CPU seconds of a process this bench started and still holds (so it exists)."""
+    seconds = cpu_s(pid)
+    assert seconds is not None, f"process {pid} is gone"
+    return seconds
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -156,10 +141,10 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
     procs = []
     try:
         snapshot_size = len(messages.encode("snapshot", msg_id=1, t_s=1.0, points_rel=positions.tolist()))
-        procs.append(_spawn(["-m", "world", "--config", str(run_dir / "config.json"), "--out", str(run_dir), *client],
+        procs.append(spawn(["-m", "world", "--config", str(run_dir / "config.json"), "--out", str(run_dir), *client],
                             run_dir / "world.log"))  # fmt: skip
         me = Path(__file__).resolve()
-        procs.append(_spawn([str(me), "--role", "echo", "--endpoint", endpoint, "--size", str(snapshot_size)],
+        procs.append(spawn([str(me), "--role", "echo", "--endpoint", endpoint, "--size", str(snapshot_size)],
                             run_dir / "echo.log"))  # fmt: skip
         _wait_token(router, keys.world_alive)
         _wait_token(router, f"{ECHO_KEY}/alive")
@@ -188,7 +173,7 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
         procs[0].wait(timeout=20.0)
     finally:
         for p in procs:
-            _stop(p)
+            stop(p)
     look, bare = data["look_us"], data["bare_us"]
     return {
         "n": n,
