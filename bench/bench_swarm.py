@@ -1,30 +1,49 @@
 """The running swarm: Look round trips from robot processes, throughput, CPU, memory, readiness.
 
-    .venv/bin/python bench/bench_swarm.py [--sizes 10 100 200] [--window 8] [--clock-scale 1]
+    .venv/bin/python bench/bench_swarm.py [--sizes 10 100 200] [--window 8] [--clock-scale 1] [--insecure]
 
 For each N it runs the real thing, ``gather3d run --robots N`` (the seeded
 ``ball`` scenario, a world and N robot processes on an embedded router, no
-observer), kept
-cycling for ``--window`` seconds after the start (``--until time-limit``), with
-``--robot-stats`` so that every robot records the round trip of each of its
-Look and Move queries. Beside the swarm, in the same run and through the same
-router, a prober process alternates a bare query, answered at once by an echo
-server process with a payload of the size of an N-robot snapshot (two client
-hops, like a Look, but no world behind it), and a real Look (as robot 0: it
-starts once the swarm has gathered, since its Looks keep the world from judging
-robot 0's cycles; so it measures Looks of N robots at one point). The
-prober runs at the robots' CPU priority (``ROBOT_NICE``). While the run goes
-the bench samples, from ``/proc``, the world's CPU time and every robot's
-memory (resident, proportional share, private).
+observer; secured, i.e. usrpwd authentication and the run's access control,
+unless ``--insecure``), kept cycling for ``--window`` seconds after the start
+(``--until time-limit``), with ``--robot-stats`` so that every robot records
+the round trip of each of its Look and Move queries.
+
+Beside the swarm a prober process alternates a real Look and a bare query:
+
+- the Look goes through the run's router as robot 0 (``keys.look(0)``,
+  payload ``robot_id`` 0), logged in with ``RUN_DIR/secrets/robot-0.json``
+  when the run has credentials: holding robot 0's credentials is being robot
+  0, and robot 0's own keys are the only Look key the access control lets a
+  robot ask. It starts once the swarm has gathered (or half-way through the
+  window), since its Looks keep the world from judging robot 0's cycles; so
+  it measures Looks of N robots at one point.
+- the bare query goes to an echo server process that answers at once with a
+  payload of the size of an N-robot snapshot (two client hops, like a Look,
+  but no world behind it), through a **second, plain router** that this bench
+  opens in its own process (no authentication, no access control). The run's
+  access control is default-deny: no principal of the run may declare an
+  extra queryable other than the world's, and a queryable logged in as
+  ``world`` on ``robot/*/look`` would be asked by the robots alongside the
+  real world. So the baseline is a bare query through a plain router on the
+  same machine, at the same moment, with the same load, in both modes; the
+  prober's Look / bare ratio is what the world *and the run's router (with
+  its security)* add. What the security alone costs is measured by
+  ``bench/bench_authority.py``, on the robots' own Looks.
+
+The prober runs at the robots' CPU priority (``ROBOT_NICE``). While the run
+goes the bench samples, from ``/proc``, the world's CPU time and every
+robot's memory (resident, proportional share, private).
 
 Prints one table row and one JSON line per N: Look p50/p99 as the robots
 measured them (this includes each robot's own wait for a core: with 100
 Python robots on two cores they queue for the CPU), the prober's bare query
-and Look p50s and their ratio (what the world adds), swarm cycles per second
-(whole cycles in the event log over the run), world CPU (share of one core),
-robot memory (median RSS, PSS, private), the time until N robots were ready,
-and whether and when the swarm gathered. Asserts nothing. Run on a quiet
-machine for figures worth quoting.
+and Look p50s and their ratio, swarm cycles per second (whole cycles in the
+event log over the run), world CPU (share of one core), robot memory (median
+RSS, PSS, private), the time until N robots were ready, and whether and when
+the swarm gathered. Asserts nothing. Run on a quiet machine for figures worth
+quoting. Every process it starts is stopped on the way out (Ctrl-C and
+SIGTERM included).
 """
 
 from __future__ import annotations
@@ -40,62 +59,61 @@ import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, spawn, stop
+from procs import cpu_s, pct, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
 
+from gather3d.keys import RunKeys
 from orchestrator.run_cmd import ROBOT_NICE
+from transport.session import free_loopback_endpoint, open_session, router_spec
 
 REPO = Path(__file__).resolve().parents[1]
+ECHO_KEY = "bench/echo"
 
 ECHO = r"""
-import sys, time, zenoh
+import signal, sys, threading
 from transport.session import SessionSpec, open_session
 endpoint, key, size = sys.argv[1], sys.argv[2], int(sys.argv[3])
 reply = b"x" * size
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
 with open_session(SessionSpec(mode="client", connect=(endpoint,))) as session:
     q = session.declare_queryable(key, lambda query: query.reply(query.key_expr, reply))
     token = session.liveliness().declare_token(key + "/alive")
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
+    stop.wait()
 """
 
 PROBE = r"""
-import json, os, sys, threading, time, zenoh
+import json, os, sys, threading, time
+from pathlib import Path
 from gather3d import messages
 from transport.session import SessionSpec, open_session
-endpoint, key, vision = sys.argv[1:4]
-duration_s, period_s = float(sys.argv[4]), float(sys.argv[5])
-os.nice(int(sys.argv[6]))  # the robots' priority: every round trip waits for a core alike
-with open_session(SessionSpec(mode="client", connect=(endpoint,))) as session:
+run_endpoint, credentials, bare_endpoint, echo_key, look_key = sys.argv[1:6]
+duration_s, period_s = float(sys.argv[6]), float(sys.argv[7])
+os.nice(int(sys.argv[8]))  # the robots' priority: every round trip waits for a core alike
+as_robot_0 = SessionSpec(mode="client", connect=(run_endpoint,), credentials=Path(credentials) if credentials else None)
+with open_session(as_robot_0) as run, open_session(SessionSpec(mode="client", connect=(bare_endpoint,))) as plain:
     seen = threading.Event()
-    sub = session.liveliness().declare_subscriber(key + "/alive", lambda s: seen.set(), history=True)
+    sub = plain.liveliness().declare_subscriber(echo_key + "/alive", lambda s: seen.set(), history=True)
     seen.wait(20.0)
-    bare, looks = [], []
+    bare, looks, refused = [], [], 0
     msg_id = 10**9
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
         t0 = time.perf_counter()
-        if [r for r in session.get(key, payload=b"ping", timeout=5.0) if r.ok is not None]:
+        if [r for r in plain.get(echo_key, payload=b"ping", timeout=5.0) if r.ok is not None]:
             bare.append(time.perf_counter() - t0)
         time.sleep(period_s)
         msg_id += 1
         t0 = time.perf_counter()
         look = messages.encode("look", robot_id=0, msg_id=msg_id)
-        if [r for r in session.get(vision, payload=look, timeout=5.0) if r.ok is not None]:
+        replies = list(run.get(look_key, payload=look, timeout=5.0))
+        if [r for r in replies if r.ok is not None]:
             looks.append(time.perf_counter() - t0)
+        else:
+            refused += 1  # "moving" (robot 0 mid-move), or no reply
         time.sleep(period_s)
     sub.undeclare()
-print(json.dumps({"bare": bare, "looks": looks}))
+print(json.dumps({"bare": bare, "looks": looks, "refused": refused}))
 """
-
-
-def pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    s = sorted(values)
-    return s[min(len(s) - 1, int(q * len(s)))]
 
 
 def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
@@ -112,39 +130,36 @@ def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
     return kb.get("VmRSS", 0) / 1024.0, pss / 1024.0, kb.get("RssAnon", 0) / 1024.0
 
 
-def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text: str | None = None) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        if path.exists() and (text is None or text in path.read_text(errors="replace")):
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict[str, Any]:
+def bench_one(
+    n: int, *, window_s: float, clock_scale: float, insecure: bool, bare_endpoint: str, tmp: Path
+) -> dict[str, Any]:
     out = tmp / f"swarm-{n}"
     run_args = ["-m", "orchestrator", "run", "--robots", str(n), "--scenario", "ball", "--seed", "1",
                 "--until", "time-limit", "--time-limit", str(window_s), "--robot-stats", "--quiet", "--no-observer",
                 "--clock-scale", str(clock_scale), "--out", str(out)]  # fmt: skip
-    run = spawn(run_args, tmp / f"run-{n}.log")
+    if insecure:
+        run_args.append("--insecure")
+    run: subprocess.Popen[bytes] | None = None
     helpers: list[subprocess.Popen[bytes]] = []
     samples: list[tuple[float, float]] = []  # (wall, world cpu s)
     rss: list[tuple[float, float, float]] = []
     try:
+        run = spawn(run_args, tmp / f"run-{n}.log")
         if not wait_file(out / "events.jsonl", run, 60.0 + 0.5 * n, '"kind":"run_start"'):
             raise SystemExit(f"N={n}: the run did not start:\n{(tmp / f'run-{n}.log').read_text()[-3000:]}")
         attach = json.loads((out / "zenoh.json").read_text())
         pids = json.loads((out / "processes.json").read_text())
-        key = f"bench/{attach['run_id']}/echo"
+        keys = RunKeys(attach["run_id"])
+        credentials = str(Path(attach["credentials_dir"]) / "robot-0.json") if "credentials_dir" in attach else ""
         snapshot_bytes = 9 * 3 * n + 40  # msgpack: a float64 is 9 bytes
-        helpers.append(spawn(["-c", ECHO, attach["connect"], key, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
+        helpers.append(spawn(["-c", ECHO, bare_endpoint, ECHO_KEY, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
         t_start = time.monotonic()
         # The prober's Looks (as robot 0) would keep the world from judging robot 0's cycles:
         # it starts once the swarm has gathered (or half-way through the window).
         wait_file(out / "events.jsonl", run, window_s / 2.0, '"kind":"gathered"')
         probe_s = max(1.0, window_s - (time.monotonic() - t_start) - 1.5)
-        vision = f"gather3d/run/{attach['run_id']}/world/vision"
-        probe_args = ["-c", PROBE, attach["connect"], key, vision, str(probe_s), "0.005", str(ROBOT_NICE)]
+        probe_args = ["-c", PROBE, attach["connect"], credentials, bare_endpoint, ECHO_KEY, keys.look(0),
+                      str(probe_s), "0.005", str(ROBOT_NICE)]  # fmt: skip
         probe = spawn(probe_args, tmp / f"probe-{n}.log")
         helpers.append(probe)
         world_pid = pids["world"]
@@ -162,7 +177,8 @@ def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict
     finally:
         for h in helpers:
             stop(h)
-        stop(run)
+        if run is not None:
+            stop_run(run, out)
     summary = json.loads((out / "summary.json").read_text())
     looks: list[float] = []
     for f in sorted((out / "stats").glob("robot-*.json")):
@@ -183,6 +199,8 @@ def bench_one(n: int, *, window_s: float, clock_scale: float, tmp: Path) -> dict
         "bare_p50_ms": 1e3 * pct(bare, 0.50),
         "bare_p99_ms": 1e3 * pct(bare, 0.99),
         "bare_queries": len(bare),
+        "probe_looks": len(probe_looks),
+        "probe_refused": probed["refused"],
         "probe_look_over_bare_p50": pct(probe_looks, 0.5) / pct(bare, 0.5) if bare else float("nan"),
         "cycles_per_s": cycles / run_t,
         "world_cpu_share": cpu_share,
@@ -202,18 +220,25 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 200])
     ap.add_argument("--window", type=float, default=8.0, help="seconds each swarm runs after its start")
     ap.add_argument("--clock-scale", type=float, default=1.0, help="robots' waits (0: none)")
+    ap.add_argument("--insecure", action="store_true", help="runs without authentication and access control")
     args = ap.parse_args()
     print(f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}; window {args.window} s; "
-          f"clock scale {args.clock_scale}")  # fmt: skip
+          f"clock scale {args.clock_scale}; {'insecure' if args.insecure else 'secured'} runs")  # fmt: skip
     cols = ["N", "look p50", "p99", "bare p50", "p99", "probe look", "ratio", "cyc/s", "world cpu", "rss MB",
             "pss MB", "priv MB", "ready s", "gathered"]  # fmt: skip
     widths = [4, 9, 8, 9, 8, 10, 6, 7, 9, 7, 7, 7, 7, 9]
     head = " ".join(f"{c:>{w}}" for c, w in zip(cols, widths, strict=True))
     print(head)
     rows = []
-    with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
+    bare_endpoint = free_loopback_endpoint()
+    with (
+        sigterm_as_interrupt(),
+        tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp,
+        open_session(router_spec([bare_endpoint])),  # the plain router of the bare-query baseline
+    ):
         for n in args.sizes:
-            r = bench_one(n, window_s=args.window, clock_scale=args.clock_scale, tmp=Path(tmp))
+            r = bench_one(n, window_s=args.window, clock_scale=args.clock_scale, insecure=args.insecure,
+                          bare_endpoint=bare_endpoint, tmp=Path(tmp))  # fmt: skip
             rows.append(r)
             g = f"{r['gathered_t_s']:.2f}s" if r["gathered"] else "no"
             mem = " ".join(

@@ -92,7 +92,7 @@ def probe_main(endpoint: str, run_id: str, samples: int, warmup: int) -> int:
         for i in range(warmup + samples):
             payload = messages.encode("look", robot_id=0, msg_id=i)
             t0 = time.perf_counter()
-            reply = _ask(session, keys.vision, payload)
+            reply = _ask(session, keys.look(0), payload)
             t1 = time.perf_counter()
             for r in session.get(ECHO_KEY, payload=bare_payload, timeout=10.0):
                 r.ok.payload.to_bytes()
@@ -150,11 +150,12 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
         _wait_token(router, f"{ECHO_KEY}/alive")
         _ask(router, keys.world_control, messages.encode("control", command="start"))
         n_moving = round(moving * (n - 1))
-        for k in range(1, 1 + n_moving):
+        for k in range(1, 1 + n_moving):  # a Move must answer the robot's latest Look
+            _ask(router, keys.look(k), messages.encode("look", robot_id=k, msg_id=1))
             move = messages.encode(
-                "move", robot_id=k, msg_id=1, look_msg_id=0, displacement=[0.0, 0.0, 1.0], case="bench"
+                "move", robot_id=k, msg_id=2, look_msg_id=1, displacement=[0.0, 0.0, 1.0], case="bench"
             )
-            _ask(router, keys.move, move)
+            _ask(router, keys.move(k), move)
         idle0 = _cpu_s(procs[0].pid)
         time.sleep(1.0)  # the world's idle cost (Zenoh's threads, the 20 Hz state), to subtract
         idle_cpu_per_s = _cpu_s(procs[0].pid) - idle0

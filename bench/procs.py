@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import signal
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
+from types import FrameType
 
 REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -20,15 +25,53 @@ def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
         )
 
 
-def stop(proc: subprocess.Popen[bytes]) -> None:
-    """SIGTERM the process's group, SIGKILL it after 10 s."""
+def stop(proc: subprocess.Popen[bytes], *, timeout_s: float = 10.0) -> None:
+    """SIGTERM the process's group, SIGKILL it after ``timeout_s``."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGTERM)
         try:
-            proc.wait(timeout=10.0)
+            proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def stop_run(proc: subprocess.Popen[bytes], run_dir: Path, *, timeout_s: float = 60.0) -> None:
+    """Stop a ``gather3d run`` and make sure none of its children outlives it.
+
+    The orchestrator is SIGTERMed (its Ctrl-C path: it stops the world, the
+    robots and the observer, and writes ``summary.json``). Its children run in
+    sessions of their own, so a SIGKILLed orchestrator would leave them: any
+    pid of ``RUN_DIR/processes.json`` still alive afterwards whose command line
+    names ``run_dir`` (so never a recycled pid) is SIGKILLed.
+    """
+    stop(proc, timeout_s=timeout_s)
+    try:
+        pids = json.loads((run_dir / "processes.json").read_text())
+    except (OSError, ValueError):
+        return
+    for pid in pids.values():
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if str(run_dir).encode() in cmdline:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises KeyboardInterrupt like Ctrl-C, so ``finally`` clauses stop the children."""
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def cpu_s(pid: int) -> float | None:
@@ -38,3 +81,21 @@ def cpu_s(pid: int) -> float | None:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text: str | None = None) -> bool:
+    """Wait until ``path`` exists (and holds ``text``), while ``proc`` runs; False on timeout or exit."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists() and (text is None or text in path.read_text(errors="replace")):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def pct(values: list[float], q: float) -> float:
+    """The ``q`` quantile (0..1) of ``values`` (nearest rank, no interpolation); NaN when empty."""
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    return s[min(len(s) - 1, int(q * len(s)))]

@@ -191,3 +191,92 @@ class RunConfig:
         except json.JSONDecodeError as exc:
             raise ConfigError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
         return cls.from_dict(data)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotSpec:
+    """All that robot process ``robot_id`` may know of its run (``robots/robot-K.json`` in the run directory).
+
+    Its id, the run id (its keys), the algorithm, and what it draws its own frame
+    and clock from: its own generator's seed ``rng_seed`` (``[run seed, robot_id]``:
+    the frame first, then the clock), the unit range and the clock ranges. Never a
+    position, never another robot's data: what the robot sees of the swarm comes
+    from the world's Look replies only. Timeouts are the robot's own and do not
+    depend on the run's speed (a move's duration comes with its ``move_ack``).
+    """
+
+    run_id: str
+    robot_id: int
+    rng_seed: tuple[int, int]
+    algorithm: str = "gathering3d"
+    unit_range: tuple[float, float] = (0.1, 10.0)
+    clock: ClockSpec = field(default_factory=ClockSpec)
+
+    def __post_init__(self) -> None:
+        RunKeys(self.run_id)
+        if isinstance(self.robot_id, bool) or not isinstance(self.robot_id, int) or self.robot_id < 0:
+            raise ConfigError(f"robot_id must be an int >= 0, got {self.robot_id!r}")
+        seed = self.rng_seed
+        if (
+            not isinstance(seed, tuple | list)
+            or len(seed) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in seed)
+        ):
+            raise ConfigError(f"rng_seed must be [seed, robot_id] (ints >= 0), got {seed!r}")
+        _range("unit_range", self.unit_range, allow_zero=False)
+
+    @classmethod
+    def for_robot(cls, config: RunConfig, robot_id: int) -> RobotSpec:
+        """Robot ``robot_id``'s share of ``config``."""
+        if not 0 <= robot_id < config.n_robots:
+            raise ConfigError(f"robot {robot_id} is not a robot of this run (0..{config.n_robots - 1})")
+        return cls(
+            run_id=config.run_id,
+            robot_id=robot_id,
+            rng_seed=(config.seed, robot_id),
+            algorithm=config.algorithm,
+            unit_range=config.unit_range,
+            clock=config.clock,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(asdict(self)))  # type: ignore[no-any-return]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RobotSpec:
+        """Inverse of :meth:`to_dict`; unknown or missing fields raise ConfigError."""
+        if not isinstance(data, dict):
+            raise ConfigError("robot spec must be an object")
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ConfigError(f"unknown robot spec field(s): {', '.join(unknown)}")
+        d = dict(data)
+        if "rng_seed" in d:
+            d["rng_seed"] = tuple(_list("rng_seed", d["rng_seed"]))
+        if "unit_range" in d:
+            d["unit_range"] = _pair("unit_range", d["unit_range"])
+        if "clock" in d:
+            clock = d["clock"]
+            if not isinstance(clock, dict):
+                raise ConfigError(f"clock must be a table, got {clock!r}")
+            d["clock"] = _build(ClockSpec, "clock", {k: _pair(f"clock.{k}", v) for k, v in clock.items()})
+        spec: RobotSpec = _build(cls, "robot spec", d)
+        return spec
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+
+    @classmethod
+    def load(cls, path: Path) -> RobotSpec:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"no robot spec at {path}") from None
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read it ({exc.strerror})") from None
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+        try:
+            return cls.from_dict(data)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None

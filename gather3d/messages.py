@@ -9,20 +9,21 @@ message with an :func:`error` reply and count it; it changes nothing.
 
 Types (direction; fields besides ``v`` and ``type``):
 
-- ``look`` (robot -> world vision queryable): ``robot_id``, ``msg_id``.
+- ``look`` (robot -> world, on the robot's own look key): ``robot_id``, ``msg_id``.
 - ``snapshot`` (reply): ``msg_id``, ``t_s`` (world time of the snapshot),
   ``points_rel`` (the positions seen, relative to the asking robot, in world
   axes: the robot learns neither its global position nor any identity;
   ``[0, 0, 0]`` is the robot itself).
-- ``move`` (robot -> world move queryable): ``robot_id``, ``msg_id``,
+- ``move`` (robot -> world, on the robot's own move key): ``robot_id``, ``msg_id``,
   ``look_msg_id`` (the Look it was computed from), ``displacement`` (world
   axes, relative to the robot; ``[0, 0, 0]`` is a null move, still a whole
   cycle), ``case`` (the rule's case, for the event log).
-- ``move_ack`` (reply): ``msg_id``, ``accepted`` (always true: refusals are ``error``).
+- ``move_ack`` (reply): ``msg_id``, ``accepted`` (always true: refusals are ``error``),
+  ``null_move``, ``truncated``, ``duration_s`` (how long the move will take).
 - ``move_end`` (world -> robot, published): ``robot_id``, ``msg_id``.
 - ``decision`` (robot -> observers, telemetry): ``robot_id``, ``msg_id``,
   ``decision`` (see :func:`decision_to_wire`, in world coordinates).
-- ``control`` (orchestrator <-> world and robots): ``command`` (``start``,
+- ``control`` (orchestrator <-> world; world -> robots): ``command`` (``start``,
   ``status``, ``stop``) and, in replies, whatever the command reports.
 - ``state`` (world -> observers, published): ``seq``, ``t_s``, ``positions``,
   ``moving``, ``alive``, ``cycles``, ``gathered``.
@@ -60,19 +61,28 @@ def encode(msg_type: str, **fields: Any) -> bytes:
     return bytes(msgpack.packb(body, use_bin_type=True))
 
 
-def decode(data: bytes, *, expect: str | Sequence[str] | None = None) -> Message:
-    """Decode and check the envelope of a message; ``expect`` limits the accepted types."""
+def decode(data: bytes, *, expect: str | Sequence[str] | None = None, max_bytes: int | None = None) -> Message:
+    """Decode and check the envelope of a message; ``expect`` limits the accepted types.
+
+    Raises :class:`ProtocolError` for anything but a msgpack map (of at most
+    ``max_bytes`` bytes when given) with ``v`` equal to the schema version and a
+    string ``type`` among the known types. The fields are checked by the
+    ``field_*`` readers, at the receiver.
+    """
+    if max_bytes is not None and len(data) > max_bytes:
+        raise ProtocolError(f"message of {len(data)} bytes (limit {max_bytes})")
     try:
         msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
-    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as exc:
-        raise ProtocolError(f"bad msgpack: {exc}") from None
+    except Exception as exc:  # msgpack raises ValueError, TypeError and its own UnpackException family
+        raise ProtocolError(f"bad msgpack: {type(exc).__name__}") from None
     if not isinstance(msg, dict):
         raise ProtocolError("message is not a map")
-    if msg.get("v") != SCHEMA_VERSION:
-        raise ProtocolError(f"schema version {msg.get('v')!r} is not {SCHEMA_VERSION}")
+    version = msg.get("v")
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
+        raise ProtocolError(f"schema version {_short(version)} is not {SCHEMA_VERSION}")
     msg_type = msg.get("type")
-    if msg_type not in TYPES:
-        raise ProtocolError(f"unknown message type {msg_type!r}")
+    if not isinstance(msg_type, str) or msg_type not in TYPES:
+        raise ProtocolError(f"unknown message type {_short(msg_type)}")
     if expect is not None:
         allowed = (expect,) if isinstance(expect, str) else tuple(expect)
         if msg_type not in allowed:
@@ -85,29 +95,46 @@ def error(code: str, reason: str) -> bytes:
     return encode("error", code=code, reason=reason)
 
 
-def field_int(msg: Mapping[str, Any], name: str, *, minimum: int = 0) -> int:
-    """An integer field >= ``minimum`` (booleans are not integers here)."""
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters (refusals quote untrusted input)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
+
+
+def field_int(msg: Mapping[str, Any], name: str, *, minimum: int = 0, maximum: int | None = None) -> int:
+    """An integer field in [``minimum``, ``maximum``] (booleans are not integers here)."""
     value = msg.get(name)
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ProtocolError(f"field {name!r} must be an int >= {minimum}, got {value!r}")
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int)
+        or value < minimum
+        or (maximum is not None and value > maximum)
+    ):
+        bound = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+        raise ProtocolError(f"field {name!r} must be an int {bound}, got {_short(value)}")
     return value
 
 
-def field_str(msg: Mapping[str, Any], name: str) -> str:
+def field_str(msg: Mapping[str, Any], name: str, *, max_chars: int | None = None) -> str:
+    """A string field of at most ``max_chars`` characters when given."""
     value = msg.get(name)
     if not isinstance(value, str):
-        raise ProtocolError(f"field {name!r} must be a string, got {value!r}")
+        raise ProtocolError(f"field {name!r} must be a string, got {_short(value)}")
+    if max_chars is not None and len(value) > max_chars:
+        raise ProtocolError(f"field {name!r} is {len(value)} characters long (limit {max_chars})")
     return value
 
 
 def check_point(value: Any, *, name: str = "point") -> tuple[float, float, float]:
     """A finite, not absurdly large 3D point from a list of three numbers."""
     if not isinstance(value, list | tuple) or len(value) != 3:
-        raise ProtocolError(f"{name} must be a list of 3 numbers, got {value!r}")
+        raise ProtocolError(f"{name} must be a list of 3 numbers, got {_short(value)}")
     out: list[float] = []
     for v in value:
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ProtocolError(f"{name} must hold numbers, got {v!r}")
+            raise ProtocolError(f"{name} must hold numbers, got {_short(v)}")
+        if isinstance(v, int) and abs(v) > MAX_COORDINATE:  # float() of a huge int overflows
+            raise ProtocolError(f"{name} holds an absurd coordinate {_short(v)} (limit {MAX_COORDINATE:g})")
         f = float(v)
         if not math.isfinite(f):
             raise ProtocolError(f"{name} holds a non-finite coordinate {f!r}")

@@ -323,6 +323,8 @@ def summarize(events: Iterable[Event], *, wall_s: float | None = None) -> dict[s
         "distance_over_initial_diameter": distance / d0 if d0 > 0.0 else 0.0,
         "rejected": rejected,
         "rejected_total": sum(rejected.values()),
+        # Requests whose handling raised (code "internal"): a bug of the world, never a refused input.
+        "internal_errors": rejected.get("internal", 0),
         "invariant_violations": len(violations),
         "invariant_violation_list": violations[:MAX_LISTED],
     }

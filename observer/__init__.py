@@ -3,6 +3,7 @@
 - :mod:`observer.state` replays events into the swarm's ground truth and its metrics (pure);
 - :mod:`observer.decisions` gives each decision's geometry in the world frame (pure);
 - :mod:`observer.matching` pairs world decisions with telemetry or recomputes them (pure);
+- :mod:`observer.untrusted` checks everything received before it changes anything, and counts what fails;
 - :mod:`observer.recording` is the only module that logs to Rerun;
 - :mod:`observer.live` and :mod:`observer.main` are the ``python -m observer`` process;
 - :mod:`observer.rebuild` rebuilds a recording from the event log (``gather3d record``);

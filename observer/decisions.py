@@ -61,39 +61,63 @@ class DecisionGeometry:
     """``telemetry`` (what the robot said) or ``recomputed`` (the rule run again on its Look)."""
 
 
-def _points(value: Any, name: str) -> Array:
-    """A list of points as an ``(n, 3)`` array, checked as :func:`check_point` checks one."""
-    if not isinstance(value, list):
-        raise ProtocolError(f"decision field {name!r} must be a list of points")
+_NUMBERS = (int, float)
+"""The leaf types of a point on the wire (``type(v) in``: a bool is not a number here, nor a numeric string)."""
+
+
+def points_array(value: Any, name: str, *, max_points: int | None = None) -> Array:
+    """A list of points as an ``(n, 3)`` array, each checked as :func:`check_point` checks one, and at
+    most ``max_points`` of them when given. Raises ProtocolError naming ``name``."""
+    if not isinstance(value, list | tuple):
+        raise ProtocolError(f"{name} must be a list of points")
+    if max_points is not None and len(value) > max_points:
+        raise ProtocolError(f"{name} holds {len(value)} points (at most {max_points})")
     if not value:
         return _EMPTY
     try:
-        # Fast path (snapshots hold every robot): numbers only, no bools or strings.
+        # Fast path (snapshots hold every robot): numpy converts, the leaves are checked to be numbers
+        # (numpy would also read "3" or True as one).
         pts = np.array(value, dtype=np.float64)
-        ok = pts.ndim == 2 and pts.shape[1] == 3 and not any(isinstance(v, bool) for p in value for v in p)
-    except (TypeError, ValueError):
+        ok = pts.shape == (len(value), 3) and all(type(v) in _NUMBERS for p in value for v in p)
+    except (TypeError, ValueError, OverflowError):
         ok = False
     if ok and np.all(np.isfinite(pts)) and np.all(np.abs(pts) <= MAX_COORDINATE):
         return pts
-    # Slow path, for a precise error.
-    return np.array([check_point(p, name=f"decision {name}") for p in value], dtype=np.float64)
+    # Slow path, for a precise error (check_point raises on the first bad point).
+    return np.array([check_point(p, name=f"{name}[{i}]") for i, p in enumerate(value)], dtype=np.float64)
+
+
+def short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters: refusals quote untrusted input, which may be huge."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
 
 
 def _opt_point(value: Any, name: str) -> Array | None:
     return None if value is None else np.array(check_point(value, name=f"decision {name}"), dtype=np.float64)
 
 
-def _number(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ProtocolError(f"decision field {name!r} must be a finite number, got {value!r}")
+def _number(value: Any, name: str, *, minimum: float = -MAX_COORDINATE) -> float:
+    """A finite number in [``minimum``, MAX_COORDINATE] (a length or a height, world units)."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not minimum <= value <= MAX_COORDINATE:
+        bounds = f"[{minimum:g}, {MAX_COORDINATE:g}]"
+        raise ProtocolError(f"decision field {name!r} must be a number in {bounds}, got {short(value)}")
     return float(value)
 
 
 def parse_decision(
-    decision: Any, *, robot_id: int, origin: Array, source: str, destination: Array | None = None
+    decision: Any,
+    *,
+    robot_id: int,
+    origin: Array,
+    source: str,
+    destination: Array | None = None,
+    max_points: int | None = None,
 ) -> DecisionGeometry:
     """A decision map (``decision_to_dict`` layout) whose points are relative to ``origin``
-    (world axes), as world-frame geometry. ``destination`` overrides the map's own.
+    (world axes), as world-frame geometry. ``destination`` overrides the map's own; each list
+    of points (top positions, points on the circle, tied candidates) holds at most
+    ``max_points`` when given (a robot sees at most every robot).
     Raises ProtocolError on a malformed map."""
     if not isinstance(decision, Mapping):
         raise ProtocolError("decision must be a map")
@@ -103,7 +127,7 @@ def parse_decision(
         raise ProtocolError("decision has no destination")
     case = decision.get("case")
     if not isinstance(case, str):
-        raise ProtocolError("decision field 'case' must be a string")
+        raise ProtocolError(f"decision field 'case' must be a string, got {short(case)}")
     circle = decision.get("circle")
     centre: Array | None = None
     radius: float | None = None
@@ -115,8 +139,10 @@ def parse_decision(
         if c is None:
             raise ProtocolError("decision circle has no centre")
         centre = c + o
-        radius = _number(circle.get("radius"), "circle.radius")
-        kind = str(circle.get("kind"))
+        radius = _number(circle.get("radius"), "circle.radius", minimum=0.0)
+        kind = circle.get("kind")
+        if not isinstance(kind, str):
+            raise ProtocolError(f"decision field 'circle.kind' must be a string, got {short(kind)}")
     vertex = _opt_point(decision.get("cone_vertex"), "cone_vertex")
     peak = _opt_point(decision.get("triangle_peak"), "triangle_peak")
     return DecisionGeometry(
@@ -125,14 +151,14 @@ def parse_decision(
         destination=(dest + o) if destination is None else np.asarray(destination, dtype=np.float64),
         case=case,
         top_height=_number(decision.get("top_height"), "top_height") + float(o[2]),
-        top_positions=_points(decision.get("top_positions", []), "top_positions") + o,
-        on_circle=_points(decision.get("on_circle", []), "on_circle") + o,
+        top_positions=points_array(decision.get("top_positions", []), "top_positions", max_points=max_points) + o,
+        on_circle=points_array(decision.get("on_circle", []), "on_circle", max_points=max_points) + o,
         circle_centre=centre,
         circle_radius=radius,
         circle_kind=kind,
         cone_vertex=None if vertex is None else vertex + o,
         triangle_peak=None if peak is None else peak + o,
-        candidates=_points(decision.get("candidates", []), "candidates") + o,
+        candidates=points_array(decision.get("candidates", []), "candidates", max_points=max_points) + o,
         source=source,
     )
 
@@ -163,7 +189,7 @@ def from_look_event(look: Event, *, rule: Rule, destination: Array | None) -> De
     if isinstance(robot_id, bool) or not isinstance(robot_id, int):
         raise ProtocolError("look event has no robot_id")
     pos = np.array(check_point(look.get("pos"), name="look pos"), dtype=np.float64)
-    snapshot = _points(look.get("snapshot"), "snapshot")
+    snapshot = points_array(look.get("snapshot"), "snapshot")
     if len(snapshot) == 0:
         raise ProtocolError("look event has an empty snapshot")
     # The rule merges coincident points anyway; dropping exact duplicates first

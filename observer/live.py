@@ -3,9 +3,12 @@
 Callbacks (on Zenoh's threads) only copy the payload into :class:`Inbox`;
 when it is full the oldest item is dropped and counted, so a slow observer
 loses frames and never slows the world or the robots. :class:`LiveObserver`
-runs on one thread (the process's main thread): it decodes, replays the
-events into the :class:`~observer.recording.SwarmRecorder` and logs the
-decisions the :class:`~observer.matching.DecisionMatcher` has matched.
+runs on one thread (the process's main thread): it checks each message
+(:mod:`observer.untrusted`), replays the events into the
+:class:`~observer.recording.SwarmRecorder` and logs the decisions the
+:class:`~observer.matching.DecisionMatcher` has matched. A malformed message
+is skipped and counted by category; an unexpected exception while handling
+one is counted in ``internal_errors``: neither stops the loop.
 """
 
 from __future__ import annotations
@@ -16,21 +19,30 @@ import time
 from collections import deque
 from typing import Any
 
-from gather3d import messages
 from gather3d.errors import ProtocolError
+from gather3d.keys import RunKeys
+from observer import untrusted
+from observer.decisions import short
 from observer.matching import DecisionMatcher, Ready
 from observer.recording import SwarmRecorder
+from observer.untrusted import Faults
 
 log = logging.getLogger(__name__)
 
 EVENT, TELEMETRY = "event", "telemetry"
+"""Inbox channels: the world's events, and telemetry from a sender the caller does not know. Live
+telemetry goes in on the channel of its key expression instead (``keys.telemetry(k)``), which names its robot."""
 _RUN_END = b"run_end"  # as the msgpack of an event's kind holds it
+MAX_KEPT = 16
+"""Payloads that may be ``run_end`` kept past the inbox's bounds; more (a flood of payloads that merely
+contain the bytes ``run_end``) queue with the rest and may be dropped."""
 
 
 class Inbox:
     """A bounded FIFO of ``(channel, payload)``: at most ``capacity`` items and
     ``max_bytes`` of payload (a Look event carries every robot's position); a put
-    into a full inbox drops the oldest items and counts them."""
+    into a full inbox drops the oldest items and counts them. Up to :data:`MAX_KEPT`
+    events that may be the run's ``run_end`` are never dropped."""
 
     def __init__(self, capacity: int, *, max_bytes: int = 64 * 2**20) -> None:
         if capacity < 1 or max_bytes < 1:
@@ -47,7 +59,7 @@ class Inbox:
     def put(self, channel: str, payload: bytes) -> None:
         with self._cond:
             self.received += 1
-            if channel == EVENT and _RUN_END in payload:
+            if channel == EVENT and _RUN_END in payload and len(self._kept) < MAX_KEPT:
                 # The run's last event is what tells the observer to finish: it is never
                 # dropped. Zenoh orders nothing across keys, so telemetry sent before it
                 # may still arrive after it and would otherwise push it out.
@@ -83,16 +95,40 @@ class Inbox:
 
 
 class LiveObserver:
-    """Logs what arrives in ``inbox`` until ``stop`` is set or the run has ended."""
+    """Logs what arrives in ``inbox`` until ``stop`` is set or the run has ended.
 
-    def __init__(self, *, recorder: SwarmRecorder, matcher: DecisionMatcher, inbox: Inbox) -> None:
+    ``keys`` (the run's) lets telemetry arrive on the channel of its key
+    expression: the robot it names must be the one the message claims to be.
+    ``faults`` counts what is refused or fails (shared with the Zenoh callbacks
+    and the matcher); one is made when not given.
+    """
+
+    def __init__(
+        self,
+        *,
+        recorder: SwarmRecorder,
+        matcher: DecisionMatcher,
+        inbox: Inbox,
+        keys: RunKeys | None = None,
+        faults: Faults | None = None,
+    ) -> None:
         self.recorder = recorder
         self.matcher = matcher
         self.inbox = inbox
+        self.keys = keys
+        self.faults = faults if faults is not None else Faults()
         self.events = 0
         self.telemetry = 0
-        self.malformed = 0
         self.logging_s = 0.0
+
+    @property
+    def n_robots(self) -> int:
+        return self.recorder.state.n_robots
+
+    @property
+    def malformed(self) -> int:
+        """Messages refused, every category together."""
+        return self.faults.counts()["malformed"]
 
     @property
     def ended(self) -> bool:
@@ -113,48 +149,78 @@ class LiveObserver:
             t0 = time.perf_counter()
             for channel, payload in batch:
                 self.handle(channel, payload, now_s=time.monotonic())
-            self._log(self.matcher.expire(time.monotonic(), caught_up=self.inbox.empty()))
+            self._expire(time.monotonic())
             self.logging_s += time.perf_counter() - t0
         self.finish()
 
     def handle(self, channel: str, payload: bytes, *, now_s: float = 0.0) -> None:
-        """Decode one item and log it; a malformed one is counted and skipped."""
+        """Check one item and log it. Never raises: a malformed item is counted (``malformed_events``
+        or ``malformed_telemetry``) and skipped before it changes anything; any other exception is
+        counted in ``internal_errors`` (see :class:`~observer.untrusted.Faults`)."""
+        category = "events" if channel == EVENT else "telemetry"
         try:
-            msg = messages.decode(payload, expect=EVENT if channel == EVENT else "decision")
+            if channel == EVENT:
+                event = untrusted.event_message(payload, n_robots=self.n_robots)
+            else:
+                msg = untrusted.telemetry_message(payload, n_robots=self.n_robots, sender=self._sender(channel))
         except ProtocolError as exc:
-            self.malformed += 1
-            log.warning("skipping a malformed %s message: %s", channel, exc)
+            self.faults.refuse(category, exc)
             return
-        if channel == EVENT:
-            event = msg.get("event")
-            if not isinstance(event, dict) or not isinstance(event.get("seq"), int):
-                self.malformed += 1
-                return
-            self.events += 1
-            self.recorder.log_event(event)
-            self._log(self.matcher.on_event(event, now_s=now_s))
-        else:
-            self.telemetry += 1
-            self._log(self.matcher.on_telemetry(msg))
+        except Exception as exc:  # a bug in the checks: this message is lost, the observer goes on
+            self.faults.internal_error(f"checking {category}", exc)
+            return
+        try:
+            if channel == EVENT:
+                self.events += 1
+                self.recorder.log_event(event)
+                self._log(self.matcher.on_event(event, now_s=now_s))
+            else:
+                self.telemetry += 1
+                self._log(self.matcher.on_telemetry(msg))
+        except Exception as exc:  # checked input that still failed: a bug, counted
+            self.faults.internal_error(f"handling {category}", exc)
+
+    def _sender(self, channel: str) -> int | None:
+        """The robot a telemetry channel names (None for :data:`TELEMETRY`, sender unknown)."""
+        if channel == TELEMETRY:
+            return None
+        robot_id = None if self.keys is None else self.keys.robot_id_of(channel, n_robots=self.n_robots)
+        if self.keys is None or robot_id is None or channel != self.keys.telemetry(robot_id):
+            raise ProtocolError(f"telemetry on a key naming no robot of this run: {short(channel)}")
+        return robot_id
 
     def _log(self, ready: list[Ready]) -> None:
         for r in ready:
-            self.recorder.log_decision(r.geometry, seq=r.seq, t_s=r.t_s)
+            try:
+                self.recorder.log_decision(r.geometry, seq=r.seq, t_s=r.t_s)
+            except Exception as exc:
+                self.faults.internal_error("logging a decision", exc)
+
+    def _expire(self, now_s: float) -> None:
+        try:
+            self._log(self.matcher.expire(now_s, caught_up=self.inbox.empty()))
+        except Exception as exc:  # the matcher counts its own per-decision failures: this is any other
+            self.faults.internal_error("expiring decisions", exc)
 
     def finish(self) -> None:
         """Drain what is still queued, then log decisions whose telemetry never came."""
         for channel, payload in self.inbox.take(timeout_s=0.0):
             self.handle(channel, payload)
-        self._log(self.matcher.flush())
+        try:
+            self._log(self.matcher.flush())
+        except Exception as exc:
+            self.faults.internal_error("flushing decisions", exc)
 
     def stats(self) -> dict[str, Any]:
+        """The figures of ``observer.json``: what was received, dropped, refused (``malformed`` in all
+        and ``malformed_<category>``), failed (``internal_errors``) and logged."""
         state = self.recorder.state
         return {
             "received": self.inbox.received,
             "dropped": self.inbox.dropped,
             "events": self.events,
             "telemetry": self.telemetry,
-            "malformed": self.malformed,
+            **self.faults.counts(),
             "seq_gaps": state.seq_gaps,
             "frames": self.recorder.frames,
             "decisions_logged": self.recorder.decisions,

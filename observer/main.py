@@ -5,12 +5,17 @@
 Subscribes to the world's events (``keys.world_events``) and the robots'
 decision telemetry (``keys.telemetry_pattern``), then declares
 ``keys.observer_alive``: once that token is up, nothing the world logs is
-missed unless the observer is too slow (then it drops and counts). Streams to
+missed unless the observer is too slow (then it drops and counts). Everything
+received is untrusted (:mod:`observer.untrusted`): a malformed message is
+skipped and counted, an unexpected exception in handling one (on the
+observer's thread or in a Zenoh callback) is counted in ``internal_errors``;
+neither stops the observer. Streams to
 a Rerun viewer only when asked (``--viewer`` spawns one, ``--viewer-url``
 connects to one): streaming to an absent viewer stalls. Stops at the run's
 ``run_end`` event, when the world's token goes away, or on SIGINT/SIGTERM;
 always flushes and closes the recording, writes ``RUN_DIR/observer.json``
-(what it received, dropped and logged) and closes its Zenoh session.
+(what it received, dropped, refused and logged; its last log line says the
+same, at WARNING when anything was refused or failed) and closes its Zenoh session.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import logging
 import os
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +39,11 @@ from gather3d.config import RunConfig
 from gather3d.errors import ConfigError, Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
-from observer.live import EVENT, TELEMETRY, Inbox, LiveObserver
+from observer.live import EVENT, Inbox, LiveObserver
 from observer.matching import DecisionMatcher
 from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
+from observer.untrusted import Faults
 from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
@@ -103,22 +109,37 @@ def _observe(
     _sinks(rec, path, args, initial)
     recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
     inbox = Inbox(args.queue)
-    observer = LiveObserver(
-        recorder=recorder, matcher=DecisionMatcher(RULES[config.algorithm], use_telemetry=True), inbox=inbox
-    )
+    faults = Faults()
+    matcher = DecisionMatcher(RULES[config.algorithm], use_telemetry=True, faults=faults)
+    observer = LiveObserver(recorder=recorder, matcher=matcher, inbox=inbox, keys=keys, faults=faults)
     world_seen = threading.Event()
+
+    def guarded(where: str, callback: Callable[[zenoh.Sample], None]) -> Callable[[zenoh.Sample], None]:
+        """``callback`` with any exception counted as an internal error (Zenoh's thread goes on)."""
+
+        def run_callback(sample: zenoh.Sample) -> None:
+            try:
+                callback(sample)
+            except Exception as exc:
+                faults.internal_error(where, exc)
+
+        return run_callback
 
     def on_event(sample: zenoh.Sample) -> None:
         inbox.put(EVENT, sample.payload.to_bytes())
 
     def on_telemetry(sample: zenoh.Sample) -> None:
-        inbox.put(TELEMETRY, sample.payload.to_bytes())
+        # The channel is the key: the observer's thread checks the robot it names against the message.
+        inbox.put(str(sample.key_expr), sample.payload.to_bytes())
 
     def stop_now() -> None:
         stop.set()
         inbox.wake()
 
     def on_world(sample: zenoh.Sample) -> None:
+        if str(sample.key_expr) != keys.world_alive:
+            faults.refuse("liveliness", f"a liveliness sample on {str(sample.key_expr)[:80]!r}")
+            return
         if sample.kind == zenoh.SampleKind.DELETE:
             if world_seen.is_set():
                 # The world's last events (run_end) may still be on their way: a grace period.
@@ -132,9 +153,11 @@ def _observe(
     entities: list[Any] = []
     try:
         entities += [
-            session.declare_subscriber(keys.world_events, on_event),
-            session.declare_subscriber(keys.telemetry_pattern, on_telemetry),
-            session.liveliness().declare_subscriber(keys.world_alive, on_world, history=True),
+            session.declare_subscriber(keys.world_events, guarded("receiving events", on_event)),
+            session.declare_subscriber(keys.telemetry_pattern, guarded("receiving telemetry", on_telemetry)),
+            session.liveliness().declare_subscriber(
+                keys.world_alive, guarded("watching the world's token", on_world), history=True
+            ),
         ]
         entities.append(session.liveliness().declare_token(keys.observer_alive))
         print(READY_LINE, flush=True)
@@ -149,7 +172,8 @@ def _observe(
         rec.disconnect()
         stats = {"recording": str(path), **observer.stats()}
         (args.out / STATS_FILE).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
-        log.info("observer: %s", stats)
+        troubled = stats["malformed"] or stats["internal_errors"]
+        log.log(logging.WARNING if troubled else logging.INFO, "observer: %s", stats)
     return 0
 
 

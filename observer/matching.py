@@ -14,6 +14,11 @@ DROP) it is recomputed from its Look once the same robot has made
 telemetry may arrive after its next Look, even after its next decision.) Without it (``gather3d record``) every decision
 is recomputed at once. Memory is bounded: a few Looks per robot, and at most
 ``capacity`` waiting items of each sort.
+
+Given a :class:`~observer.untrusted.Faults`, an unexpected exception while
+making one decision's geometry (a bug, or input the checks let through that
+the rule cannot handle) is counted there and that decision skipped; without
+one it propagates.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from gather3d.eventlog import Event
 from gather3d.messages import check_point
 from gather3d.rule import Rule
 from observer.decisions import DecisionGeometry, from_look_event, from_telemetry
+from observer.untrusted import Faults
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +68,17 @@ class DecisionMatcher:
     """See the module docstring. Feed every event to :meth:`on_event` and every
     telemetry message to :meth:`on_telemetry`; both return what is ready to log."""
 
-    def __init__(self, rule: Rule, *, use_telemetry: bool, wait_s: float = 2.0, capacity: int = 4096) -> None:
+    def __init__(
+        self,
+        rule: Rule,
+        *,
+        use_telemetry: bool,
+        wait_s: float = 2.0,
+        capacity: int = 4096,
+        faults: Faults | None = None,
+    ) -> None:
         self.rule = rule
+        self.faults = faults
         self.use_telemetry = use_telemetry
         self.wait_s = wait_s
         self.capacity = capacity
@@ -156,6 +171,11 @@ class DecisionMatcher:
             log.warning("bad decision telemetry from robot %s: %s", decision.get("robot_id"), exc)
             self.malformed += 1
             return self._recompute(decision, look)
+        except Exception as exc:
+            if self.faults is None:
+                raise
+            self.faults.internal_error("placing a decision's telemetry", exc)
+            return self._recompute(decision, look)
         self.from_telemetry += 1
         return [Ready(geometry, int(decision.get("seq", 0)), float(decision.get("t_s", 0.0)))]
 
@@ -167,6 +187,11 @@ class DecisionMatcher:
         except (ProtocolError, ValueError) as exc:
             log.warning("cannot recompute decision of robot %s: %s", decision.get("robot_id"), exc)
             self.malformed += 1
+            return []
+        except Exception as exc:
+            if self.faults is None:
+                raise
+            self.faults.internal_error("recomputing a decision", exc)
             return []
         self.recomputed += 1
         return [Ready(geometry, int(decision.get("seq", 0)), float(decision.get("t_s", 0.0)))]

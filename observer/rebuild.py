@@ -4,23 +4,37 @@ The event log is the record of the run; the recording is a view of it. The
 decision geometry is recomputed from each ``look`` event's snapshot with the
 run's rule (see :mod:`observer.decisions`). The new file is written beside the
 old one and moved over it only when complete.
+
+A log may have been damaged or tampered with: each line is checked as the live
+observer checks an event (:func:`observer.untrusted.check_event`, with the
+same size bound). A bad line (not JSON, not UTF-8, not an event, a field
+missing or out of bounds) is skipped and counted (``malformed_events``), an
+unexpected exception while logging one event is counted (``internal_errors``),
+and the rebuild goes on. A torn last line (a killed writer) is skipped
+silently, as :func:`gather3d.eventlog.read_events` does.
 """
 
 from __future__ import annotations
 
+import json
+import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gather3d.config import RunConfig
-from gather3d.errors import ConfigError
-from gather3d.eventlog import EVENTS_FILE, Event, read_events
+from gather3d.errors import ConfigError, ProtocolError
+from gather3d.eventlog import EVENTS_FILE, Event
 from gather3d.rule import RULES
 from observer.matching import DecisionMatcher
 from observer.recording import SwarmRecorder, open_recording, robot_radius_for
+from observer.untrusted import Faults, check_event, message_limit
+
+log = logging.getLogger(__name__)
 
 RECORDING_FILE = "recording.rrd"
 CONFIG_FILE = "config.json"
@@ -30,31 +44,96 @@ CONFIG_FILE = "config.json"
 class RebuildStats:
     path: Path
     events: int
+    """Events logged (the lines that passed the checks)."""
     frames: int
     decisions: int
     unmatched_decisions: int
+    malformed_events: int = 0
+    """Lines skipped: not an event the observer accepts."""
+    internal_errors: int = 0
+    """Events (or decisions) skipped because logging them raised an unexpected exception."""
 
 
 def load_run_config(run_dir: Path, events: list[Event] | None = None) -> RunConfig:
-    """The run's configuration: ``config.json``, else the ``run_start`` event's copy."""
+    """The run's configuration: ``config.json``, else the first ``run_start`` event's copy that is one."""
     path = run_dir / CONFIG_FILE
     if path.exists():
         return RunConfig.load(path)
     for event in events or []:
         if event.get("kind") == "run_start" and isinstance(event.get("config"), dict):
-            return RunConfig.from_dict(event["config"])
+            try:
+                return RunConfig.from_dict(event["config"])
+            except ConfigError as exc:
+                log.warning("%s: a run_start event's config is not one: %s", run_dir, exc)
     raise ConfigError(f"{run_dir}: no {CONFIG_FILE} and no run_start event with a config")
 
 
-def recomputing_matcher(config: RunConfig) -> DecisionMatcher:
+def recomputing_matcher(config: RunConfig, *, faults: Faults | None = None) -> DecisionMatcher:
     """A matcher that recomputes every decision with the run's rule."""
     if config.algorithm not in RULES:
         raise ConfigError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
-    return DecisionMatcher(RULES[config.algorithm], use_telemetry=False)
+    return DecisionMatcher(RULES[config.algorithm], use_telemetry=False, faults=faults)
 
 
 PROGRESS_EVERY = 500
 """Events between two calls of a rebuild's ``progress`` callback."""
+
+
+def _lines(path: Path) -> Iterator[tuple[int, bytes, bool]]:
+    """``(line number, line, torn)`` of every non-blank line; ``torn``: the last line, without its newline."""
+    if not path.exists():
+        raise ConfigError(f"no event log at {path}")
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    for lineno, line in enumerate(lines, start=1):
+        if line.strip():
+            yield lineno, line, lineno == len(lines)
+
+
+def _parse(line: bytes) -> Any:
+    """The JSON value of one line; ProtocolError when it is none (bad UTF-8 or JSON, too deeply nested,
+    an int of more digits than Python reads)."""
+    try:
+        return json.loads(line)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ProtocolError(f"not JSON ({type(exc).__name__})") from None
+
+
+def _config_from_log(run_dir: Path, path: Path) -> RunConfig:
+    """:func:`load_run_config` when ``config.json`` is missing, from the log's parseable ``run_start`` lines."""
+    if (run_dir / CONFIG_FILE).exists():
+        return load_run_config(run_dir)
+    starts: list[Event] = []
+    for _, line, _ in _lines(path):
+        if b"run_start" in line:
+            try:
+                value = _parse(line)
+            except ProtocolError:
+                continue
+            if isinstance(value, dict):
+                starts.append(value)
+    return load_run_config(run_dir, starts)
+
+
+def read_checked_events(path: Path, *, n_robots: int, faults: Faults) -> list[Event]:
+    """The events of the log at ``path`` that pass :func:`~observer.untrusted.check_event` (clean copies,
+    in order); every other line is counted in ``faults`` as a malformed event, except a torn last line."""
+    limit = message_limit(n_robots)
+    events: list[Event] = []
+    for lineno, line, torn in _lines(path):
+        try:
+            if len(line) > limit:
+                raise ProtocolError(f"a line of {len(line)} bytes (limit {limit})")
+            try:
+                value = _parse(line)
+            except ProtocolError:
+                if torn:
+                    continue  # a killed writer's last line
+                raise
+            events.append(check_event(value, n_robots=n_robots))
+        except ProtocolError as exc:
+            faults.refuse("events", f"{path.name}:{lineno}: {exc}")
+    return events
 
 
 def rebuild_recording(
@@ -63,12 +142,17 @@ def rebuild_recording(
     """Write ``out`` (default ``RUN_DIR/recording.rrd``) from ``RUN_DIR/events.jsonl``.
 
     ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` events (for a person waiting).
+    Bad lines are skipped and counted (see the module docstring); a log that holds none is still
+    rebuilt (a recording of the initial configuration). Raises ConfigError when there is no log or
+    no configuration.
     """
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
-    events = list(read_events(run_dir / EVENTS_FILE))
-    config = load_run_config(run_dir, events)
-    matcher = recomputing_matcher(config)
+    path = run_dir / EVENTS_FILE
+    config = _config_from_log(run_dir, path)
+    faults = Faults()
+    events = read_checked_events(path, n_robots=config.n_robots, faults=faults)
+    matcher = recomputing_matcher(config, faults=faults)
     target = out if out is not None else run_dir / RECORDING_FILE
     partial = target.with_name(target.name + ".partial")
     initial = np.array(config.positions, dtype=np.float64)
@@ -78,17 +162,26 @@ def rebuild_recording(
         for i, event in enumerate(events):
             if progress is not None and i % PROGRESS_EVERY == 0:
                 progress(i, len(events))
-            recorder.log_event(event)
-            for ready in matcher.on_event(event):
-                recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
+            try:
+                recorder.log_event(event)
+                for ready in matcher.on_event(event):
+                    recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
+            except Exception as exc:  # checked input that still failed: a bug, counted; the rebuild goes on
+                faults.internal_error("logging an event", exc)
         rec.flush()
     finally:
         rec.disconnect()
     os.replace(partial, target)
+    counts = faults.counts()
+    if counts["malformed"] or counts["internal_errors"]:
+        skipped, errors = counts["malformed"], counts["internal_errors"]
+        log.warning("%s: skipped %d malformed line(s); %d internal error(s)", path, skipped, errors)
     return RebuildStats(
         path=target,
         events=len(events),
         frames=recorder.frames,
         decisions=recorder.decisions,
         unmatched_decisions=matcher.unmatched,
+        malformed_events=counts["malformed_events"],
+        internal_errors=counts["internal_errors"],
     )

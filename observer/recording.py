@@ -36,6 +36,8 @@ APP_ID = "gather3d"
 METRICS_PERIOD_S = 0.05
 """The configuration's figures are computed at most this often (seconds of run time)."""
 TIMELINES = ("time", "seq")
+MAX_TEXT_CHARS = 300
+"""A line of the ``events`` text log is cut to this many characters."""
 
 IDLE, MOVING, CRASHED = 0, 1, 2
 ROBOT_CLASSES = [
@@ -189,9 +191,10 @@ class SwarmRecorder:
                 ),
             )
         if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
-            self.rec.log(
-                "events", rr.TextLog(_describe(event), level="WARN" if kind in ("crash", "rejected") else "INFO")
-            )
+            text = _describe(event)
+            if len(text) > MAX_TEXT_CHARS:  # a rejection's reason quotes what was refused
+                text = f"{text[: MAX_TEXT_CHARS - 3]}..."
+            self.rec.log("events", rr.TextLog(text, level="WARN" if kind in ("crash", "rejected") else "INFO"))
         return change
 
     def _log_robots(self) -> None:

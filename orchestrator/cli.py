@@ -16,9 +16,19 @@ from typing import NoReturn
 
 from gather3d import __version__
 from gather3d.errors import Gather3dError
-from orchestrator import decide_cmd, record_cmd, replay_cmd, report_cmd, run_cmd, sweep_cmd, sweep_report_cmd, view_cmd
+from orchestrator import (
+    certs_cmd,
+    decide_cmd,
+    record_cmd,
+    replay_cmd,
+    report_cmd,
+    run_cmd,
+    sweep_cmd,
+    sweep_report_cmd,
+    view_cmd,
+)
 
-COMMANDS = [decide_cmd, run_cmd, record_cmd, view_cmd, report_cmd, replay_cmd, sweep_cmd, sweep_report_cmd]
+COMMANDS = [decide_cmd, run_cmd, record_cmd, view_cmd, report_cmd, replay_cmd, sweep_cmd, sweep_report_cmd, certs_cmd]
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -20,6 +20,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -85,13 +86,15 @@ class ProcessGroup:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(c.pid, signum)
 
-    def shutdown(self, *, grace_s: float, kill_after_s: float = 2.0) -> dict[str, int]:
+    def shutdown(self, *, grace_s: float, kill_after_s: float = 2.0) -> dict[str, Any]:
         """End every child: wait ``grace_s`` (they were asked to stop), then SIGTERM, then SIGKILL.
 
-        Returns how many exited by themselves, on SIGTERM and on SIGKILL.
+        Returns how many exited by themselves, on SIGTERM and on SIGKILL, and
+        the names of those that had to be signalled (``signalled``).
         """
         left = self.wait(grace_s)
-        counts = {"exited": len(self.children) - len(left), "terminated": 0, "killed": 0}
+        counts: dict[str, Any] = {"exited": len(self.children) - len(left), "terminated": 0, "killed": 0}
+        counts["signalled"] = [c.name for c in left]
         if left:
             log.info("%d process(es) still running after %.1f s: SIGTERM", len(left), grace_s)
             self.signal(left, signal.SIGTERM)

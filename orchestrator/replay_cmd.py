@@ -24,13 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import RunConfig
+from gather3d.config import RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, Event, read_events
 from gather3d.frames import LocalFrame
 from gather3d.geometry import snapshot_scale
 from gather3d.rule import RULES
-from robot_agent.clock import draw_frame, robot_rng
+from robot_agent.clock import robot_frame_and_clock
 from robot_agent.compute import plan_move
 
 CONFIG_FILE = "config.json"
@@ -95,7 +95,7 @@ def replay_events(
         if look is None:
             continue  # a decision from a Look the log does not hold
         if robot_id not in frames:
-            frames[robot_id] = draw_frame(robot_rng(config, robot_id), config)
+            frames[robot_id] = robot_frame_and_clock(RobotSpec.for_robot(config, robot_id))[0]
         pos = np.asarray(look["pos"], dtype=np.float64)
         snapshot = np.asarray(look["snapshot"], dtype=np.float64).reshape(-1, 3)
         plan = plan_move(snapshot - pos, frame=frames[robot_id], rule=rule)

@@ -1,11 +1,15 @@
 """``gather3d run``: one real asynchronous gathering, every robot its own process, over Zenoh.
 
-Opens an embedded Zenoh router on a free loopback port, writes the resolved
-configuration to ``OUT/config.json``, starts ``python -m world`` and one
-``python -m robot_agent`` per robot, waits until every one has declared its
-liveliness token, starts the run, shows progress, and stops when the world
-reports the swarm gathered (and no planned crash is pending) or at
-``--time-limit``. Then it stops the world, tells the robots to stop, and
+Creates the run's credentials (``OUT/secrets/``, one Zenoh user per process)
+and opens an embedded Zenoh router on a free loopback port that authenticates
+every session and enforces the run's access control (``transport/security.py``;
+``--insecure`` turns both off, loudly). Writes the resolved configuration to
+``OUT/config.json`` (read by the world and the observer) and each robot's own
+share to ``OUT/robots/robot-K.json`` (no positions), starts ``python -m world``
+and one ``python -m robot_agent`` per robot, waits until every one has
+declared its liveliness token, starts the run, shows progress, and stops when
+the world reports the swarm gathered (and no planned crash is pending) or at
+``--time-limit``. Then it stops the world (which tells the robots to stop) and
 SIGTERMs then SIGKILLs whatever is left; Ctrl-C (or SIGTERM) takes the same
 path. ``OUT/summary.json`` is computed from the world's event log.
 
@@ -22,12 +26,13 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from gather3d.config import RunConfig
+from gather3d.config import RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
@@ -42,6 +47,7 @@ from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, r
 from orchestrator.view_cmd import has_display
 from orchestrator.world_client import WorldClient
 from sim.schedulers import SCHEDULERS
+from transport.security import RunSecrets, router_security_settings
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
 
 log = logging.getLogger(__name__)
@@ -50,6 +56,11 @@ CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.json"
 RECORDING_FILE = "recording.rrd"
 ZENOH_FILE = "zenoh.json"
+ROBOTS_DIR = "robots"
+INSECURE_WARNING = (
+    "gather3d run: WARNING: --insecure: no authentication and no access control. Any process that reaches "
+    "the router can move, crash or stop robots, fake the world and stop the run."
+)
 STATUS_PERIOD_S = 0.1
 STATUS_MISSES = 3
 """Consecutive unanswered status queries (5 s each) after which the run is given up."""
@@ -137,6 +148,11 @@ def add_parser(sub: Any) -> None:
         action="store_true",
         help="robots write OUT/stats/robot-K.json (query round trips; --engine zenoh)",
     )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no Zenoh authentication and no access control (for debugging with ad-hoc clients; --engine zenoh)",
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines (the outcome line is still printed)")
     p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
     p.add_argument(
@@ -211,7 +227,7 @@ class Outcome:
     ready_s: float | None = None
     started: bool = False
     last_status: dict[str, Any] = field(default_factory=dict)
-    shutdown: dict[str, int] = field(default_factory=dict)
+    shutdown: dict[str, Any] = field(default_factory=dict)
 
 
 class RunDriver:
@@ -227,8 +243,10 @@ class RunDriver:
         robot_stats: bool = False,
         observer: bool = True,
         viewer: bool = False,
+        insecure: bool = False,
     ) -> None:
         self.config = config
+        self.insecure = insecure
         self.with_observer = observer
         self.viewer = viewer
         self.observer: ObserverLauncher | None = None
@@ -248,27 +266,44 @@ class RunDriver:
         handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
         try:
+            n = self.config.n_robots
             endpoint = free_loopback_endpoint()
-            router = open_session(router_spec([endpoint], **fleet_settings(self.config.n_robots)))
+            secrets = None if self.insecure else RunSecrets.create(self.out, n_robots=n)
+            settings = fleet_settings(n)
+            if secrets is not None:
+                settings.update(router_security_settings(secrets, self.keys, n_robots=n))
+            router = open_session(router_spec([endpoint], **settings))
             try:
                 # Where to attach to this run (a viewer, a debugging client, the tests).
-                (self.out / ZENOH_FILE).write_text(
-                    json.dumps({"connect": endpoint, "run_id": self.config.run_id}) + "\n", encoding="utf-8"
-                )
-                client = WorldClient(router, keys=self.keys)
-                self.observer = ObserverLauncher(router, keys=self.keys) if self.with_observer else None
-                group = ProcessGroup(self.out)
+                attach: dict[str, Any] = {"connect": endpoint, "run_id": self.config.run_id}
+                if secrets is not None:
+                    attach["credentials_dir"] = str(secrets.directory)
+                (self.out / ZENOH_FILE).write_text(json.dumps(attach) + "\n", encoding="utf-8")
+                child = SessionSpec(mode="client", connect=(endpoint,))
+
+                def as_(user: str) -> SessionSpec:
+                    return child.with_credentials(None if secrets is None else secrets.path_for(user))
+
+                own = open_session(as_("orchestrator"))
                 try:
-                    self._drive(client, group, SessionSpec(mode="client", connect=(endpoint,)))
-                except (TransportError, ConfigError) as exc:
-                    self.outcome.error = str(exc)
+                    client = WorldClient(own, keys=self.keys, n_robots=n)
+                    self.observer = ObserverLauncher(own, keys=self.keys) if self.with_observer else None
+                    group = ProcessGroup(self.out)
+                    try:
+                        self._drive(client, group, as_)
+                    except (TransportError, ConfigError) as exc:
+                        self.outcome.error = str(exc)
+                    finally:
+                        self._shutdown(client, group)
+                        client.close()
+                        if self.observer is not None:
+                            self.observer.close()
                 finally:
-                    self._shutdown(client, group)
-                    client.close()
-                    if self.observer is not None:
-                        self.observer.close()
+                    own.close()
             finally:
                 router.close()
+        except (TransportError, ConfigError) as exc:  # credentials or the router could not be set up
+            self.outcome.error = str(exc)
         finally:
             wall_s = time.monotonic() - t0
             for s, h in handlers.items():
@@ -277,13 +312,15 @@ class RunDriver:
         return self._report(wall_s)
 
     # -- the run ----------------------------------------------------------------------
-    def _drive(self, client: WorldClient, group: ProcessGroup, child: SessionSpec) -> None:
+    def _drive(self, client: WorldClient, group: ProcessGroup, as_: Callable[[str], SessionSpec]) -> None:
         config, out = self.config, self.out
         n = config.n_robots
-        common = ["--config", str(out / CONFIG_FILE), *child.to_args()]
-        world = group.start("world", "world", [*common, "--out", str(out)])
+        world_args = ["--config", str(out / CONFIG_FILE), "--out", str(out), *as_("world").to_args()]
+        world = group.start("world", "world", world_args)
         if self.observer is not None:
-            self.observer.start(group, config_path=out / CONFIG_FILE, out=out, child=child, viewer=self.viewer)
+            self.observer.start(
+                group, config_path=out / CONFIG_FILE, out=out, child=as_("observer"), viewer=self.viewer
+            )
         t_spawn = time.monotonic()
         if not client.wait_for(lambda: client.world_up or not world.running(), timeout_s=30.0, abort=self.abort):
             if self.abort.is_set():
@@ -291,7 +328,10 @@ class RunDriver:
             raise TransportError("the world did not declare its liveliness token within 30 s (see logs/world.log)")
         if not world.running():
             raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
-        robots = [group.start(f"robot-{k}", "robot_agent", [*common, *self._robot_args(k)]) for k in range(n)]
+        robots = [
+            group.start(f"robot-{k}", "robot_agent", [*as_(f"robot-{k}").to_args(), *self._robot_args(k)])
+            for k in range(n)
+        ]
         group.write_pids()
         ready_timeout_s = 20.0 + 0.3 * n  # ~0.25 s of CPU to start each interpreter, on a shared machine
         self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
@@ -345,23 +385,27 @@ class RunDriver:
             self.abort.wait(STATUS_PERIOD_S)
 
     def _robot_args(self, robot_id: int) -> list[str]:
-        args = ["--robot-id", str(robot_id), "--nice", str(ROBOT_NICE)]
+        """Robot ``robot_id``'s spec file (written here: what it may know) and its flags."""
+        spec_path = self.out / ROBOTS_DIR / f"robot-{robot_id}.json"
+        spec_path.parent.mkdir(exist_ok=True)
+        RobotSpec.for_robot(self.config, robot_id).save(spec_path)
+        args = ["--spec", str(spec_path), "--nice", str(ROBOT_NICE)]
         if self.robot_stats:
             args += ["--stats-out", str(self.out / "stats" / f"robot-{robot_id}.json")]
         return args
 
     def _shutdown(self, client: WorldClient, group: ProcessGroup) -> None:
-        """Stop the world (it logs run_end), then the robots; nothing is left running after this."""
+        """Stop the world (it logs run_end and tells the robots to stop); nothing is left running after this.
+
+        Robots also stop by themselves when the world's token goes; any that do
+        not are SIGTERMed, then SIGKILLed.
+        """
         world = next((c for c in group.children if c.name == "world"), None)
         if world is not None and world.running() and client.world_up:
             try:
                 client.command("stop", reason=self.outcome.reason, timeout_s=10.0)
             except TransportError as exc:
                 log.warning("world stop: %s", exc)
-        try:
-            client.stop_robots()
-        except Exception as exc:  # zenoh raises its own ZError; nothing here may skip the kill below
-            log.warning("robot stop: %s", exc)
         grace_s = 5.0 + 0.02 * self.config.n_robots
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
 
@@ -424,10 +468,14 @@ def run(args: argparse.Namespace) -> int:
         wanted = [flag for flag, given in zenoh_only if given]
         if wanted:
             raise ConfigError(f"{', '.join(wanted)}: zenoh engine only (drop --engine sim)")
+    if args.engine == "sim" and args.insecure:
+        raise ConfigError("--insecure: zenoh engine only (the sim engine has no network)")
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     if args.engine == "sim":
         return sim_run.execute(config, out, scheduler=args.scheduler, quiet=args.quiet)
+    if args.insecure:
+        print(INSECURE_WARNING, file=sys.stderr)
     progress = Progress(sys.stderr, enabled=not args.quiet)
     driver = RunDriver(
         config,
@@ -437,5 +485,6 @@ def run(args: argparse.Namespace) -> int:
         robot_stats=args.robot_stats,
         observer=not args.no_observer,
         viewer=args.viewer,
+        insecure=args.insecure,
     )
     return driver.execute()

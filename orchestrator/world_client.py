@@ -1,10 +1,10 @@
 """The orchestrator's side of the protocol: readiness, and start/status/stop of the world.
 
-Runs on the orchestrator's own (router-mode) session. Liveliness tokens say
-who is up: the world's ``keys.world_alive`` and each robot's
-``keys.robot_alive(k)`` (a robot process that dies loses its token at once).
-Commands go to the world's ``keys.world_control`` queryable; ``stop`` goes to
-the robots on ``keys.control`` with congestion control BLOCK (never dropped).
+Runs on the orchestrator's own session. Liveliness tokens say who is up: the
+world's ``keys.world_alive`` and each robot's ``keys.robot_alive(k)`` (a robot
+process that dies loses its token at once). Commands go to the world's
+``keys.world_control`` queryable; the world itself tells the robots to stop
+(only the world may publish on ``keys.control``).
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ ZENOH_TIMEOUT = b"Timeout"
 class WorldClient:
     """Control of the run ``keys`` over ``session`` (which the caller opens and closes)."""
 
-    def __init__(self, session: zenoh.Session, *, keys: RunKeys) -> None:
+    def __init__(self, session: zenoh.Session, *, keys: RunKeys, n_robots: int) -> None:
         self._session = session
         self._keys = keys
+        self._n_robots = n_robots
         self._cond = threading.Condition()
         self.world_up = False
         self.world_lost = False
@@ -54,7 +55,7 @@ class WorldClient:
             self._cond.notify_all()
 
     def _on_robot(self, sample: zenoh.Sample) -> None:
-        robot_id = self._keys.robot_id_of(str(sample.key_expr))
+        robot_id = self._keys.robot_id_of(str(sample.key_expr), n_robots=self._n_robots)
         if robot_id is None:
             return
         with self._cond:
@@ -120,14 +121,6 @@ class WorldClient:
             if status.get("started"):
                 return {"command": "start", "t_s": None}
         raise TransportError(f"world did not start after {attempts} attempts of {timeout_s:.0f} s")
-
-    def stop_robots(self) -> None:
-        """Tell every robot to stop (BLOCK: this one must not be dropped)."""
-        self._session.put(
-            self._keys.control,
-            messages.encode("control", command="stop"),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
 
     def close(self) -> None:
         for sub in self._subs:

@@ -15,12 +15,12 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
-from gather3d.config import RunConfig
+from gather3d.config import RobotSpec
 from gather3d.errors import Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
 from robot_agent.agent import AgentStats, RobotAgent
-from robot_agent.clock import RobotClock, draw_frame, robot_rng
+from robot_agent.clock import robot_frame_and_clock
 from robot_agent.zenoh_link import ZenohWorldLink
 from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
@@ -30,8 +30,13 @@ log = logging.getLogger("robot_agent")
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m robot_agent", description="One oblivious robot of a gather3d run.")
-    p.add_argument("--config", type=Path, required=True, help="the run's config.json")
-    p.add_argument("--robot-id", type=int, required=True, help="this robot's index in the run")
+    p.add_argument(
+        "--spec",
+        type=Path,
+        required=True,
+        metavar="FILE",
+        help="this robot's spec (RUN_DIR/robots/robot-K.json: its id, run id, algorithm, own seeds; no positions)",
+    )
     p.add_argument(
         "--stats-out", type=Path, default=None, metavar="FILE", help="write loop counts and query round trips as JSON"
     )
@@ -65,39 +70,35 @@ def write_stats(path: Path, *, robot_id: int, stats: AgentStats, link: ZenohWorl
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        spec = RobotSpec.load(args.spec)
+    except Gather3dError as exc:
+        print(f"robot_agent: error: {exc}", file=sys.stderr)
+        return 2
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
-        format=f"%(asctime)s robot {args.robot_id} %(levelname)s %(message)s",
+        format=f"%(asctime)s robot {spec.robot_id} %(levelname)s %(message)s",
         stream=sys.stderr,
     )
     stop = stop_event()
     if args.nice > 0:
         os.nice(args.nice)
     try:
-        config = RunConfig.load(args.config)
-        if not 0 <= args.robot_id < config.n_robots:
-            raise Gather3dError(f"--robot-id {args.robot_id} is not a robot of this run (0..{config.n_robots - 1})")
-        if config.algorithm not in RULES:
-            raise Gather3dError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
-        # The robot reads the run's physics and its own seed from the config;
-        # it never reads config.positions (it must not know where it is).
-        rng = robot_rng(config, args.robot_id)
-        frame = draw_frame(rng, config)
-        clock = RobotClock(rng, config.clock)
+        if spec.algorithm not in RULES:
+            raise Gather3dError(f"unknown algorithm {spec.algorithm!r} (known: {', '.join(sorted(RULES))})")
+        frame, clock = robot_frame_and_clock(spec)
         session = open_session(spec_from_args(args))
     except Gather3dError as exc:
         print(f"robot_agent: error: {exc}", file=sys.stderr)
         return 2
     try:
-        link = ZenohWorldLink(session, keys=RunKeys(config.run_id), robot_id=args.robot_id, stop=stop)
+        link = ZenohWorldLink(session, keys=RunKeys(spec.run_id), robot_id=spec.robot_id, stop=stop)
         try:
-            agent = RobotAgent(
-                args.robot_id, frame=frame, clock=clock, rule=RULES[config.algorithm], link=link, speed=config.speed
-            )
+            agent = RobotAgent(spec.robot_id, frame=frame, clock=clock, rule=RULES[spec.algorithm], link=link)
             stats = agent.run()
             log.info("stopped: %s", stats)
             if args.stats_out is not None:
-                write_stats(args.stats_out, robot_id=args.robot_id, stats=stats, link=link)
+                write_stats(args.stats_out, robot_id=spec.robot_id, stats=stats, link=link)
         finally:
             link.close()
     finally:

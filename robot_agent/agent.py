@@ -8,20 +8,23 @@ by Zenoh for real. Per cycle:
     wait     look_to_compute_s x drift
     Compute  plan_move: the rule in the robot's local frame
     wait     compute_to_move_s x drift
-    Move     link.move(displacement in world axes); on accept publish telemetry
-             and wait for move_end (timeout: twice the move's duration at the
-             run's speed plus a margin; on timeout carry on, the world refuses
-             a move while the robot is still moving and the robot retries)
+    Move     link.move(displacement in world axes, naming its Look); on accept
+             publish telemetry and wait for move_end (timeout: twice the move's
+             duration given by the world's ack plus a margin; on timeout carry
+             on: the world refuses a Look while the robot is still moving, code
+             ``moving``, and the robot retries)
     idle     idle_s x drift
 
-A ``crashed`` refusal ends cycling for good: the robot stays alive and idle
-until it is stopped, as a crashed robot in the model does nothing.
+Refusals: ``crashed`` ends cycling for good (the robot stays alive and idle
+until it is stopped, as a crashed robot in the model does nothing);
+``not_started`` waits for the start (a start announced before the robot
+subscribed is learned this way); anything else (``moving``, ``stale_look``, a
+lost reply) starts the cycle again with a new Look after ``retry_s``.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 from gather3d.frames import LocalFrame
@@ -33,6 +36,7 @@ from robot_agent.link import Accepted, NoReply, Refused, Snapshot, WorldLink
 log = logging.getLogger(__name__)
 
 CRASHED = "crashed"
+NOT_STARTED = "not_started"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,7 +49,7 @@ class AgentTimeouts:
     retry_s: float = 0.05
     """Pause after a refused or unanswered request, before the next Look."""
     start_poll_s: float = 5.0
-    """How long to wait for the start publication before asking the world (a fallback: the
+    """How long to wait for the start publication before trying a Look (a fallback: the
     subscription is declared before the token the orchestrator waits for, so it is not missed)."""
 
 
@@ -64,7 +68,7 @@ class AgentStats:
 
 
 class RobotAgent:
-    """Robot ``robot_id`` running ``rule`` in ``frame``; world units per second ``speed`` sizes timeouts."""
+    """Robot ``robot_id`` running ``rule`` in ``frame``, talking to the world through ``link``."""
 
     def __init__(
         self,
@@ -74,7 +78,6 @@ class RobotAgent:
         clock: RobotClock,
         rule: Rule,
         link: WorldLink,
-        speed: float,
         timeouts: AgentTimeouts | None = None,
     ) -> None:
         self.robot_id = robot_id
@@ -82,7 +85,6 @@ class RobotAgent:
         self.clock = clock
         self.rule = rule
         self.link = link
-        self.speed = speed
         self.timeouts = timeouts or AgentTimeouts()
         self.stats = AgentStats()
         self._next_msg_id = 0
@@ -93,8 +95,7 @@ class RobotAgent:
 
     def run(self) -> AgentStats:
         """Wait for the start, cycle until stopped (idle once crashed); returns the stats."""
-        while not self.link.stop_requested and not self.link.wait_start(self.timeouts.start_poll_s):
-            pass
+        self.link.wait_start(self.timeouts.start_poll_s)
         while not self.link.stop_requested:
             if self.stats.crashed:
                 self.link.sleep(3600.0)
@@ -108,6 +109,9 @@ class RobotAgent:
             if reply.code == CRASHED:
                 log.info("robot %d: crashed (%s); idle until stopped", self.robot_id, reply.reason)
                 self.stats.crashed = True
+                return
+            if reply.code == NOT_STARTED:
+                self.link.wait_start(self.timeouts.start_poll_s)
                 return
             log.debug("robot %d: refused %s: %s", self.robot_id, reply.code, reply.reason)
         else:
@@ -149,8 +153,7 @@ class RobotAgent:
             self.stats.null_moves += 1
         else:
             self.stats.moves += 1
-            length = math.hypot(*plan.displacement_in_world)
-            timeout_s = 2.0 * length / self.speed + self.timeouts.move_end_margin_s
+            timeout_s = 2.0 * reply.duration_s + self.timeouts.move_end_margin_s
             if not link.wait_move_end(msg_id=move_msg_id, timeout_s=timeout_s):
                 if link.stop_requested:
                     return False

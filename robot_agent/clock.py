@@ -1,16 +1,17 @@
 """A robot's own clock: one drift factor and random waits, from its own generator.
 
-Robot k's generator is ``numpy.random.default_rng([config.seed, k])``; it first
-draws the robot's frame (see :func:`draw_frame`), then its drift, then every
-wait, in the order the loop asks for them. Waits are seconds of the robot's own
-clock: a drawn duration multiplied by its drift.
+Robot k's generator is ``numpy.random.default_rng(spec.rng_seed)`` with
+``rng_seed = [run seed, k]``; it first draws the robot's frame (see
+:func:`draw_frame`), then its drift, then every wait, in the order the loop
+asks for them. Waits are seconds of the robot's own clock: a drawn duration
+multiplied by its drift.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from gather3d.config import ClockSpec, RunConfig
+from gather3d.config import ClockSpec, RobotSpec
 from gather3d.frames import LocalFrame
 
 
@@ -37,11 +38,18 @@ class RobotClock:
         return self._draw(self._spec.idle_s)
 
 
-def draw_frame(rng: np.random.Generator, config: RunConfig) -> LocalFrame:
+def draw_frame(rng: np.random.Generator, spec: RobotSpec) -> LocalFrame:
     """The robot's frame: origin 0 (it only ever sees positions relative to itself)."""
-    return LocalFrame.random(rng, unit_range=config.unit_range)
+    return LocalFrame.random(rng, unit_range=spec.unit_range)
 
 
-def robot_rng(config: RunConfig, robot_id: int) -> np.random.Generator:
-    """Robot ``robot_id``'s own generator (frame first, then clock)."""
-    return np.random.default_rng([config.seed, robot_id])
+def robot_rng(spec: RobotSpec) -> np.random.Generator:
+    """The robot's own generator (frame first, then clock)."""
+    return np.random.default_rng(list(spec.rng_seed))
+
+
+def robot_frame_and_clock(spec: RobotSpec) -> tuple[LocalFrame, RobotClock]:
+    """The robot's frame and clock, drawn in that order from its own generator (both engines)."""
+    rng = robot_rng(spec)
+    frame = draw_frame(rng, spec)
+    return frame, RobotClock(rng, spec.clock)

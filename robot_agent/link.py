@@ -24,9 +24,10 @@ class Snapshot:
 
 @dataclass(frozen=True)
 class Accepted:
-    """A Move request was accepted; a ``move_end`` will follow."""
+    """A Move request was accepted; a ``move_end`` will follow, about ``duration_s`` seconds later."""
 
     msg_id: int
+    duration_s: float
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,11 @@ class WorldLink(Protocol):
         """Wait ``duration_s`` seconds of real time, or less if a stop is requested."""
 
     def wait_start(self, timeout_s: float) -> bool:
-        """True once the run has started (or immediately if it has); False on timeout or stop."""
+        """True once the start was announced (at once if it was); False on timeout or stop.
+
+        A start announced before the robot subscribed is not heard: the loop then
+        learns it from its Looks (refused ``not_started`` until the run starts).
+        """
 
     def look(self, *, msg_id: int, timeout_s: float) -> LookReply: ...
 

@@ -1,11 +1,13 @@
 """The robot's :class:`~robot_agent.link.WorldLink` over Zenoh (docs/protocol.md).
 
-Declares, in this order: the ``control`` subscriber (start, stop), the
-``move_end`` subscriber on the robot's own key, a liveliness subscriber on the
-world's token (the world gone means stop), the telemetry publisher, and last
-the robot's liveliness token, which tells the orchestrator it is ready.
-Callbacks run on Zenoh threads and only set events; the loop runs on the
-caller's thread.
+Declares, in this order: the ``control`` subscriber (start, stop: published
+by the world), the ``move_end`` subscriber on the robot's own key, a
+liveliness subscriber on the world's token (the world gone means stop), the
+telemetry publisher, and last the robot's liveliness token, which tells the
+orchestrator it is ready. Looks and Moves are queries on the robot's own keys
+(``keys.look(k)``, ``keys.move(k)``): with access control on, the router lets
+robot k use those and nothing of another robot's. Callbacks run on Zenoh
+threads and only set events; the loop runs on the caller's thread.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refused | N
             text = data[:80].decode("utf-8", "replace")
             return NoReply(f"undecodable reply ({exc}): {text}")
         if msg["type"] == "error":
-            return Refused(code=str(msg.get("code")), reason=str(msg.get("reason")))
+            return Refused(code=str(msg.get("code"))[:40], reason=str(msg.get("reason"))[:300])
         return msg
     return NoReply("no reply")
 
@@ -58,7 +60,6 @@ class ZenohWorldLink:
         self._started = threading.Event()
         self._cond = threading.Condition()
         self._ended: OrderedDict[int, None] = OrderedDict()
-        self.world_seen = threading.Event()
         # Round trips (seconds) of every answered Look and Move query, for benchmarks.
         self.look_rtt_s: array[float] = array("d")
         self.move_rtt_s: array[float] = array("d")
@@ -102,8 +103,6 @@ class ZenohWorldLink:
         if sample.kind == zenoh.SampleKind.DELETE:
             log.info("robot %d: the world is gone; stopping", self._robot_id)
             self.request_stop()
-        else:
-            self.world_seen.set()
 
     # -- WorldLink -----------------------------------------------------------------
     def request_stop(self) -> None:
@@ -121,28 +120,17 @@ class ZenohWorldLink:
             self._stop.wait(duration_s)
 
     def wait_start(self, timeout_s: float) -> bool:
-        if self._started.wait(timeout_s):
-            return not self._stop.is_set()
-        # A start published before our subscription reached the router is lost:
-        # ask the world whether the run has started.
-        reply = self._control_status(timeout_s=timeout_s)
-        if isinstance(reply, dict) and reply.get("started") is True:
-            self._started.set()
-        return self._started.is_set() and not self._stop.is_set()
-
-    def _control_status(self, *, timeout_s: float) -> messages.Message | Refused | NoReply:
-        try:
-            replies = self._session.get(
-                self._keys.world_control, payload=messages.encode("control", command="status"), timeout=timeout_s
-            )
-            return _first_reply(replies, expect="control")
-        except zenoh.ZError as exc:
-            return NoReply(f"status query failed: {exc}")
+        return self._started.wait(timeout_s) and not self._stop.is_set()
 
     def look(self, *, msg_id: int, timeout_s: float) -> LookReply:
         payload = messages.encode("look", robot_id=self._robot_id, msg_id=msg_id)
         got = self._ask(
-            "look", self._keys.vision, payload, expect="snapshot", timeout_s=timeout_s, rtt_s=self.look_rtt_s
+            "look",
+            self._keys.look(self._robot_id),
+            payload,
+            expect="snapshot",
+            timeout_s=timeout_s,
+            rtt_s=self.look_rtt_s,
         )
         if isinstance(got, Refused | NoReply):
             return got
@@ -163,10 +151,14 @@ class ZenohWorldLink:
             displacement=list(displacement),
             case=case,
         )
-        got = self._ask("move", self._keys.move, payload, expect="move_ack", timeout_s=timeout_s, rtt_s=self.move_rtt_s)
+        key = self._keys.move(self._robot_id)
+        got = self._ask("move", key, payload, expect="move_ack", timeout_s=timeout_s, rtt_s=self.move_rtt_s)
         if isinstance(got, Refused | NoReply):
             return got
-        return Accepted(msg_id=msg_id)
+        duration_s = got.get("duration_s")
+        if isinstance(duration_s, bool) or not isinstance(duration_s, int | float) or not 0.0 <= duration_s < 1e9:
+            return NoReply(f"bad move_ack: duration_s {duration_s!r}")
+        return Accepted(msg_id=msg_id, duration_s=float(duration_s))
 
     def _ask(
         self, what: str, key: str, payload: bytes, *, expect: str, timeout_s: float, rtt_s: array[float]

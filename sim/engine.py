@@ -31,13 +31,13 @@ from typing import Any
 import numpy as np
 
 from gather3d import messages
-from gather3d.config import RunConfig
+from gather3d.config import RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.frames import LocalFrame
 from gather3d.metrics import summarize
 from gather3d.rule import RULES
-from robot_agent.clock import RobotClock, draw_frame, robot_rng
+from robot_agent.clock import RobotClock, robot_frame_and_clock
 from robot_agent.compute import Plan, plan_move
 from world.core import WorldCore
 
@@ -159,9 +159,8 @@ class SimEngine:
         self.model = self.core.model
         self.robots: list[SimRobot] = []
         for k in range(config.n_robots):
-            rng = robot_rng(config, k)
-            frame = draw_frame(rng, config)  # first the frame, then the clock, as robot_agent does
-            self.robots.append(SimRobot(k, frame, RobotClock(rng, config.clock)))
+            frame, clock = robot_frame_and_clock(RobotSpec.for_robot(config, k))  # as robot_agent draws them
+            self.robots.append(SimRobot(k, frame, clock))
             self.core.on_robot_token(k, present=True)
         self.stats = SimStats()
         self.on_progress: Callable[[SimEngine], None] | None = None
@@ -219,7 +218,7 @@ class SimEngine:
             return None
         msg_id = robot.new_msg_id()
         reply = _Reply()
-        self.core.handle_look(messages.encode("look", robot_id=robot_id, msg_id=msg_id), reply)
+        self.core.handle_look(robot_id, messages.encode("look", robot_id=robot_id, msg_id=msg_id), reply)
         if not reply.ok:
             self._refused(robot, reply.payload)
             return None
@@ -248,7 +247,7 @@ class SimEngine:
             displacement=list(pending.plan.displacement_in_world),
             case=pending.plan.decision.case.value,
         )
-        self.core.handle_move(payload, reply)
+        self.core.handle_move(robot_id, payload, reply)
         if not reply.ok:
             self._refused(robot, reply.payload)
             return None

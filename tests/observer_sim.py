@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import CrashSpec, RunConfig
+from gather3d.config import CrashSpec, RobotSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, Event, EventLogWriter, read_events
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
@@ -73,8 +73,9 @@ def simulate(
     rule = RULES[config.algorithm]
     model = WorldModel.from_config(config)
     n = config.n_robots
-    rngs = [robot_rng(config, k) for k in range(n)]
-    frames = [draw_frame(rngs[k], config) for k in range(n)]
+    specs = [RobotSpec.for_robot(config, k) for k in range(n)]
+    rngs = [robot_rng(specs[k]) for k in range(n)]
+    frames = [draw_frame(rngs[k], specs[k]) for k in range(n)]
     clocks = [RobotClock(rngs[k], config.clock) for k in range(n)]
     msg_ids = [0] * n
     next_action = np.array([clocks[k].idle_s() for k in range(n)])

@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from gather3d.errors import ConfigError, TransportError
+from transport.security import client_auth_settings, load_credentials
 
 MODES = ("client", "peer", "router")
 
@@ -28,13 +29,17 @@ class SessionSpec:
     """What a process needs to open its Zenoh session.
 
     ``connect`` and ``listen`` are Zenoh endpoints such as ``tcp/127.0.0.1:7447``;
-    ``config_file`` is an optional JSON5 Zenoh config loaded first (flags win).
+    ``config_file`` is an optional JSON5 Zenoh config loaded first (flags win);
+    ``credentials`` a file with this process's Zenoh user and password
+    (:mod:`transport.security`): the secret travels as a file path, never on a
+    command line.
     """
 
     mode: str = "client"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: Path | None = None
+    credentials: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -60,6 +65,8 @@ class SessionSpec:
             settings["connect/endpoints"] = list(self.connect)
         if self.listen:
             settings["listen/endpoints"] = list(self.listen)
+        if self.credentials is not None:
+            settings.update(client_auth_settings(load_credentials(self.credentials)))
         settings.update(self.extra)
         for key, value in settings.items():
             try:
@@ -77,7 +84,20 @@ class SessionSpec:
             out += ["--listen", e]
         if self.config_file is not None:
             out += ["--zenoh-config", str(self.config_file)]
+        if self.credentials is not None:
+            out += ["--credentials", str(self.credentials)]
         return out
+
+    def with_credentials(self, credentials: Path | None) -> SessionSpec:
+        """This spec for another process: the same endpoints, ``credentials`` as its own."""
+        return SessionSpec(
+            mode=self.mode,
+            connect=self.connect,
+            listen=self.listen,
+            config_file=self.config_file,
+            credentials=credentials,
+            extra=dict(self.extra),
+        )
 
 
 def add_session_args(parser: argparse.ArgumentParser, *, default_mode: str = "client") -> None:
@@ -87,6 +107,13 @@ def add_session_args(parser: argparse.ArgumentParser, *, default_mode: str = "cl
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="endpoint to connect to")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on")
     g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE", help="JSON5 zenoh config to start from")
+    g.add_argument(
+        "--credentials",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="this process's Zenoh user and password (a JSON file, owner-only permissions)",
+    )
 
 
 def spec_from_args(args: argparse.Namespace) -> SessionSpec:
@@ -96,6 +123,7 @@ def spec_from_args(args: argparse.Namespace) -> SessionSpec:
         connect=tuple(args.connect),
         listen=tuple(args.listen),
         config_file=args.zenoh_config,
+        credentials=args.credentials,
     )
 
 

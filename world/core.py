@@ -35,7 +35,7 @@ from gather3d.eventlog import EVENTS_FILE
 from gather3d.geometry import horizontal_planes
 from world import events
 from world.logwriter import AsyncEventLog
-from world.model import Crash, Gathered, MoveEnd, Outcome, Refused, WorldModel
+from world.model import MAX_MSG_ID, Crash, Gathered, MoveEnd, Outcome, Refused, WorldModel
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +44,15 @@ STATE_PERIOD_S = 0.05
 MAX_WAIT_S = 0.5
 """The scheduler re-checks at least this often, so a stop is never waited on for long."""
 STOP_REASONS = ("gathered", "time_limit", "stopped")
+MAX_REQUEST_BYTES = 4096
+"""Looks, Moves and control commands are a few dozen bytes: anything larger is refused unread."""
+MAX_CASE_CHARS = 64
+"""A Move's ``case`` (the rule's case, logged) is a short name."""
+MAX_REASON_CHARS = 240
+"""A rejection's reason (in the reply and the ``rejected`` event) is cut to this many characters:
+a refused 1 MB payload must not become a 1 MB log line."""
+INTERNAL = "internal"
+"""The error code of a request whose handling raised an unexpected exception (a bug): counted, never fatal."""
 
 Respond = Callable[[bool, bytes], None]
 """``respond(ok, payload)``: send the reply (``ok`` False for an ``error`` reply)."""
@@ -69,13 +78,20 @@ def _lst(p: Any) -> list[float]:
     return [float(v) for v in p]
 
 
-def _robot_id_hint(payload: bytes) -> int | None:
-    """The ``robot_id`` of a refused message, if it has a plausible one (for the ``rejected`` event)."""
-    try:
-        value = messages.decode(payload).get("robot_id")
-    except ProtocolError:
-        return None
-    return value if isinstance(value, int) and not isinstance(value, bool) else None
+def _cut(text: str) -> str:
+    if len(text) <= MAX_REASON_CHARS:
+        return text
+    return f"{text[: MAX_REASON_CHARS - 20]}... ({len(text)} chars)"
+
+
+def _check_key_robot(msg: messages.Message, robot_id: int | None, n_robots: int) -> int:
+    """The asking robot: the id in the request's key, which the payload's ``robot_id`` must repeat."""
+    if robot_id is None or not 0 <= robot_id < n_robots:
+        raise Refused("unknown_robot", f"the request's key names no robot of this run (there are {n_robots})")
+    claimed = messages.field_int(msg, "robot_id", maximum=n_robots - 1)
+    if claimed != robot_id:
+        raise Refused("wrong_robot", f"robot_id {claimed} asked on robot {robot_id}'s key")
+    return robot_id
 
 
 class WorldCore:
@@ -100,6 +116,9 @@ class WorldCore:
         self.wake = threading.Condition(self.lock)
         """Notified when something new may fall due (a move began, the run started) or the world stops."""
         self.rejected = 0
+        """Refused requests (every ``error`` reply; each is also a ``rejected`` event)."""
+        self.internal_errors = 0
+        """Requests whose handling raised an unexpected exception (code ``internal``; also in ``rejected``)."""
         self.closed = False
         self.stop_requested = threading.Event()
         """Set once ``run_end`` is written (a ``stop`` command, or :meth:`shutdown`)."""
@@ -119,38 +138,53 @@ class WorldCore:
 
     # ------------------------------------------------------------ entry points
 
-    def handle_look(self, payload: bytes, respond: Respond) -> None:
-        """A ``look`` query: reply with a ``snapshot`` (positions relative to the asker), log a ``look``."""
+    def handle_look(self, robot_id: int | None, payload: bytes, respond: Respond) -> None:
+        """A ``look`` query on robot ``robot_id``'s key (None: a key naming no robot of the run).
+
+        Replies with a ``snapshot`` (positions relative to the asker) and logs a
+        ``look``; anything malformed or not allowed gets an ``error`` reply and a
+        ``rejected`` event, and changes nothing.
+        """
         with self.lock:
             try:
-                msg = messages.decode(payload, expect="look")
-                robot_id = messages.field_int(msg, "robot_id")
-                msg_id = messages.field_int(msg, "msg_id")
+                msg = messages.decode(payload, expect="look", max_bytes=MAX_REQUEST_BYTES)
+                robot_id = _check_key_robot(msg, robot_id, self.model.n_robots)
+                msg_id = messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID)
                 now = self._now()
                 self._check_open(now)
                 seen = self.model.look(robot_id, msg_id=msg_id, t_s=now)
+                t_s = self._t(now)
+                reply = messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=seen.points_rel.tolist())
             except ProtocolError as exc:
-                self._refuse(exc, payload, respond, request="look")
+                self._refuse(exc, robot_id, respond, request="look")
                 return
-            t_s = self._t(now)
-            respond(True, messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=seen.points_rel.tolist()))
+            except Exception as exc:  # a bug: answered and counted, the world goes on
+                self._internal(exc, robot_id, respond, request="look")
+                return
+            respond(True, reply)
             self._emit(now, events.look(seen))
 
-    def handle_move(self, payload: bytes, respond: Respond) -> None:
-        """A ``move`` query: log the decision and the move's start, reply ``move_ack`` (see docs/protocol.md)."""
+    def handle_move(self, robot_id: int | None, payload: bytes, respond: Respond) -> None:
+        """A ``move`` query on robot ``robot_id``'s key: log the decision and the move's start, reply ``move_ack``.
+
+        See docs/protocol.md; refusals as in :meth:`handle_look`.
+        """
         with self.lock:
             try:
-                msg = messages.decode(payload, expect="move")
-                robot_id = messages.field_int(msg, "robot_id")
-                msg_id = messages.field_int(msg, "msg_id")
-                look_msg_id = messages.field_int(msg, "look_msg_id")
+                msg = messages.decode(payload, expect="move", max_bytes=MAX_REQUEST_BYTES)
+                robot_id = _check_key_robot(msg, robot_id, self.model.n_robots)
+                msg_id = messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID)
+                look_msg_id = messages.field_int(msg, "look_msg_id", maximum=MAX_MSG_ID)
                 displacement = messages.field_point(msg, "displacement")
-                case = messages.field_str(msg, "case")
+                case = messages.field_str(msg, "case", max_chars=MAX_CASE_CHARS)
                 now = self._now()
                 self._check_open(now)
                 start = self.model.begin_move(robot_id, displacement, msg_id=msg_id, t_s=now, look_msg_id=look_msg_id)
             except ProtocolError as exc:
-                self._refuse(exc, payload, respond, request="move")
+                self._refuse(exc, robot_id, respond, request="move")
+                return
+            except Exception as exc:
+                self._internal(exc, robot_id, respond, request="move")
                 return
             self._emit(now, events.decision(start, look_msg_id=look_msg_id, case=case))
             self._emit(now, events.move_start(start))
@@ -172,7 +206,7 @@ class WorldCore:
         """A ``control`` query: ``start``, ``status`` or ``stop`` (which sets :attr:`stop_requested`)."""
         with self.lock:
             try:
-                msg = messages.decode(payload, expect="control")
+                msg = messages.decode(payload, expect="control", max_bytes=MAX_REQUEST_BYTES)
                 command = messages.field_str(msg, "command")
                 now = self._now()
                 if command == "status":
@@ -191,17 +225,9 @@ class WorldCore:
                 else:
                     raise ProtocolError(f"unknown control command {command!r}")
             except ProtocolError as exc:
-                self._refuse(exc, payload, respond, request="control")
-
-    def on_control_published(self, payload: bytes) -> None:
-        """A message on ``keys.control``: a ``stop`` announced to the robots means their tokens will vanish."""
-        try:
-            msg = messages.decode(payload, expect="control")
-        except ProtocolError:
-            return  # not addressed to the world; robots judge it themselves
-        if msg.get("command") == "stop":
-            with self.lock:
-                self._stopping = True
+                self._refuse(exc, None, respond, request="control")
+            except Exception as exc:
+                self._internal(exc, None, respond, request="control")
 
     def on_robot_token(self, robot_id: int | None, *, present: bool) -> None:
         """A robot's liveliness token appeared (join) or vanished (a crash, cause ``killed``, unless stopping)."""
@@ -211,8 +237,8 @@ class WorldCore:
             now = self._now()
             if robot_id is None or not 0 <= robot_id < self.model.n_robots:
                 self.rejected += 1
-                reason = f"liveliness token of an unknown robot {robot_id!r}"
-                line = events.rejected(robot_id=robot_id, code="unknown_robot", reason=reason, request="alive")
+                reason = "liveliness token on a key naming no robot of this run"
+                line = events.rejected(robot_id=None, code="unknown_robot", reason=reason, request="alive")
                 self._emit(now, line)
                 return
             if present:
@@ -285,9 +311,16 @@ class WorldCore:
         self.wake.notify_all()
 
     def _end(self, now: float, *, reason: str) -> None:
-        self._stopping = True
+        self._stopping = True  # robot tokens vanishing from now on are robots leaving, not crashes
         self._emit_early()
-        self._emit(now, events.run_end(self.model, reason=reason, t_s=now, rejected_count=self.rejected))
+        line = events.run_end(
+            self.model, reason=reason, t_s=now, rejected_count=self.rejected, internal_errors=self.internal_errors
+        )
+        self._emit(now, line)
+        try:
+            self._sink.control(messages.encode("control", command="stop"))
+        except Exception as exc:  # the session may be closing (SIGTERM): the robots also see the world's token go
+            log.warning("could not tell the robots to stop: %s", exc)
         self.closed = True
         self._log.close()
         self.stop_requested.set()
@@ -321,12 +354,30 @@ class WorldCore:
             elif isinstance(o, Gathered):
                 log.info("gathered at %s (t=%.3f)", o.point, self._t(o.t_s))
 
-    def _refuse(self, exc: ProtocolError, payload: bytes, respond: Respond, *, request: str) -> None:
+    def _refuse(self, exc: ProtocolError, robot_id: int | None, respond: Respond, *, request: str) -> None:
+        """Answer a refused request with an ``error`` reply and log it; the request changed nothing.
+
+        ``robot_id`` is the id in the request's key (None for control, or a key
+        naming no robot), never one read from the refused payload.
+        """
         code = exc.code if isinstance(exc, Refused) else "bad_message"
-        reason = str(exc)
+        self._reject(code, _cut(str(exc)), robot_id, respond, request=request)
+
+    def _internal(self, exc: Exception, robot_id: int | None, respond: Respond, *, request: str) -> None:
+        self.internal_errors += 1
+        if self.internal_errors <= 3:  # the first few with their traceback; the count says the rest
+            log.error("internal error serving %s (robot %s)", request, robot_id, exc_info=exc)
+        self._reject(INTERNAL, _cut(f"{type(exc).__name__}: {exc}"), robot_id, respond, request=request)
+
+    def _reject(self, code: str, reason: str, robot_id: int | None, respond: Respond, *, request: str) -> None:
         self.rejected += 1
-        respond(False, messages.error(code, reason))
-        line = events.rejected(robot_id=_robot_id_hint(payload), code=code, reason=reason, request=request)
+        try:
+            respond(False, messages.error(code, reason))
+        except Exception as exc:  # the asker left: the refusal is still counted and logged
+            log.debug("could not answer a refused %s: %s", request, exc)
+        if robot_id is not None and not 0 <= robot_id < self.model.n_robots:
+            robot_id = None
+        line = events.rejected(robot_id=robot_id, code=code, reason=reason, request=request)
         self._emit(self._now(), line)
         log.debug("rejected %s: %s %s", request, code, reason)
 
@@ -355,6 +406,7 @@ class WorldCore:
             "pending_crashes": m.pending_crashes,
             "truncated_moves": m.truncated_moves,
             "rejected": self.rejected,
+            "internal_errors": self.internal_errors,
             "contact_tol": m.contact_tol,
         }
 

@@ -92,7 +92,9 @@ def rejected(*, robot_id: int | None, code: str, reason: str, request: str) -> t
     return "rejected", {"robot_id": robot_id, "code": code, "reason": reason, "request": request}
 
 
-def run_end(model: WorldModel, *, reason: str, t_s: float, rejected_count: int) -> tuple[str, Fields]:
+def run_end(
+    model: WorldModel, *, reason: str, t_s: float, rejected_count: int, internal_errors: int
+) -> tuple[str, Fields]:
     """``t_s`` is model time: the final positions are taken then."""
     return "run_end", {
         "reason": reason,
@@ -100,4 +102,5 @@ def run_end(model: WorldModel, *, reason: str, t_s: float, rejected_count: int) 
         "alive": model.alive.tolist(),
         "cycles": model.cycles.tolist(),
         "rejected": rejected_count,
+        "internal_errors": internal_errors,
     }

@@ -37,11 +37,17 @@ Point = tuple[float, float, float]
 _STREAM_TAG = 0x57_4F_52_44  # "WORD": keeps world streams apart from robots' [seed, k]
 _TRUNCATION_STREAM = 1
 _SHUFFLE_STREAM = 2
+MAX_MOVE_SCALES = 1e6
+"""A Move longer than this many times the initial configuration's scale is refused (``too_far``): no rule
+climbs that far (the paper's co-circle can be larger than the swarm, see docs/algorithm.md, but by
+factors of 1/h, not a million), and a "teleport" would leave the robot moving for ever."""
+MAX_MSG_ID = 2**53
+"""Message ids are ints in [0, MAX_MSG_ID] (exact in a JSON reader's double as well as in int64)."""
 
 
 class Refused(ProtocolError):
     """A request the rules do not allow; ``code`` is the error code of the reply
-    (``unknown_robot``, ``crashed``, ``moving``)."""
+    (``unknown_robot``, ``crashed``, ``moving``, ``stale_look``)."""
 
     def __init__(self, code: str, reason: str) -> None:
         super().__init__(reason)
@@ -135,6 +141,11 @@ class Gathered:
 Outcome = MoveEnd | Crash | Gathered
 
 
+def _check_msg_id(value: int, *, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value <= MAX_MSG_ID:
+        raise Refused("bad_message", f"{name} must be an int in [0, {MAX_MSG_ID}], got {value!r}")
+
+
 def _pt(a: Array) -> Point:
     return float(a[0]), float(a[1]), float(a[2])
 
@@ -147,6 +158,13 @@ def contact_tolerance(initial_positions: Array) -> float:
     tolerances use, so contact and the robots' "same point" agree in order of size.
     """
     return REL_TOL * snapshot_scale(np.asarray(initial_positions, dtype=np.float64))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _OpenLook:
+    msg_id: int
+    epoch: int
+    pos_in_world: Point
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -189,6 +207,8 @@ class WorldModel:
         self.truncation = truncation
         self.speed = float(speed)
         self.contact_tol = contact_tolerance(pos)
+        scale = snapshot_scale(pos)
+        self.max_move = MAX_MOVE_SCALES * scale if scale > 0.0 else math.inf
         self._trunc_rng = np.random.default_rng([seed, _STREAM_TAG, _TRUNCATION_STREAM])
         self._shuffle_rng = np.random.default_rng([seed, _STREAM_TAG, _SHUFFLE_STREAM])
         self.initial_positions = pos.copy()
@@ -210,7 +230,8 @@ class WorldModel:
         # epoch it saw, so "the Look came after the configuration arose" is
         # "the Look's epoch is the current epoch" (no ties between equal times).
         self._epoch = 0
-        self._last_look: dict[int, tuple[int, int]] = {}  # robot_id -> (msg_id, epoch)
+        # robot_id -> its latest Look not yet answered by a Move: a Move must name it (one Move per Look).
+        self._open_look: dict[int, _OpenLook] = {}
         self._null_epoch = np.full(n, -1, dtype=np.int64)  # epoch of the Look of the last null cycle
         self._now = -math.inf
         self._started = False
@@ -342,44 +363,74 @@ class WorldModel:
             self._plan.remove(c)
 
     def look(self, robot_id: int, *, msg_id: int, t_s: float) -> Look:
-        """Robot ``robot_id``'s Look at ``t_s``: every position, shuffled. Refused for a crashed robot."""
+        """Robot ``robot_id``'s Look at ``t_s``: every position, shuffled.
+
+        Refused (:class:`Refused`, nothing changed) for an unknown or crashed robot,
+        a robot that is moving (``moving``: a cycle's Look comes after its Move's
+        end) and a message id outside [0, MAX_MSG_ID]. The Look replaces the
+        robot's previous one: only the latest Look may be answered by a Move.
+        """
         self._check_live(robot_id)
+        _check_msg_id(msg_id, name="msg_id")
+        if self._moving[robot_id]:
+            raise Refused("moving", f"robot {robot_id} is moving (move {int(self._move_msg[robot_id])}): no Look")
         self._check_advanced(t_s)
         positions = self.positions_at(t_s)
         order = self._shuffle_rng.permutation(self.n_robots)
+        pos = _pt(positions[robot_id])
         # A Look during someone's move sees a configuration that the move's end replaces (a new epoch).
-        self._last_look[robot_id] = (msg_id, self._epoch)
+        self._open_look[robot_id] = _OpenLook(msg_id=msg_id, epoch=self._epoch, pos_in_world=pos)
         return Look(
             robot_id=robot_id,
             msg_id=msg_id,
             t_s=t_s,
-            pos_in_world=_pt(positions[robot_id]),
+            pos_in_world=pos,
             snapshot_in_world=positions[order],
         )
 
     def begin_move(
         self, robot_id: int, displacement: tuple[float, float, float], *, msg_id: int, t_s: float, look_msg_id: int
     ) -> MoveStart:
-        """Start robot ``robot_id``'s move by ``displacement`` (world axes) at ``t_s``.
+        """Start robot ``robot_id``'s move by ``displacement`` (world axes) at ``t_s``, answering its Look.
 
-        The requested destination is the robot's position plus ``displacement``.
-        A move no longer than ``delta`` goes all the way; a longer one stops,
-        along the same line, after ``delta`` (``min``), after a distance drawn
-        uniformly in [delta, full] (``random``) or at the end (``rigid``). An
-        exactly zero displacement is a null move: it ends at ``t_s`` (the caller's
-        next :meth:`complete_due` reports its end). Refused (:class:`Refused`)
-        for an unknown, crashed or moving robot.
+        ``look_msg_id`` must name the robot's latest Look, not yet answered by a
+        Move (``stale_look`` otherwise: a replay, a second Move for one Look, or a
+        Move computed from an older snapshot). The requested destination is the
+        robot's position at that Look plus ``displacement`` (the robot cannot
+        have moved since: no Look while moving, one Move per Look). A move no
+        longer than ``delta`` goes all the way; a longer one stops, along the
+        same line, after ``delta`` (``min``), after a distance drawn uniformly in
+        [delta, full] (``random``) or at the end (``rigid``). An exactly zero
+        displacement is a null move: it ends at ``t_s`` (the caller's next
+        :meth:`complete_due` reports its end).
+
+        Every check comes before any change: a refusal (:class:`Refused` for an
+        unknown, crashed or moving robot, a stale Look or a bad message id;
+        ``too_far`` for one longer than :attr:`max_move`; ValueError for a
+        displacement that is not 3 finite numbers) leaves the model exactly as
+        it was.
         """
         self._check_live(robot_id)
+        _check_msg_id(msg_id, name="msg_id")
+        _check_msg_id(look_msg_id, name="look_msg_id")
         if self._moving[robot_id]:
             raise Refused("moving", f"robot {robot_id} is still moving (move {int(self._move_msg[robot_id])})")
         self._check_advanced(t_s)
         d = np.array(displacement, dtype=np.float64)
         if d.shape != (3,) or not np.all(np.isfinite(d)):
             raise ValueError(f"displacement must be 3 finite numbers, got {displacement!r}")
-        start = self._pos[robot_id].copy()
+        look = self._open_look.get(robot_id)
+        if look is None or look.msg_id != look_msg_id:
+            latest = "none open" if look is None else f"the open one is {look.msg_id}"
+            raise Refused("stale_look", f"move {msg_id} names Look {look_msg_id}; {latest}")
+        start = np.array(look.pos_in_world, dtype=np.float64)
         full = math.hypot(*d.tolist())  # no underflow for tiny displacements (unlike a sum of squares)
         null_move = not np.any(d)
+        if not math.isfinite(full) or np.any(~np.isfinite(start + d)):
+            raise ValueError(f"displacement {displacement!r} from {look.pos_in_world!r} leaves finite space")
+        if full > self.max_move:
+            raise Refused("too_far", f"a move of {full:.6g} (limit {self.max_move:.6g}: 1e6 x the swarm's scale)")
+        # Checks done: from here on nothing raises, every change is committed.
         actual = self._truncated_length(full)
         truncated = actual < full
         if null_move:
@@ -389,15 +440,15 @@ class WorldModel:
         else:
             stop = start + d
         duration = actual / self.speed
-        look = self._last_look.get(robot_id)
-        look_epoch = look[1] if look is not None and look[0] == look_msg_id else -1
+        del self._open_look[robot_id]
+        self._pos[robot_id] = start
         self._stop[robot_id] = stop
         self._t0[robot_id] = t_s
         self._t1[robot_id] = t_s + duration
         self._moving[robot_id] = True
         self._move_msg[robot_id] = msg_id
         self._move_null[robot_id] = null_move
-        self._move_look_epoch[robot_id] = look_epoch
+        self._move_look_epoch[robot_id] = look.epoch
         if not np.array_equal(stop, start):
             self._epoch += 1
         if truncated:

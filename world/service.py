@@ -1,12 +1,15 @@
 """``python -m world``: the world process of one run, serving :class:`~world.core.WorldCore` over Zenoh.
 
-Declares the queryables ``keys.vision``, ``keys.move`` and
-``keys.world_control``, the publishers (``move_end`` per robot and
-``keys.control`` with congestion control BLOCK; ``keys.world_events`` and
-``keys.world_state`` with DROP), a liveliness subscriber on
-``keys.robot_alive_pattern`` (joins and crashes) and a subscriber on
-``keys.control`` (a ``stop`` told to the robots), then the world's own
-liveliness token ``keys.world_alive``: the sign it is ready.
+Declares the queryables ``keys.look_pattern`` and ``keys.move_pattern`` (one
+each for every robot's own key: the robot is the one its key names, see
+:func:`gather3d.keys.parse_robot_id`) and ``keys.world_control``, the
+publishers (``move_end`` per robot and ``keys.control`` with congestion
+control BLOCK; ``keys.world_events`` and ``keys.world_state`` with DROP), a
+liveliness subscriber on ``keys.robot_alive_pattern`` (joins and crashes),
+then the world's own liveliness token ``keys.world_alive``: the sign it is
+ready. With access control on (``transport/security.py``) only the world may
+declare these queryables and publish on these keys, and robot k may ask
+only on its own keys.
 
 Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on
 :attr:`WorldCore.wake` until the next move end, planned crash or state tick;
@@ -72,7 +75,10 @@ def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query],
     """A queryable callback: the query's payload to ``handler``, its answer back as the reply."""
 
     def on_query(query: zenoh.Query) -> None:
-        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+        except Exception:
+            payload = b""
 
         def respond(ok: bool, data: bytes) -> None:
             if ok:
@@ -82,10 +88,22 @@ def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query],
 
         try:
             handler(payload, respond)
-        except Exception:  # a bug must not kill the world's Zenoh thread; the query then times out
+        except Exception:  # the core answers its own errors; this is the last guard of Zenoh's thread
             log.exception("error while serving %s", query.key_expr)
 
     return on_query
+
+
+def _serve_robot(
+    keys: RunKeys, n_robots: int, handler: Callable[[int | None, bytes, Respond], None]
+) -> Callable[[zenoh.Query], None]:
+    """A queryable callback for ``.../robot/*/<leaf>``: the robot named by the query's key to ``handler``."""
+
+    def with_robot(query: zenoh.Query) -> None:
+        robot_id = keys.robot_id_of(str(query.key_expr), n_robots=n_robots)
+        _serve(lambda payload, respond: handler(robot_id, payload, respond))(query)
+
+    return with_robot
 
 
 def _scheduler(core: WorldCore) -> None:
@@ -110,17 +128,14 @@ def run(core: WorldCore, session: zenoh.Session, keys: RunKeys, stop: threading.
     """Declare everything on ``session``, announce readiness, serve until ``stop`` or the run's end."""
 
     def on_token(sample: zenoh.Sample) -> None:
-        robot_id = keys.robot_id_of(str(sample.key_expr))
+        robot_id = keys.robot_id_of(str(sample.key_expr), n_robots=core.model.n_robots)
         core.on_robot_token(robot_id, present=sample.kind != zenoh.SampleKind.DELETE)
 
-    def on_control(sample: zenoh.Sample) -> None:
-        core.on_control_published(sample.payload.to_bytes())
-
+    n = core.model.n_robots
     declared: list[Any] = [
-        session.declare_queryable(keys.vision, _serve(core.handle_look)),
-        session.declare_queryable(keys.move, _serve(core.handle_move)),
+        session.declare_queryable(keys.look_pattern, _serve_robot(keys, n, core.handle_look)),
+        session.declare_queryable(keys.move_pattern, _serve_robot(keys, n, core.handle_move)),
         session.declare_queryable(keys.world_control, _serve(core.handle_control)),
-        session.declare_subscriber(keys.control, on_control),
         session.liveliness().declare_subscriber(keys.robot_alive_pattern, on_token, history=True),
     ]
     scheduler = threading.Thread(target=_scheduler, args=(core,), name="world-scheduler", daemon=True)

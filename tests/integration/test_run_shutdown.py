@@ -61,17 +61,19 @@ def test_a_signal_to_gather3d_run_stops_everything(
     assert s["end_reason"] == "stopped"
     assert s["gathered"] is False
     assert "not gathered (interrupted)" in run.child.output()
+    assert "--insecure" not in run.child.output()
     assert run.events()[-1]["kind"] == "run_end"
     assert_nothing_left(run)
     assert_clean_exits(run)
 
 
-def test_bad_messages_are_rejected_counted_and_the_run_still_gathers(
+def test_insecure_runs_refuse_bad_messages_in_the_world_and_still_gather(
     spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
+    # --insecure: no router-side checks, so everything here reaches the world, which refuses it.
     # Speed 0.5: the first climbs take about six seconds, so a robot seen moving is still moving
     # when the impersonated move arrives.
-    run = start_run(spawn, tmp_path, ["--robots", "4", "--scenario", "unique-top", "--speed", "0.5"])
+    run = start_run(spawn, tmp_path, ["--robots", "4", "--scenario", "unique-top", "--speed", "0.5", "--insecure"])
     wait_for(lambda: (run.out / "zenoh.json").exists(), timeout_s=30.0, what="zenoh.json")
     attach = json.loads((run.out / "zenoh.json").read_text())
     keys = RunKeys(attach["run_id"])
@@ -79,20 +81,20 @@ def test_bad_messages_are_rejected_counted_and_the_run_still_gathers(
         wait_token(session, keys.world_alive, timeout_s=30.0)
         run.wait_started()
         bad = [
-            (keys.vision, b"\xc1 not msgpack"),
-            (keys.vision, messages.encode("look", robot_id=99, msg_id=1)),
-            (keys.move, b"\x82\xa1v\x07\xa4type\xa4move"),  # schema version 7
+            (keys.look(1), b"\xc1 not msgpack"),
+            (keys.look(99), messages.encode("look", robot_id=99, msg_id=1)),
+            (keys.move(1), b"\x82\xa1v\x07\xa4type\xa4move"),  # schema version 7
             (
-                keys.move,
+                keys.move(1),
                 messages.encode(
                     "move", robot_id=1, msg_id=1, look_msg_id=1, displacement=[float("nan"), 0.0, 0.0], case="x"
                 ),
             ),
             (
-                keys.move,
+                keys.move(1),
                 messages.encode("move", robot_id=1, msg_id=1, look_msg_id=1, displacement=[1e300, 0.0, 0.0], case="x"),
             ),
-            (keys.move, messages.encode("look", robot_id=1, msg_id=1)),  # wrong type for the queryable
+            (keys.move(1), messages.encode("look", robot_id=1, msg_id=1)),  # wrong type for the queryable
         ]
         for key, payload in bad:
             ok, reply = ask(session, key, payload)
@@ -102,11 +104,12 @@ def test_bad_messages_are_rejected_counted_and_the_run_still_gathers(
         moving = _wait_moving_robot(session, keys)
         ok, reply = ask(
             session,
-            keys.move,
+            keys.move(moving),
             messages.encode("move", robot_id=moving, msg_id=10**6, look_msg_id=1, displacement=[0, 0, 9.0], case="x"),
         )
         assert (ok, reply["code"]) == (False, "moving")
     s = assert_all_live_gathered(run)
+    assert "WARNING: --insecure: no authentication and no access control" in run.child.output()
     assert s["gathering_point"] == list(run.config.positions[0])
     assert s["rejected_total"] >= len(bad) + 1
     assert s["rejected"].get("moving", 0) >= 1

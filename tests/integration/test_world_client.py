@@ -56,7 +56,7 @@ def test_a_world_that_never_answers_is_a_timeout_not_an_undecodable_reply(
     router, world = sessions
     held: list[zenoh.Query] = []
     queryable = world.declare_queryable(KEYS.world_control, held.append)
-    client = WorldClient(router, keys=KEYS)
+    client = WorldClient(router, keys=KEYS, n_robots=4)
     try:
         _wait_routed(router, KEYS.world_control)
         with pytest.raises(TransportError) as info:
@@ -84,7 +84,7 @@ def test_a_start_answered_too_late_is_confirmed_by_status(sessions: tuple[zenoh.
         query.reply(query.key_expr, messages.encode("control", command="status", started=started.is_set()))
 
     queryable = world.declare_queryable(KEYS.world_control, on_control)
-    client = WorldClient(router, keys=KEYS)
+    client = WorldClient(router, keys=KEYS, n_robots=4)
     try:
         _wait_routed(router, KEYS.world_control)
         assert client.command("status", timeout_s=5.0)["started"] is False

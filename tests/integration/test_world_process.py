@@ -62,13 +62,17 @@ class World:
         return ask(self.session, self.keys.world_control, messages.encode("control", command=command, **fields))
 
     def look(self, robot_id: int, msg_id: int) -> tuple[bool, dict[str, Any]]:
-        return ask(self.session, self.keys.vision, messages.encode("look", robot_id=robot_id, msg_id=msg_id))
+        return ask(self.session, self.keys.look(robot_id), messages.encode("look", robot_id=robot_id, msg_id=msg_id))
 
-    def move(self, robot_id: int, msg_id: int, displacement: Any, *, look_msg_id: int = 0) -> tuple[bool, dict]:
+    def move(self, robot_id: int, msg_id: int, displacement: Any) -> tuple[bool, dict]:
+        """A whole cycle's request: a Look (id ``msg_id + 100000``), then the Move answering it."""
+        look_msg_id = msg_id + 100_000
+        ok, snap = self.look(robot_id, look_msg_id)
+        assert ok, snap
         payload = messages.encode(
             "move", robot_id=robot_id, msg_id=msg_id, look_msg_id=look_msg_id, displacement=displacement, case="test"
         )
-        return ask(self.session, self.keys.move, payload)
+        return ask(self.session, self.keys.move(robot_id), payload)
 
     def raw(self, key: str, payload: bytes) -> tuple[bool, dict[str, Any]]:
         return ask(self.session, key, payload)
@@ -120,10 +124,12 @@ def test_looks_see_a_robot_mid_move_at_an_intermediate_point(start_world: Callab
         threading.Event().wait(0.05)  # paced polling, not a readiness wait
     assert len(seen_mid) >= 2, "never saw robot 0 between its start and its destination"
     assert seen_mid[0] < seen_mid[1]  # and it advances
-    looks = wait_for(lambda: world.kinds("look"), what="look events")
-    assert looks[0]["robot_id"] == 1
-    assert looks[0]["pos"] == [10.0, 0.0, 0.0]
-    assert len(looks[0]["snapshot"]) == 3
+    # The first Look is robot 0's own, before its move.
+    looks = wait_for(lambda: (k := world.kinds("look")) and len(k) >= 2 and k, what="look events")
+    assert looks[0]["robot_id"] == 0
+    assert looks[1]["robot_id"] == 1
+    assert looks[1]["pos"] == [10.0, 0.0, 0.0]
+    assert len(looks[1]["snapshot"]) == 3
 
 
 def test_min_truncation_stops_at_delta_and_tells_the_robot(start_world: Callable[..., World]) -> None:
@@ -138,7 +144,7 @@ def test_min_truncation_stops_at_delta_and_tells_the_robot(start_world: Callable
     sub = world.session.declare_subscriber(world.keys.move_end(0), on_end)
     try:
         assert world.control("start")[0]
-        ok, ack = world.move(0, 7, [4.0, 0.0, 3.0], look_msg_id=6)
+        ok, ack = world.move(0, 7, [4.0, 0.0, 3.0])
         assert ok, ack
         assert ack["truncated"] is True
         assert ended.wait(10.0), "no move_end published"
@@ -168,25 +174,43 @@ def test_bad_messages_get_errors_are_logged_and_change_nothing(start_world: Call
     wait_for(lambda: world.kinds("crash"), what="the planned crash")
     ok, _ = world.move(0, 2, [3.0, 0.0, 0.0])  # a long move: robot 0 is moving during the checks
     assert ok
+    assert world.look(1, 4)[0]  # robot 1's open Look: the bad moves below name it
     bad_move = {"robot_id": 1, "msg_id": 5, "look_msg_id": 4, "case": "test"}
-    cases: list[tuple[str, bytes, str, str]] = [
-        ("garbage", world.keys.move, b"\xc1\xff not msgpack", "bad_message"),
-        ("not a map", world.keys.vision, msgpack.packb([1, 2, 3]), "bad_message"),
-        ("version", world.keys.vision, msgpack.packb({"v": 99, "type": "look", "robot_id": 0, "msg_id": 1}), ""),
-        ("type", world.keys.vision, messages.encode("move", robot_id=0, msg_id=1), "bad_message"),
-        ("missing", world.keys.vision, messages.encode("look", robot_id=0), "bad_message"),
-        ("nan", world.keys.move, messages.encode("move", **bad_move, displacement=[float("nan"), 0, 0]), ""),
-        ("inf", world.keys.move, messages.encode("move", **bad_move, displacement=[0, float("inf"), 0]), ""),
-        ("absurd", world.keys.move, messages.encode("move", **bad_move, displacement=[0, 0, 1e13]), ""),
-        ("short", world.keys.move, messages.encode("move", **bad_move, displacement=[1.0, 2.0]), ""),
-        ("unknown robot", world.keys.vision, messages.encode("look", robot_id=17, msg_id=1), "unknown_robot"),
+    move1, look0 = world.keys.move(1), world.keys.look(0)
+    cases: list[tuple[str, str, bytes, str]] = [
+        ("garbage", move1, b"\xc1\xff not msgpack", "bad_message"),
+        ("not a map", look0, msgpack.packb([1, 2, 3]), "bad_message"),
+        ("version", look0, msgpack.packb({"v": 99, "type": "look", "robot_id": 0, "msg_id": 1}), ""),
+        ("type", look0, messages.encode("move", robot_id=0, msg_id=1), "bad_message"),
+        ("type not a string", look0, msgpack.packb({"v": 1, "type": []}), "bad_message"),
+        ("missing", look0, messages.encode("look", robot_id=0), "bad_message"),
+        ("nan", move1, messages.encode("move", **bad_move, displacement=[float("nan"), 0, 0]), ""),
+        ("inf", move1, messages.encode("move", **bad_move, displacement=[0, float("inf"), 0]), ""),
+        ("absurd", move1, messages.encode("move", **bad_move, displacement=[0, 0, 1e13]), ""),
+        ("short", move1, messages.encode("move", **bad_move, displacement=[1.0, 2.0]), ""),
+        ("huge id", move1, messages.encode("move", **{**bad_move, "msg_id": 2**63}, displacement=[1, 0, 0]), ""),
+        (
+            "stale look",
+            move1,
+            messages.encode("move", **{**bad_move, "look_msg_id": 3}, displacement=[1, 0, 0]),
+            "stale_look",
+        ),
+        ("another robot's id", world.keys.look(1), messages.encode("look", robot_id=0, msg_id=9), "wrong_robot"),
+        ("unknown robot", world.keys.look(17), messages.encode("look", robot_id=17, msg_id=1), "unknown_robot"),
+        (
+            "leading zero",
+            f"{world.keys.prefix}/robot/01/look",
+            messages.encode("look", robot_id=1, msg_id=1),
+            "unknown_robot",
+        ),
         (
             "while moving",
-            world.keys.move,
+            world.keys.move(0),
             messages.encode("move", **{**bad_move, "robot_id": 0}, displacement=[1, 0, 0]),
             "moving",
         ),
-        ("crashed look", world.keys.vision, messages.encode("look", robot_id=2, msg_id=1), "crashed"),
+        ("look while moving", look0, messages.encode("look", robot_id=0, msg_id=77), "moving"),
+        ("crashed look", world.keys.look(2), messages.encode("look", robot_id=2, msg_id=1), "crashed"),
         ("bad command", world.keys.world_control, messages.encode("control", command="explode"), "bad_message"),
         ("again", world.keys.world_control, messages.encode("control", command="start"), "already_started"),
     ]
@@ -202,7 +226,8 @@ def test_bad_messages_get_errors_are_logged_and_change_nothing(start_world: Call
     assert [r["code"] for r in rejected[1:]] == [c[3] or "bad_message" for c in cases]
     assert rejected[0]["t_s"] < 0  # the look before the start
     by_code = {r["code"]: r for r in rejected}
-    assert by_code["unknown_robot"]["robot_id"] == 17
+    assert by_code["unknown_robot"]["robot_id"] is None  # robot 17 is no robot of this run
+    assert by_code["wrong_robot"]["robot_id"] == 1  # the key's robot, not the payload's
     assert by_code["crashed"]["robot_id"] == 2
     ok, status = world.control("status")
     assert status["rejected"] == len(cases) + 1
@@ -210,7 +235,9 @@ def test_bad_messages_get_errors_are_logged_and_change_nothing(start_world: Call
     assert status["positions"][1] == [10.0, 0.0, 0.0]
     assert [e["robot_id"] for e in world.kinds("move_start")] == [0]
     assert wait_for(lambda: world.kinds("move_end"), what="robot 0's move end")[0]["pos"] == [3.0, 0.0, 0.0]
-    # ... and the world still serves.
+    # ... and the world still serves, and robot 1's Look 4 is still the one a Move may answer.
+    ok, ack = ask(world.session, move1, messages.encode("move", **bad_move, displacement=[0.0, 0.0, 0.0]))
+    assert ok, ack
     ok, snap = world.look(1, 50)
     assert ok
     assert snap["type"] == "snapshot"
@@ -254,7 +281,7 @@ def test_a_signal_leaves_a_complete_log_ending_with_run_end(start_world: Callabl
     assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
     assert "Traceback" not in world.child.output()
     events = world.events()
-    assert [e["kind"] for e in events] == ["run_start", "decision", "move_start", "move_end", "run_end"]
+    assert [e["kind"] for e in events] == ["run_start", "look", "decision", "move_start", "move_end", "run_end"]
     assert [e["seq"] for e in events] == list(range(len(events)))
     assert events[-1]["reason"] == "stopped"
     assert events[-1]["cycles"] == [0, 1, 0]

@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gather3d.config import ClockSpec, RunConfig
+from gather3d.config import ClockSpec, RobotSpec, RunConfig
 from gather3d.frames import LocalFrame
 from gather3d.rule import RULES, gathering3d
 from robot_agent.agent import AgentTimeouts, RobotAgent
-from robot_agent.clock import RobotClock, draw_frame, robot_rng
+from robot_agent.clock import RobotClock, draw_frame, robot_frame_and_clock, robot_rng
 from robot_agent.compute import plan_move
 from robot_agent.link import Accepted, NoReply, Refused, Snapshot
 
@@ -36,6 +36,7 @@ class FakeWorld:
         self.complete_moves = True
         self.scripted_look_replies: list[Any] = []
         self.scripted_move_replies: list[Any] = []
+        self.speed = 1.0
 
 
 class FakeLink:
@@ -46,6 +47,7 @@ class FakeLink:
         self.looks = 0
         self.virtual_time_s = 0.0
         self.ended: set[int] = set()
+        self.start_waits = 0
         self._stop = False
 
     @property
@@ -59,6 +61,9 @@ class FakeLink:
             self._stop = True
 
     def wait_start(self, timeout_s: float) -> bool:
+        self.start_waits += 1
+        if not self.world.started:
+            self.virtual_time_s += timeout_s
         return self.world.started
 
     def look(self, *, msg_id: int, timeout_s: float) -> Any:
@@ -69,6 +74,9 @@ class FakeLink:
             return self.world.scripted_look_replies.pop(0)
         if self.robot_id in self.world.crashed:
             return Refused(code="crashed", reason="robot crashed")
+        if not self.world.started:
+            self.world.started = self.looks >= 3  # the run starts while the robot keeps trying
+            return Refused(code="not_started", reason="the run has not started yet")
         rel = self.world.positions - self.world.positions[self.robot_id]
         return Snapshot(msg_id=msg_id, points_rel=self.world.rng.permutation(rel))
 
@@ -79,7 +87,7 @@ class FakeLink:
         if self.world.complete_moves:
             self.world.positions[self.robot_id] += np.asarray(displacement)
             self.ended.add(msg_id)
-        return Accepted(msg_id=msg_id)
+        return Accepted(msg_id=msg_id, duration_s=math.hypot(*displacement) / self.world.speed)
 
     def wait_move_end(self, *, msg_id: int, timeout_s: float) -> bool:
         if msg_id in self.ended:
@@ -93,12 +101,9 @@ class FakeLink:
 
 def make_agent(world: FakeWorld, robot_id: int, *, seed: int = 7, max_looks: int = 20) -> tuple[RobotAgent, FakeLink]:
     config = RunConfig(run_id="t", seed=seed, positions=tuple(map(tuple, world.positions.tolist())), delta=0.1)
-    rng = robot_rng(config, robot_id)
-    frame = draw_frame(rng, config)
+    frame, clock = robot_frame_and_clock(RobotSpec.for_robot(config, robot_id))
     link = FakeLink(world, robot_id, max_looks=max_looks)
-    agent = RobotAgent(
-        robot_id, frame=frame, clock=RobotClock(rng, config.clock), rule=gathering3d, link=link, speed=1.0
-    )
+    agent = RobotAgent(robot_id, frame=frame, clock=clock, rule=gathering3d, link=link)
     return agent, link
 
 
@@ -185,7 +190,28 @@ def test_a_lost_move_end_times_out_by_the_moves_length_and_the_loop_goes_on() ->
     assert agent.cycle()
     length = float(np.linalg.norm(np.subtract(UNIQUE_TOP[0], UNIQUE_TOP[1])))
     assert agent.stats.move_end_timeouts == 1
-    assert link.virtual_time_s - before >= 2.0 * length / agent.speed + 0.5
+    assert link.virtual_time_s - before >= 2.0 * length / world.speed + 0.5
+
+
+def test_the_move_end_timeout_comes_from_the_worlds_ack_not_from_a_speed_the_robot_knows() -> None:
+    world = FakeWorld(UNIQUE_TOP)
+    world.complete_moves = False
+    world.speed = 0.01  # a slow world: the ack says the move takes long, the robot waits accordingly
+    agent, link = make_agent(world, 1)
+    agent.timeouts = AgentTimeouts(move_end_margin_s=0.5)
+    assert agent.cycle()
+    length = float(np.linalg.norm(np.subtract(UNIQUE_TOP[0], UNIQUE_TOP[1])))
+    assert link.virtual_time_s >= 2.0 * length / 0.01
+
+
+def test_a_missed_start_is_learned_from_not_started_refusals() -> None:
+    world = FakeWorld(UNIQUE_TOP)
+    world.started = False
+    agent, link = make_agent(world, 0, max_looks=6)
+    stats = agent.run()
+    assert stats.refusals == 3  # three Looks before the start, each followed by a wait for it
+    assert link.start_waits == 4  # once at first, then after each not_started
+    assert stats.cycles >= 3
 
 
 def test_run_waits_for_start_then_cycles_until_stop() -> None:
@@ -198,16 +224,18 @@ def test_run_waits_for_start_then_cycles_until_stop() -> None:
 
 
 def test_the_clock_and_frame_come_from_the_robots_own_seed_in_order() -> None:
-    config = RunConfig(run_id="t", seed=11, positions=((0.0, 0.0, 0.0),), delta=0.1, clock=ClockSpec())
+    config = RunConfig(run_id="t", seed=11, positions=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)), delta=0.1, clock=ClockSpec())
+    spec = RobotSpec.for_robot(config, 0)
+    assert spec.rng_seed == (11, 0)
     draws = []
     for _ in range(2):
-        rng = robot_rng(config, 0)
-        frame = draw_frame(rng, config)
+        rng = robot_rng(spec)
+        frame = draw_frame(rng, spec)
         clock = RobotClock(rng, config.clock)
         draws.append((frame, clock.drift, clock.look_to_compute_s(), clock.idle_s()))
     assert draws[0] == draws[1]
-    other = robot_rng(config, 1)
-    assert draw_frame(other, config) != draws[0][0]
+    other = RobotSpec.for_robot(config, 1)
+    assert draw_frame(robot_rng(other), other) != draws[0][0]
     lo, hi = config.clock.drift
     assert lo <= draws[0][1] <= hi
 
@@ -218,13 +246,20 @@ def test_every_registered_rule_runs_in_the_loop() -> None:
         np.testing.assert_allclose(plan.displacement_in_world, np.subtract(UNIQUE_TOP[0], UNIQUE_TOP[1]), err_msg=name)
 
 
-def test_the_robot_process_refuses_a_bad_config_in_one_line(tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_robot_process_refuses_a_bad_spec_in_one_line(tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
     from robot_agent.__main__ import main
 
-    missing = ["--config", str(tmp_path / "none.json"), "--robot-id", "0", "--connect", "tcp/127.0.0.1:9"]
+    missing = ["--spec", str(tmp_path / "none.json"), "--connect", "tcp/127.0.0.1:9"]
     assert main(missing) == 2
-    assert capsys.readouterr().err.strip() == f"robot_agent: error: no run config at {tmp_path / 'none.json'}"
-    config = RunConfig(run_id="t", seed=0, positions=((0.0, 0.0, 0.0),), delta=0.1)
-    config.save(tmp_path / "config.json")
-    assert main(["--config", str(tmp_path / "config.json"), "--robot-id", "3", "--connect", "tcp/127.0.0.1:9"]) == 2
-    assert "is not a robot of this run" in capsys.readouterr().err
+    assert capsys.readouterr().err.strip() == f"robot_agent: error: no robot spec at {tmp_path / 'none.json'}"
+    (tmp_path / "spec.json").write_text('{"run_id": "t", "robot_id": 0, "rng_seed": [0, 0], "positions": []}')
+    assert main(["--spec", str(tmp_path / "spec.json"), "--connect", "tcp/127.0.0.1:9"]) == 2
+    assert "unknown robot spec field(s): positions" in capsys.readouterr().err
+
+
+def test_a_robot_spec_holds_nothing_but_the_robots_own_share() -> None:
+    config = RunConfig(run_id="t", seed=5, positions=((0.0, 0.0, 0.0), (3.0, 1.0, 2.0)), delta=0.1)
+    data = RobotSpec.for_robot(config, 1).to_dict()
+    assert set(data) == {"run_id", "robot_id", "rng_seed", "algorithm", "unit_range", "clock"}
+    assert data["rng_seed"] == [5, 1]
+    assert RobotSpec.from_dict(data) == RobotSpec.for_robot(config, 1)

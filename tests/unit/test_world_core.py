@@ -55,9 +55,11 @@ class Harness:
             RunConfig(**fields), out_dir=tmp_path, sink=self.sink, clock=self.clock, log_in_thread=log_in_thread
         )
 
-    def call(self, handler: str, msg_type: str, **fields: Any) -> tuple[bool, dict[str, Any]]:
+    def call(self, handler: str, msg_type: str, *args: Any, **fields: Any) -> tuple[bool, dict[str, Any]]:
+        """``handler(*args, payload, respond)``: ``args`` is the robot id of the key for Looks and Moves."""
         replies: list[tuple[bool, bytes]] = []
-        getattr(self.core, handler)(messages.encode(msg_type, **fields), lambda ok, data: replies.append((ok, data)))
+        respond = lambda ok, data: replies.append((ok, data))  # noqa: E731
+        getattr(self.core, handler)(*args, messages.encode(msg_type, **fields), respond)
         ((ok, data),) = replies
         return ok, messages.decode(data)
 
@@ -65,12 +67,13 @@ class Harness:
         return self.call("handle_control", "control", command=command, **fields)
 
     def look(self, robot_id: int, msg_id: int) -> tuple[bool, dict[str, Any]]:
-        return self.call("handle_look", "look", robot_id=robot_id, msg_id=msg_id)
+        return self.call("handle_look", "look", robot_id, robot_id=robot_id, msg_id=msg_id)
 
     def move(self, robot_id: int, msg_id: int, displacement: list[float], look_msg_id: int) -> tuple[bool, dict]:
         return self.call(
             "handle_move",
             "move",
+            robot_id,
             robot_id=robot_id,
             msg_id=msg_id,
             look_msg_id=look_msg_id,
@@ -149,6 +152,7 @@ def test_null_move_ends_at_once_and_is_published(make: Callable[..., Harness]) -
 def test_scheduler_ends_moves_on_time_and_publishes_state(make: Callable[..., Harness]) -> None:
     h = make()
     h.control("start")
+    h.look(0, 0)
     h.move(0, 1, [3.0, 0.0, 0.0], look_msg_id=0)  # 1.5 s
     assert h.tick() == pytest.approx(STATE_PERIOD_S)
     assert len(h.sink.states) == 1
@@ -174,7 +178,8 @@ def test_a_kill_mid_move_is_a_crash_and_the_robot_is_told(make: Callable[..., Ha
     h = make()
     h.core.on_robot_token(0, present=True)
     h.control("start")
-    h.move(0, 5, [0.0, 0.0, 4.0], look_msg_id=0)
+    h.look(0, 4)
+    h.move(0, 5, [0.0, 0.0, 4.0], look_msg_id=4)
     h.clock.t += 1.0
     h.core.on_robot_token(0, present=False)
     crash = h.events()[-1]
@@ -183,17 +188,20 @@ def test_a_kill_mid_move_is_a_crash_and_the_robot_is_told(make: Callable[..., Ha
     assert crash["mid_move"] is True
     assert crash["pos"] == [0.0, 0.0, 2.0]
     assert h.sink.move_ends == [(0, {"v": 1, "type": "move_end", "robot_id": 0, "msg_id": 5, "crashed": True})]
-    assert h.move(0, 6, [1.0, 0.0, 0.0], look_msg_id=0)[1]["code"] == "crashed"
+    assert h.move(0, 6, [1.0, 0.0, 0.0], look_msg_id=4)[1]["code"] == "crashed"
 
 
-def test_tokens_vanishing_after_a_stop_announced_to_robots_are_not_crashes(make: Callable[..., Harness]) -> None:
+def test_the_world_tells_the_robots_to_start_and_stop_and_tokens_vanishing_after_are_not_crashes(
+    make: Callable[..., Harness],
+) -> None:
     h = make()
     h.core.on_robot_token(0, present=True)
     h.control("start")
-    h.core.on_control_published(messages.encode("control", command="start"))  # the world's own start: no effect
+    assert h.sink.controls == [{"v": 1, "type": "control", "command": "start"}]
     h.core.on_robot_token(1, present=False)
     assert h.events()[-1]["kind"] == "crash"
-    h.core.on_control_published(messages.encode("control", command="stop"))
+    h.control("stop", reason="stopped")
+    assert h.sink.controls[-1] == {"v": 1, "type": "control", "command": "stop"}
     h.core.on_robot_token(0, present=False)
     assert [e["kind"] for e in h.events()].count("crash") == 1
 
@@ -230,7 +238,7 @@ def test_unknown_robot_token_is_rejected(make: Callable[..., Harness]) -> None:
     h.core.on_robot_token(None, present=True)
     rejected = [e for e in h.events() if e["kind"] == "rejected"]
     assert [(r["robot_id"], r["code"], r["request"]) for r in rejected] == [
-        (9, "unknown_robot", "alive"),
+        (None, "unknown_robot", "alive"),
         (None, "unknown_robot", "alive"),
     ]
     assert h.core.rejected == 2
@@ -258,3 +266,122 @@ def test_the_log_is_the_same_written_in_a_thread_or_inline(tmp_path: Path) -> No
     assert threaded == inline
     kinds = [e["kind"] for e in read_events(tmp_path / "a" / EVENTS_FILE)]
     assert {"look", "move_start", "move_end", "crash", "rejected", "run_end"} <= set(kinds)
+
+
+# ---------------------------------------------------------------- the protocol's authority
+
+
+def test_a_moving_robot_cannot_look_and_a_move_answers_only_the_latest_look(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    assert h.look(0, 1)[0]
+    assert h.look(0, 2)[0]  # a newer Look replaces the first
+    ok, err = h.move(0, 3, [2.0, 0.0, 0.0], look_msg_id=1)
+    assert (ok, err["code"]) == (False, "stale_look")
+    assert h.move(0, 4, [2.0, 0.0, 0.0], look_msg_id=2)[0]  # 1 s at speed 2
+    ok, err = h.look(0, 5)  # mid-move
+    assert (ok, err["code"]) == (False, "moving")
+    h.clock.t += 2.0
+    h.tick()
+    ok, err = h.move(0, 6, [2.0, 0.0, 0.0], look_msg_id=2)  # a replay of the answered Look
+    assert (ok, err["code"]) == (False, "stale_look")
+    starts = [e for e in h.events() if e["kind"] == "move_start"]
+    assert len(starts) == 1
+    assert h.look(0, 7)[0]
+    assert h.move(0, 8, [0.0, 0.0, 1.0], look_msg_id=7)[0]
+    start = [e for e in h.events() if e["kind"] == "move_start"][-1]
+    assert start["from"] == [2.0, 0.0, 0.0]  # the position of its Look
+    assert start["to"] == [2.0, 0.0, 1.0]
+
+
+def test_the_key_names_the_robot_and_the_payload_must_agree(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    ok, err = h.call("handle_look", "look", 1, robot_id=0, msg_id=1)
+    assert (ok, err["code"]) == (False, "wrong_robot")
+    ok, err = h.call("handle_look", "look", None, robot_id=0, msg_id=1)
+    assert (ok, err["code"]) == (False, "unknown_robot")
+    ok, err = h.call("handle_look", "look", 7, robot_id=7, msg_id=1)
+    assert (ok, err["code"]) == (False, "unknown_robot")
+    rejected = [e for e in h.events() if e["kind"] == "rejected"]
+    assert [r["robot_id"] for r in rejected] == [1, None, None]  # from the key, never from the payload
+
+
+@pytest.mark.parametrize("msg_id", [2**63, 2**64 - 1, 2**53 + 1, -1])
+def test_a_message_id_out_of_bounds_is_refused_before_anything_changes(
+    make: Callable[..., Harness], msg_id: int
+) -> None:
+    h = make()
+    h.control("start")
+    assert h.look(0, 1)[0]
+    ok, err = h.move(0, msg_id, [1.0, 0.0, 0.0], look_msg_id=1)
+    assert (ok, err["code"]) == (False, "bad_message")
+    assert not h.core.model.moving[0]
+    assert h.move(0, 2, [1.0, 0.0, 0.0], look_msg_id=1)[0]  # the Look is still open: nothing changed
+    assert [e["kind"] for e in h.events()].count("decision") == 1
+
+
+def test_malformed_envelopes_and_huge_payloads_are_refused_with_short_reasons(make: Callable[..., Harness]) -> None:
+    import msgpack
+
+    h = make()
+    h.control("start")
+    payloads = [
+        msgpack.packb({"v": 1, "type": []}),
+        msgpack.packb({"v": True, "type": "look", "robot_id": 0, "msg_id": 1}),
+        msgpack.packb({"v": 1, "type": "look", "robot_id": 0, "msg_id": 1, "pad": "x" * 1_000_000}),
+        msgpack.packb({"v": 1, "type": "look", "robot_id": 0, "msg_id": "x" * 3000}),
+        msgpack.packb({1: 2}),
+        b"\x92\x01",  # truncated
+    ]
+    for payload in payloads:
+        replies: list[tuple[bool, bytes]] = []
+        h.core.handle_look(0, payload, lambda ok, data, replies=replies: replies.append((ok, data)))
+        ((ok, data),) = replies
+        assert not ok
+        assert messages.decode(data)["code"] == "bad_message"
+    rejected = [e for e in h.events() if e["kind"] == "rejected"]
+    assert len(rejected) == len(payloads)
+    assert max(len(r["reason"]) for r in rejected) <= 240
+    assert max(len(line) for line in (h.dir / EVENTS_FILE).read_bytes().splitlines()) < 2000
+
+
+def test_a_huge_integer_coordinate_is_refused_not_overflowed(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    assert h.look(0, 1)[0]
+    ok, err = h.move(0, 2, [2**64 - 1, 0, 0], look_msg_id=1)
+    assert (ok, err["code"]) == (False, "bad_message")
+
+
+def test_a_handler_bug_is_an_internal_error_reply_counted_in_the_summary(
+    make: Callable[..., Harness], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gather3d.metrics import summarize
+
+    h = make()
+    h.control("start")
+
+    def broken(*args: Any, **kwargs: Any) -> None:
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(h.core.model, "look", broken)
+    ok, err = h.look(0, 1)
+    assert (ok, err["code"]) == (False, "internal")
+    assert h.core.internal_errors == 1
+    monkeypatch.undo()
+    assert h.look(0, 2)[0]  # the world goes on
+    h.control("stop", reason="stopped")
+    events = h.events()
+    assert events[-1]["internal_errors"] == 1
+    assert summarize(events)["internal_errors"] == 1
+
+
+def test_a_teleport_is_refused_as_too_far_and_the_look_stays_open(make: Callable[..., Harness]) -> None:
+    h = make()
+    h.control("start")
+    assert h.look(0, 1)[0]
+    ok, err = h.move(0, 2, [1e12, 0.0, 0.0], look_msg_id=1)
+    assert (ok, err["code"]) == (False, "too_far")
+    assert not h.core.model.moving[0]
+    assert h.move(0, 3, [1.0, 0.0, 0.0], look_msg_id=1)[0]
