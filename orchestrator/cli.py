@@ -18,6 +18,7 @@ from gather3d import __version__
 from gather3d.errors import Gather3dError
 from orchestrator import (
     certs_cmd,
+    credentials_cmd,
     decide_cmd,
     record_cmd,
     replay_cmd,
@@ -28,7 +29,18 @@ from orchestrator import (
     view_cmd,
 )
 
-COMMANDS = [decide_cmd, run_cmd, record_cmd, view_cmd, report_cmd, replay_cmd, sweep_cmd, sweep_report_cmd, certs_cmd]
+COMMANDS = [
+    decide_cmd,
+    run_cmd,
+    record_cmd,
+    view_cmd,
+    report_cmd,
+    replay_cmd,
+    sweep_cmd,
+    sweep_report_cmd,
+    certs_cmd,
+    credentials_cmd,
+]
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -3,8 +3,11 @@
 No ``zenohd`` binary comes with the Python package, but a router-mode Python
 session routes clients, peers and other routers. Run one per machine (see
 ``deploy/``), point processes at it with ``--connect``, and link routers to
-each other with ``--connect`` too. Prints ``READY <endpoints> zid=<id>`` on stdout once
-listening; SIGINT or SIGTERM closes the session and exits 0.
+each other with ``--connect`` too. ``--run-dir RUN_DIR`` serves one run
+securely: the users of ``RUN_DIR/secrets/`` (``gather3d credentials``) must
+log in, and the run's access control (``transport/security.py``, default
+deny) decides who may say what. Prints ``READY <endpoints> zid=<id>`` on
+stdout once listening; SIGINT or SIGTERM closes the session and exits 0.
 """
 
 from __future__ import annotations
@@ -16,8 +19,12 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
-from gather3d.errors import Gather3dError
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError, Gather3dError
+from gather3d.keys import RunKeys
+from transport.security import SECRETS_DIR, RunSecrets, router_security_settings
 from transport.session import SessionSpec, open_session
 
 
@@ -27,6 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to link to")
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE", help="JSON5 router config")
     p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="authenticate the users of RUN_DIR/secrets and enforce the run's access control (RUN_DIR/config.json)",
+    )
+    p.add_argument(
         "--no-shm",
         action="store_true",
         help="disable shared memory (needed past ~350 local sessions)",
@@ -34,12 +48,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def run_security(run_dir: Path) -> dict[str, Any]:
+    """The router settings that authenticate the run in ``run_dir`` and enforce its access control."""
+    config = RunConfig.load(run_dir / "config.json")
+    secrets = RunSecrets(directory=run_dir / SECRETS_DIR, n_robots=config.n_robots)
+    if not secrets.dictionary_file.exists():
+        raise ConfigError(f"--run-dir {run_dir}: no {secrets.dictionary_file} (gather3d credentials first)")
+    return router_security_settings(secrets, RunKeys(config.run_id), n_robots=config.n_robots)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if not args.listen and args.zenoh_config is None:
         print("transport.router: error: give --listen ENDPOINT or --zenoh-config FILE", file=sys.stderr)
         return 2
-    extra = {"transport/shared_memory/enabled": False} if args.no_shm else {}
+    extra: dict[str, Any] = {"transport/shared_memory/enabled": False} if args.no_shm else {}
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -48,6 +71,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     try:
+        if args.run_dir is not None:
+            extra.update(run_security(args.run_dir))
         spec = SessionSpec(
             mode="router",
             listen=tuple(args.listen),
