@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import msgpack
@@ -88,6 +89,14 @@ def decode(data: bytes, *, expect: str | Sequence[str] | None = None, max_bytes:
         if msg_type not in allowed:
             raise ProtocolError(f"expected {'/'.join(allowed)}, got {msg_type}")
     return msg
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """A request refused: the ``code`` and ``reason`` of its ``error`` reply (codes in docs/protocol.md)."""
+
+    code: str
+    reason: str
 
 
 def error(code: str, reason: str) -> bytes:

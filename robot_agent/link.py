@@ -12,6 +12,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from gather3d.geometry import Array
+from gather3d.messages import Refusal
+
+__all__ = ["Accepted", "LookReply", "MoveReply", "NoReply", "Refusal", "Snapshot", "WorldLink"]
 
 
 @dataclass(frozen=True)
@@ -31,22 +34,14 @@ class Accepted:
 
 
 @dataclass(frozen=True)
-class Refused:
-    """The world refused a request (``code`` as in docs/protocol.md; ``crashed`` is final)."""
-
-    code: str
-    reason: str
-
-
-@dataclass(frozen=True)
 class NoReply:
     """No usable reply in time (world absent, timed out, or a reply we could not decode)."""
 
     reason: str
 
 
-LookReply = Snapshot | Refused | NoReply
-MoveReply = Accepted | Refused | NoReply
+LookReply = Snapshot | Refusal | NoReply
+MoveReply = Accepted | Refusal | NoReply
 
 
 class WorldLink(Protocol):

@@ -25,14 +25,14 @@ import zenoh
 from gather3d import messages
 from gather3d.errors import ProtocolError
 from gather3d.keys import RunKeys
-from robot_agent.link import Accepted, LookReply, MoveReply, NoReply, Refused, Snapshot
+from robot_agent.link import Accepted, LookReply, MoveReply, NoReply, Refusal, Snapshot
 
 log = logging.getLogger(__name__)
 
 _KEEP_MOVE_ENDS = 16
 
 
-def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refused | NoReply:
+def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refusal | NoReply:
     """The first reply of a ``session.get``: the decoded ``expect`` message, a refusal, or nothing."""
     for reply in replies:
         ok = reply.ok
@@ -44,7 +44,7 @@ def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refused | N
             text = data[:80].decode("utf-8", "replace")
             return NoReply(f"undecodable reply ({exc}): {text}")
         if msg["type"] == "error":
-            return Refused(code=str(msg.get("code"))[:40], reason=str(msg.get("reason"))[:300])
+            return Refusal(code=str(msg.get("code"))[:40], reason=str(msg.get("reason"))[:300])
         return msg
     return NoReply("no reply")
 
@@ -132,7 +132,7 @@ class ZenohWorldLink:
             timeout_s=timeout_s,
             rtt_s=self.look_rtt_s,
         )
-        if isinstance(got, Refused | NoReply):
+        if isinstance(got, Refusal | NoReply):
             return got
         try:
             points = messages.field_points(got, "points_rel")
@@ -153,7 +153,7 @@ class ZenohWorldLink:
         )
         key = self._keys.move(self._robot_id)
         got = self._ask("move", key, payload, expect="move_ack", timeout_s=timeout_s, rtt_s=self.move_rtt_s)
-        if isinstance(got, Refused | NoReply):
+        if isinstance(got, Refusal | NoReply):
             return got
         duration_s = got.get("duration_s")
         if isinstance(duration_s, bool) or not isinstance(duration_s, int | float) or not 0.0 <= duration_s < 1e9:
@@ -162,7 +162,7 @@ class ZenohWorldLink:
 
     def _ask(
         self, what: str, key: str, payload: bytes, *, expect: str, timeout_s: float, rtt_s: array[float]
-    ) -> messages.Message | Refused | NoReply:
+    ) -> messages.Message | Refusal | NoReply:
         """Query ``key`` (the robot's ``what`` request); the first reply decoded, its round trip in ``rtt_s``."""
         t0 = time.perf_counter()
         try:

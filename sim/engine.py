@@ -2,13 +2,15 @@
 
 One :class:`world.core.WorldCore` (the world process's own request handling,
 event log and :class:`~world.model.WorldModel`) runs on a :class:`SimClock`
-that only the scheduler moves. Requests reach it as the same msgpack messages
-the robot processes send; its publications land in an in-process inbox (only
-``move_end`` matters: it tells a robot its move ended). Robot k is
-:class:`SimRobot`: the frame and clock ``robot_agent`` draws from
-``default_rng([seed, k])``, the same :func:`robot_agent.compute.plan_move`
-(the rule ``RULES[config.algorithm]`` in the robot's local frame), and the same
-message ids (1, 2, 3, ... per robot, a Look then its Move).
+that only the scheduler moves. Requests reach it as typed calls
+(:meth:`WorldCore.look`, :meth:`WorldCore.move`: the checks, refusals and
+events of the byte protocol, without encoding anything); its publications
+land in an in-process inbox (only ``move_end`` matters: it tells a robot its
+move ended; nothing else is built, ``live`` is False). Robot k is
+:class:`SimRobot`: the frame and clock ``robot_agent`` draws from its own
+seed, the same :func:`robot_agent.compute.plan_move` (the rule
+``RULES[config.algorithm]`` in the robot's local frame), and the same message
+ids (1, 2, 3, ... per robot, a Look then its Move).
 
 A scheduler (:mod:`sim.schedulers`) decides when each robot Looks and Moves,
 through :meth:`SimEngine.advance_to`, :meth:`SimEngine.look` and
@@ -28,17 +30,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from gather3d import messages
 from gather3d.config import RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.frames import LocalFrame
+from gather3d.geometry import Array
+from gather3d.messages import Refusal
 from gather3d.metrics import summarize
 from gather3d.rule import RULES
 from robot_agent.clock import RobotClock, robot_frame_and_clock
 from robot_agent.compute import Plan, plan_move
+from robot_agent.link import Accepted, Snapshot
 from world.core import WorldCore
 
 SUMMARY_FILE = "summary.json"
@@ -71,25 +73,26 @@ class _Inbox:
     """The world core's :class:`~world.core.Sink`: keeps ``move_end`` for the robots, drops the rest.
 
     ``state`` and ``event`` publications are for observers, and there are none
-    in-process; ``control`` (start, stop) is for robot processes, which the
-    engine drives directly.
+    in-process (``live`` False: the core does not even build them); ``control``
+    (start, stop) is for robot processes, which the engine drives directly.
     """
+
+    live = False
 
     def __init__(self, clock: SimClock) -> None:
         self._clock = clock
         self.ended: list[MoveEnded] = []
 
-    def move_end(self, robot_id: int, payload: bytes) -> None:
-        msg = messages.decode(payload, expect="move_end")
-        self.ended.append(MoveEnded(robot_id, int(msg["msg_id"]), self._clock.t_s, bool(msg.get("crashed", False))))
+    def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
+        self.ended.append(MoveEnded(robot_id, msg_id, self._clock.t_s, crashed))
 
-    def control(self, payload: bytes) -> None:
+    def control(self, command: str) -> None:
         pass
 
-    def event(self, payload: bytes) -> None:
+    def event(self, event: dict[str, Any]) -> None:
         pass
 
-    def state(self, payload: bytes) -> None:
+    def state(self, state: dict[str, Any]) -> None:
         pass
 
 
@@ -115,20 +118,6 @@ class Pending:
 
     look_msg_id: int
     plan: Plan
-
-
-class _Reply:
-    """Captures the ``respond(ok, payload)`` of one world-core request."""
-
-    __slots__ = ("ok", "payload")
-
-    def __init__(self) -> None:
-        self.ok = False
-        self.payload = b""
-
-    def __call__(self, ok: bool, payload: bytes) -> None:
-        self.ok = ok
-        self.payload = payload
 
 
 @dataclass
@@ -205,62 +194,58 @@ class SimEngine:
     # ------------------------------------------------------------ robots' requests
 
     def start(self) -> None:
-        reply = _Reply()
-        self.core.handle_control(messages.encode("control", command="start"), reply)
-        if not reply.ok:
-            raise RuntimeError(f"the world refused to start: {messages.decode(reply.payload)}")
+        got = self.core.control("start")
+        if isinstance(got, Refusal):
+            raise RuntimeError(f"the world refused to start: {got}")
         self._started = True
 
-    def look(self, robot_id: int) -> Pending | None:
-        """Robot ``robot_id`` Looks now and Computes its move; None if the world refused (it crashed)."""
+    def look(self, robot_id: int, msg_id: int | None = None) -> Snapshot | Refusal:
+        """Robot ``robot_id`` Looks now (``msg_id``: its next message id by default); the snapshot it is served."""
         robot = self.robots[robot_id]
-        if robot.crashed:
-            return None
-        msg_id = robot.new_msg_id()
-        reply = _Reply()
-        self.core.handle_look(robot_id, messages.encode("look", robot_id=robot_id, msg_id=msg_id), reply)
-        if not reply.ok:
-            self._refused(robot, reply.payload)
-            return None
+        seen = self.core.look(robot_id, robot.new_msg_id() if msg_id is None else msg_id)
+        if isinstance(seen, Refusal):
+            self._refused(robot, seen)
+            return seen
+        robot.last_msg_id = max(robot.last_msg_id, seen.msg_id)
         self.stats.looks += 1
         if self.on_progress is not None and self.stats.looks % PROGRESS_EVERY == 0:
             self.on_progress(self)
-        msg = messages.decode(reply.payload, expect="snapshot")
-        points_rel = np.asarray(msg["points_rel"], dtype=np.float64).reshape(-1, 3)
-        t0 = time.process_time()  # CPU time: on a shared machine wall time measures the neighbours
-        plan = plan_move(points_rel, frame=robot.frame, rule=self.rule)
-        self.stats.rule_cpu_s += time.process_time() - t0
-        return Pending(msg_id, plan)
+        return Snapshot(msg_id=seen.msg_id, points_rel=seen.points_rel)
 
-    def move(self, robot_id: int, pending: Pending) -> float | None:
-        """Robot ``robot_id`` sends its Move now; the move's duration (s), or None if refused (it crashed)."""
+    def plan(self, robot_id: int, snapshot: Snapshot) -> Pending:
+        """Robot ``robot_id`` Computes its move from ``snapshot`` (see :meth:`compute`)."""
+        return Pending(snapshot.msg_id, self.compute(robot_id, snapshot.points_rel))
+
+    def compute(self, robot_id: int, points_rel: Array) -> Plan:
+        """Robot ``robot_id``'s Compute step on ``points_rel``; its CPU time is counted in ``stats.rule_cpu_s``."""
+        t0 = time.process_time()  # CPU time: on a shared machine wall time measures the neighbours
+        plan = plan_move(points_rel, frame=self.robots[robot_id].frame, rule=self.rule)
+        self.stats.rule_cpu_s += time.process_time() - t0
+        return plan
+
+    def move(self, robot_id: int, pending: Pending, msg_id: int | None = None) -> Accepted | Refusal:
+        """Robot ``robot_id`` sends its Move now; accepted with the move's duration (s), or refused (it crashed)."""
         robot = self.robots[robot_id]
-        if robot.crashed:
-            return None
-        msg_id = robot.new_msg_id()
-        reply = _Reply()
-        payload = messages.encode(
-            "move",
-            robot_id=robot_id,
-            msg_id=msg_id,
+        got = self.core.move(
+            robot_id,
+            msg_id=robot.new_msg_id() if msg_id is None else msg_id,
             look_msg_id=pending.look_msg_id,
-            displacement=list(pending.plan.displacement_in_world),
+            displacement=pending.plan.displacement_in_world,
             case=pending.plan.decision.case.value,
         )
-        self.core.handle_move(robot_id, payload, reply)
-        if not reply.ok:
-            self._refused(robot, reply.payload)
-            return None
+        if isinstance(got, Refusal):
+            self._refused(robot, got)
+            return got
+        robot.last_msg_id = max(robot.last_msg_id, got.msg_id)
         self.stats.moves += 1
-        return float(messages.decode(reply.payload, expect="move_ack")["duration_s"])
+        return Accepted(msg_id=got.msg_id, duration_s=got.t_end_s - got.t_s)
 
-    def _refused(self, robot: SimRobot, payload: bytes) -> None:
+    def _refused(self, robot: SimRobot, refusal: Refusal) -> None:
         self.stats.refusals += 1
-        err = messages.decode(payload, expect="error")
-        if err.get("code") == "crashed":
+        if refusal.code == "crashed":
             robot.crashed = True
         else:  # anything else is a bug of the engine or the scheduler, not of the run
-            raise RuntimeError(f"robot {robot.robot_id}: the world refused: {err.get('code')}: {err.get('reason')}")
+            raise RuntimeError(f"robot {robot.robot_id}: the world refused: {refusal.code}: {refusal.reason}")
 
     # ------------------------------------------------------------ judgement
 
@@ -280,10 +265,9 @@ class SimEngine:
 
     def stop(self, reason: str) -> None:
         """End the run (``run_end`` with ``reason``) and close the event log."""
-        reply = _Reply()
-        self.core.handle_control(messages.encode("control", command="stop", reason=reason), reply)
-        if not reply.ok:
-            raise RuntimeError(f"the world refused to stop: {messages.decode(reply.payload)}")
+        got = self.core.control("stop", reason=reason)
+        if isinstance(got, Refusal):
+            raise RuntimeError(f"the world refused to stop: {got}")
 
 
 @dataclass(frozen=True)

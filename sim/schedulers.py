@@ -34,6 +34,7 @@ scheduler here.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from collections import deque
@@ -43,6 +44,19 @@ import numpy as np
 
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
+from robot_agent.link import Accepted, Snapshot
+from robot_agent.loop import (
+    AgentStats,
+    AgentTimeouts,
+    Look,
+    Loop,
+    Move,
+    Reply,
+    Wait,
+    WaitMoveEnd,
+    WaitStart,
+    robot_loop,
+)
 from sim.engine import MoveEnded, Pending, SimEngine
 
 SCHED_TAG = 0x53_43_48_44  # "SCHD": the schedulers' own stream of the run's seed
@@ -73,7 +87,7 @@ def _end_reason(engine: SimEngine, *, t_s: float, limit_s: float) -> str | None:
 
 
 class AsyncScheduler:
-    """Every robot on its own clock (see module docstring)."""
+    """Every robot on its own clock: the robot processes' own loop (:func:`robot_agent.loop.robot_loop`)."""
 
     name = "async"
 
@@ -81,55 +95,82 @@ class AsyncScheduler:
         self.config = config
 
     def drive(self, engine: SimEngine) -> str:
-        _LOOK, _MOVE = 0, 1
-        queue: list[tuple[float, int, int, int]] = []  # (t_s, tie-break, kind, robot_id)
-        pending: dict[int, Pending] = {}
+        queue: list[tuple[float, int, int]] = []  # (t_s, tie-break, robot_id): robot_id's next action is due
+        loops: dict[int, Loop] = {}
+        due: dict[int, Look | Move] = {}  # each robot's next request
+        waiting: dict[int, int] = {}  # robot -> the move it waits to see end
         order = 0
-        for k in range(self.config.n_robots):
-            queue.append((0.0, order, _LOOK, k))
+
+        def resume(k: int, t_s: float, reply: Reply) -> None:
+            """Run robot k's loop from ``reply`` at ``t_s`` to its next request or wait (waits add up)."""
+            nonlocal order
+            delay_s = 0.0
+            try:
+                action = loops[k].send(reply)
+                while isinstance(action, Wait):
+                    delay_s += action.duration_s
+                    action = loops[k].send(None)
+            except StopIteration:  # crashed: it stops cycling
+                return
+            if isinstance(action, WaitMoveEnd):
+                waiting[k] = action.msg_id
+                return
+            if isinstance(action, WaitStart):  # the run has started: nothing to wait for
+                raise RuntimeError(f"robot {k}: told the run has not started, in a started run")
+            due[k] = action
+            heapq.heappush(queue, (t_s + delay_s, order, k))
             order += 1
-        heapq.heapify(queue)
+
+        def ended(events: list[MoveEnded]) -> None:
+            for e in events:
+                if waiting.get(e.robot_id) == e.msg_id:
+                    del waiting[e.robot_id]
+                    resume(e.robot_id, e.t_s, True)
+
+        for k in range(self.config.n_robots):
+            robot = engine.robots[k]
+            loops[k] = robot_loop(
+                k,
+                frame=robot.frame,
+                clock=robot.clock,
+                rule=engine.rule,
+                timeouts=AgentTimeouts(),
+                stats=AgentStats(),
+                compute=functools.partial(engine.compute, k),
+            )
+            first = next(loops[k])
+            assert isinstance(first, Look)
+            due[k] = first
+            heapq.heappush(queue, (0.0, order, k))
+            order += 1
         limit = engine.time_limit_s
         while True:
             if engine.settled():
                 return "gathered"
             if engine.exhausted():
                 return "stopped"
-            due = engine.next_due_s()
+            world_due = engine.next_due_s()
             t_next = queue[0][0] if queue else math.inf
-            if due is not None and due <= t_next:
+            if world_due is not None and world_due <= t_next:
                 # The world's own events first (move ends before Looks at the same instant).
-                if due > limit:
+                if world_due > limit:
                     engine.advance_to(limit)
                     return "time_limit"
-                for e in engine.advance_to(due):
-                    heapq.heappush(queue, (e.t_s + engine.robots[e.robot_id].clock.idle_s(), order, _LOOK, e.robot_id))
-                    order += 1
+                ended(engine.advance_to(world_due))
                 continue
             if not queue:
                 return "stopped"
-            t_s, _, kind, k = heapq.heappop(queue)
+            t_s, _, k = heapq.heappop(queue)
             if t_s > limit:
                 engine.advance_to(limit)
                 return "time_limit"
-            engine.advance_to(t_s)
-            if kind == _LOOK:
-                got = engine.look(k)
-                if got is None:
-                    continue  # crashed: it stops cycling
-                clock = engine.robots[k].clock
-                # Drawn in the robot process's order: look-to-compute, then compute-to-move.
-                wait_s = clock.look_to_compute_s()
-                wait_s += clock.compute_to_move_s()
-                pending[k] = got
-                heapq.heappush(queue, (t_s + wait_s, order, _MOVE, k))
-                order += 1
+            ended(engine.advance_to(t_s))
+            action = due.pop(k)
+            if isinstance(action, Look):
+                resume(k, t_s, engine.look(k, action.msg_id))
             else:
-                engine.move(k, pending.pop(k))
-                # A null move ends at once; a real one's end comes back through advance_to.
-                for e in engine.take_ended():
-                    heapq.heappush(queue, (e.t_s + engine.robots[e.robot_id].clock.idle_s(), order, _LOOK, e.robot_id))
-                    order += 1
+                resume(k, t_s, engine.move(k, Pending(action.look_msg_id, action.plan), action.msg_id))
+                ended(engine.take_ended())  # a null move ends at once
 
 
 class RoundScheduler:
@@ -165,11 +206,12 @@ class RoundScheduler:
             self.rounds += 1
             engine.stats.extra["rounds"] = self.rounds
             looked = [(k, engine.look(k)) for k in self._active(live)]
+            plans = [(k, engine.plan(k, seen)) for k, seen in looked if isinstance(seen, Snapshot)]
             longest_s = 0.0
-            for k, got in looked:
-                if got is not None:
-                    duration_s = engine.move(k, got)
-                    longest_s = max(longest_s, duration_s or 0.0)
+            for k, pending in plans:
+                got = engine.move(k, pending)
+                if isinstance(got, Accepted):
+                    longest_s = max(longest_s, got.duration_s)
             t_s += max(longest_s, step_s)
 
 
@@ -205,21 +247,21 @@ class MidMoveScheduler:
             if in_flight or not holding:
                 # With nobody in mid-air and someone to release, Looks wait for the release's midpoint.
                 for k in idle:
-                    got = engine.look(k)
-                    if got is not None:
-                        holding.append((k, got))
+                    seen = engine.look(k)
+                    if isinstance(seen, Snapshot):
+                        holding.append((k, engine.plan(k, seen)))
                         held.add(k)
                         self.looks_mid_move += in_flight
             released_s = 0.0
             if holding:
                 k, got = holding.popleft()
                 held.discard(k)
-                duration_s = engine.move(k, got)
-                if duration_s is not None:
+                moved = engine.move(k, got)
+                if isinstance(moved, Accepted):
                     busy.add(k)  # a null move ends at once: its end comes with the next advance
-                    if duration_s > 0.0:
-                        ends[k] = t_s + duration_s
-                        released_s = duration_s
+                    if moved.duration_s > 0.0:
+                        ends[k] = t_s + moved.duration_s
+                        released_s = moved.duration_s
             engine.stats.extra["looks_during_moves"] = self.looks_mid_move
             if released_s > 0.0:
                 t_s += released_s / 2.0  # the next Looks catch the robot just released halfway

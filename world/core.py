@@ -4,8 +4,15 @@
 clock, the event log and a :class:`Sink` for what the world publishes. Every
 entry point takes :attr:`WorldCore.lock`, brings the model to the current time
 (move ends and planned crashes that fell due are logged and published first,
-in their order), then acts. Replies go through a ``respond`` callback called
-while the lock is held. Events are only queued here, in the order they happen,
+in their order), then acts. Two doors lead in: the typed requests
+(:meth:`WorldCore.look`, :meth:`WorldCore.move`, :meth:`WorldCore.control`:
+values in, a :class:`~world.model.Look`, :class:`~world.model.MoveStart` or a
+:class:`~gather3d.messages.Refusal` out), which the sim engine calls
+directly, and the byte protocol (``handle_look``, ``handle_move``,
+``handle_control``: msgpack in, a ``respond(ok, payload)`` callback called
+while the lock is held), which the zenoh world serves and which decodes,
+calls the typed request, and encodes. Both count, log and answer refusals
+the same way, so both engines write the same log. Events are only queued here, in the order they happen,
 and written by the log's own thread (:mod:`world.logwriter`): Zenoh delivers
 a reply when the queryable's callback returns, so a handler returns as soon
 as it can. For the same reason a very short move's ``move_end`` (and a null
@@ -24,7 +31,7 @@ import logging
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -33,11 +40,13 @@ from gather3d.config import RunConfig
 from gather3d.errors import ProtocolError
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.geometry import horizontal_planes
+from gather3d.messages import Refusal
 from world import events
 from world.logwriter import AsyncEventLog
-from world.model import MAX_MSG_ID, Crash, Gathered, MoveEnd, Outcome, Refused, WorldModel
+from world.model import MAX_MSG_ID, Crash, Gathered, Look, MoveEnd, MoveStart, Outcome, Refused, WorldModel
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 STATE_PERIOD_S = 0.05
 """``keys.world_state`` is published this often (20 Hz) once the run has started."""
@@ -59,19 +68,25 @@ Respond = Callable[[bool, bytes], None]
 
 
 class Sink(Protocol):
-    """Where the world's publications go (a Zenoh implementation in :mod:`world.service`)."""
+    """Where the world's publications go (a Zenoh implementation in :mod:`world.service`).
 
-    def move_end(self, robot_id: int, payload: bytes) -> None:
-        """Publish on ``keys.move_end(robot_id)``, never dropped (congestion control BLOCK)."""
+    Typed: a sink that publishes encodes. ``live`` False (the sim engine: nobody
+    listens in-process) skips building the event and state publications at all.
+    """
 
-    def control(self, payload: bytes) -> None:
-        """Publish on ``keys.control`` for the robots, never dropped."""
+    live: bool
 
-    def event(self, payload: bytes) -> None:
-        """Publish on ``keys.world_events`` (may be dropped)."""
+    def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
+        """Tell robot ``robot_id`` its move ``msg_id`` ended (``crashed``: it crashed in it); never dropped."""
 
-    def state(self, payload: bytes) -> None:
-        """Publish on ``keys.world_state`` (may be dropped)."""
+    def control(self, command: str) -> None:
+        """Tell the robots ``start`` or ``stop``; never dropped."""
+
+    def event(self, event: dict[str, Any]) -> None:
+        """Publish one event-log line as written (may be dropped)."""
+
+    def state(self, state: dict[str, Any]) -> None:
+        """Publish the ground truth now (may be dropped)."""
 
 
 def _lst(p: Any) -> list[float]:
@@ -84,14 +99,19 @@ def _cut(text: str) -> str:
     return f"{text[: MAX_REASON_CHARS - 20]}... ({len(text)} chars)"
 
 
-def _check_key_robot(msg: messages.Message, robot_id: int | None, n_robots: int) -> int:
-    """The asking robot: the id in the request's key, which the payload's ``robot_id`` must repeat."""
+def _check_robot(robot_id: int | None, n_robots: int) -> int:
+    """The asking robot: the id in the request's key (None: a key naming no robot)."""
     if robot_id is None or not 0 <= robot_id < n_robots:
         raise Refused("unknown_robot", f"the request's key names no robot of this run (there are {n_robots})")
-    claimed = messages.field_int(msg, "robot_id", maximum=n_robots - 1)
-    if claimed != robot_id:
-        raise Refused("wrong_robot", f"robot_id {claimed} asked on robot {robot_id}'s key")
     return robot_id
+
+
+def _check_claimed(msg: messages.Message, robot_id: int | None, n_robots: int) -> None:
+    """The payload's ``robot_id`` must repeat the key's."""
+    asker = _check_robot(robot_id, n_robots)
+    claimed = messages.field_int(msg, "robot_id", maximum=n_robots - 1)
+    if claimed != asker:
+        raise Refused("wrong_robot", f"robot_id {claimed} asked on robot {asker}'s key")
 
 
 class WorldCore:
@@ -131,103 +151,113 @@ class WorldCore:
         self._state_seq = 0
         self._next_state_t = 0.0
         self._log = AsyncEventLog(
-            out_dir / EVENTS_FILE,
-            publish=lambda event: sink.event(messages.encode("event", event=event)),
-            threaded=log_in_thread,
+            out_dir / EVENTS_FILE, publish=sink.event if sink.live else None, threaded=log_in_thread
         )
 
     # ------------------------------------------------------------ entry points
 
-    def handle_look(self, robot_id: int | None, payload: bytes, respond: Respond) -> None:
-        """A ``look`` query on robot ``robot_id``'s key (None: a key naming no robot of the run).
+    def look(self, robot_id: int | None, msg_id: int) -> Look | Refusal:
+        """Robot ``robot_id``'s Look (None: a key naming no robot): every position, logged as ``look``.
 
-        Replies with a ``snapshot`` (positions relative to the asker) and logs a
-        ``look``; anything malformed or not allowed gets an ``error`` reply and a
+        A refusal is counted, logged as ``rejected`` and changes nothing.
+        """
+        with self.lock:
+            return self._guard(lambda: self._look(robot_id, msg_id), robot_id, request="look")
+
+    def move(
+        self,
+        robot_id: int | None,
+        *,
+        msg_id: int,
+        look_msg_id: int,
+        displacement: tuple[float, float, float],
+        case: str,
+    ) -> MoveStart | Refusal:
+        """Robot ``robot_id``'s Move answering its Look ``look_msg_id``: logged as ``decision`` and ``move_start``.
+
+        ``displacement`` is in world axes from the robot's position at that Look;
+        a null move ends at once (its ``move_end`` is published before this
+        returns). Refusals as in :meth:`look`.
+        """
+        with self.lock:
+            return self._guard(
+                lambda: self._move(robot_id, msg_id, look_msg_id, displacement, case), robot_id, request="move"
+            )
+
+    def handle_look(self, robot_id: int | None, payload: bytes, respond: Respond) -> None:
+        """A ``look`` query on robot ``robot_id``'s key: replies ``snapshot`` (positions relative to the asker).
+
+        Anything malformed or not allowed gets an ``error`` reply and a
         ``rejected`` event, and changes nothing.
         """
         with self.lock:
-            try:
+
+            def look() -> Look | Refusal:
                 msg = messages.decode(payload, expect="look", max_bytes=MAX_REQUEST_BYTES)
-                robot_id = _check_key_robot(msg, robot_id, self.model.n_robots)
-                msg_id = messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID)
-                now = self._now()
-                self._check_open(now)
-                seen = self.model.look(robot_id, msg_id=msg_id, t_s=now)
-                t_s = self._t(now)
-                reply = messages.encode("snapshot", msg_id=msg_id, t_s=t_s, points_rel=seen.points_rel.tolist())
-            except ProtocolError as exc:
-                self._refuse(exc, robot_id, respond, request="look")
-                return
-            except Exception as exc:  # a bug: answered and counted, the world goes on
-                self._internal(exc, robot_id, respond, request="look")
-                return
-            respond(True, reply)
-            self._emit(now, events.look(seen))
+                _check_claimed(msg, robot_id, self.model.n_robots)
+                return self._look(robot_id, messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID))
+
+            got = self._guard(look, robot_id, request="look")
+            if isinstance(got, Refusal):
+                respond(False, messages.error(got.code, got.reason))
+            else:
+                t_s = self._t(got.t_s)
+                respond(
+                    True, messages.encode("snapshot", msg_id=got.msg_id, t_s=t_s, points_rel=got.points_rel.tolist())
+                )
 
     def handle_move(self, robot_id: int | None, payload: bytes, respond: Respond) -> None:
-        """A ``move`` query on robot ``robot_id``'s key: log the decision and the move's start, reply ``move_ack``.
+        """A ``move`` query on robot ``robot_id``'s key: replies ``move_ack`` (see docs/protocol.md).
 
-        See docs/protocol.md; refusals as in :meth:`handle_look`.
+        Refusals as in :meth:`handle_look`.
         """
         with self.lock:
-            try:
+
+            def move() -> MoveStart | Refusal:
                 msg = messages.decode(payload, expect="move", max_bytes=MAX_REQUEST_BYTES)
-                robot_id = _check_key_robot(msg, robot_id, self.model.n_robots)
-                msg_id = messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID)
-                look_msg_id = messages.field_int(msg, "look_msg_id", maximum=MAX_MSG_ID)
-                displacement = messages.field_point(msg, "displacement")
-                case = messages.field_str(msg, "case", max_chars=MAX_CASE_CHARS)
-                now = self._now()
-                self._check_open(now)
-                start = self.model.begin_move(robot_id, displacement, msg_id=msg_id, t_s=now, look_msg_id=look_msg_id)
-            except ProtocolError as exc:
-                self._refuse(exc, robot_id, respond, request="move")
+                _check_claimed(msg, robot_id, self.model.n_robots)
+                return self._move(
+                    robot_id,
+                    messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID),
+                    messages.field_int(msg, "look_msg_id", maximum=MAX_MSG_ID),
+                    messages.field_point(msg, "displacement"),
+                    messages.field_str(msg, "case", max_chars=MAX_CASE_CHARS),
+                )
+
+            got = self._guard(move, robot_id, request="move")
+            if isinstance(got, Refusal):
+                respond(False, messages.error(got.code, got.reason))
                 return
-            except Exception as exc:
-                self._internal(exc, robot_id, respond, request="move")
-                return
-            self._emit(now, events.decision(start, look_msg_id=look_msg_id, case=case))
-            self._emit(now, events.move_start(start))
-            respond(
-                True,
-                messages.encode(
-                    "move_ack",
-                    msg_id=msg_id,
-                    accepted=True,
-                    null_move=start.null_move,
-                    truncated=start.truncated,
-                    duration_s=start.t_end_s - start.t_s,
-                ),
+            ack = messages.encode(
+                "move_ack",
+                msg_id=got.msg_id,
+                accepted=True,
+                null_move=got.null_move,
+                truncated=got.truncated,
+                duration_s=got.t_end_s - got.t_s,
             )
-            self._apply(self.model.complete_due(now))  # a null move ends at once
-            self.wake.notify_all()
+            respond(True, ack)
+
+    def control(self, command: str, *, reason: str = "stopped") -> dict[str, Any] | Refusal:
+        """A control command (``start``, ``status``, ``stop`` with ``reason``): its reply's fields, or a refusal."""
+        with self.lock:
+            return self._guard(lambda: self._control(command, reason), None, request="control")
 
     def handle_control(self, payload: bytes, respond: Respond) -> None:
         """A ``control`` query: ``start``, ``status`` or ``stop`` (which sets :attr:`stop_requested`)."""
         with self.lock:
-            try:
+
+            def control() -> dict[str, Any] | Refusal:
                 msg = messages.decode(payload, expect="control", max_bytes=MAX_REQUEST_BYTES)
-                command = messages.field_str(msg, "command")
-                now = self._now()
-                if command == "status":
-                    respond(True, messages.encode("control", command="status", **self._status(now)))
-                elif command == "start":
-                    self._start(now)
-                    respond(True, messages.encode("control", command="start", t_s=self._t(now)))
-                elif command == "stop":
-                    reason = msg.get("reason", "stopped")
-                    if reason not in STOP_REASONS:
-                        raise ProtocolError(f"stop reason must be one of {', '.join(STOP_REASONS)}, got {reason!r}")
-                    if self.closed:
-                        raise Refused("stopped", "the run has already ended")
-                    self._end(now, reason=str(reason))
-                    respond(True, messages.encode("control", command="stop", t_s=self._t(now), reason=reason))
-                else:
-                    raise ProtocolError(f"unknown control command {command!r}")
-            except ProtocolError as exc:
-                self._refuse(exc, None, respond, request="control")
-            except Exception as exc:
-                self._internal(exc, None, respond, request="control")
+                command = messages.field_str(msg, "command", max_chars=MAX_CASE_CHARS)
+                reason = msg.get("reason", "stopped")
+                return self._control(command, reason)
+
+            got = self._guard(control, None, request="control")
+            if isinstance(got, Refusal):
+                respond(False, messages.error(got.code, got.reason))
+            else:
+                respond(True, messages.encode("control", **got))
 
     def on_robot_token(self, robot_id: int | None, *, present: bool) -> None:
         """A robot's liveliness token appeared (join) or vanished (a crash, cause ``killed``, unless stopping)."""
@@ -255,7 +285,7 @@ class WorldCore:
         if self.closed:
             return MAX_WAIT_S
         now = self._now()
-        if self._start_t is not None and now >= self._next_state_t:
+        if self._start_t is not None and now >= self._next_state_t and self._sink.live:
             self._publish_state(now)
             self._next_state_t += STATE_PERIOD_S
             if self._next_state_t <= now:  # fell behind (a long lock hold): keep the period, skip the backlog
@@ -279,6 +309,59 @@ class WorldCore:
                 self._end(self._now(), reason=reason)
 
     # ------------------------------------------------------------ internals
+
+    def _guard(self, act: Callable[[], _T | Refusal], robot_id: int | None, *, request: str) -> _T | Refusal:
+        """``act()`` (lock held), with a refusal it raises, or an unexpected exception, answered as a Refusal."""
+        try:
+            return act()
+        except ProtocolError as exc:
+            return self._refuse(exc, robot_id, request=request)
+        except Exception as exc:  # a bug: answered and counted, the world goes on
+            return self._internal(exc, robot_id, request=request)
+
+    def _look(self, robot_id: int | None, msg_id: int) -> Look:
+        asker = _check_robot(robot_id, self.model.n_robots)
+        now = self._now()
+        self._check_open(now)
+        seen = self.model.look(asker, msg_id=msg_id, t_s=now)
+        self._emit(now, events.look(seen))
+        return seen
+
+    def _move(
+        self,
+        robot_id: int | None,
+        msg_id: int,
+        look_msg_id: int,
+        displacement: tuple[float, float, float],
+        case: str,
+    ) -> MoveStart:
+        asker = _check_robot(robot_id, self.model.n_robots)
+        if not isinstance(case, str) or len(case) > MAX_CASE_CHARS:
+            raise ProtocolError(f"case must be a string of at most {MAX_CASE_CHARS} characters")
+        now = self._now()
+        self._check_open(now)
+        start = self.model.begin_move(asker, displacement, msg_id=msg_id, t_s=now, look_msg_id=look_msg_id)
+        self._emit(now, events.decision(start, look_msg_id=look_msg_id, case=case))
+        self._emit(now, events.move_start(start))
+        self._apply(self.model.complete_due(now))  # a null move ends at once
+        self.wake.notify_all()
+        return start
+
+    def _control(self, command: str, reason: Any) -> dict[str, Any]:
+        now = self._now()
+        if command == "status":
+            return {"command": "status", **self._status(now)}
+        if command == "start":
+            self._start(now)
+            return {"command": "start", "t_s": self._t(now)}
+        if command == "stop":
+            if not isinstance(reason, str) or reason not in STOP_REASONS:
+                raise ProtocolError(f"stop reason must be one of {', '.join(STOP_REASONS)}, got {reason!r}"[:200])
+            if self.closed:
+                raise Refused("stopped", "the run has already ended")
+            self._end(now, reason=reason)
+            return {"command": "stop", "t_s": self._t(now), "reason": reason}
+        raise ProtocolError(f"unknown control command {command!r}"[:200])
 
     def _now(self) -> float:
         """Model time now, with everything due by then done (lock held)."""
@@ -307,7 +390,7 @@ class WorldCore:
         self._emit_early()
         self._emit(now, events.run_start(self.config, self.model))
         self._next_state_t = now
-        self._sink.control(messages.encode("control", command="start"))
+        self._sink.control("start")
         self.wake.notify_all()
 
     def _end(self, now: float, *, reason: str) -> None:
@@ -318,7 +401,7 @@ class WorldCore:
         )
         self._emit(now, line)
         try:
-            self._sink.control(messages.encode("control", command="stop"))
+            self._sink.control("stop")
         except Exception as exc:  # the session may be closing (SIGTERM): the robots also see the world's token go
             log.warning("could not tell the robots to stop: %s", exc)
         self.closed = True
@@ -344,42 +427,38 @@ class WorldCore:
         for o in outcomes:
             self._emit(o.t_s, events.outcome(o))
             if isinstance(o, MoveEnd):
-                self._sink.move_end(o.robot_id, messages.encode("move_end", robot_id=o.robot_id, msg_id=o.msg_id))
+                self._sink.move_end(o.robot_id, o.msg_id, crashed=False)
             elif isinstance(o, Crash):
                 log.info("robot %d crashed (%s) at t=%.3f", o.robot_id, o.cause, self._t(o.t_s))
                 if o.move_msg_id is not None:
                     # Its move will never end: say so, so the robot's next Look learns it crashed.
-                    end = messages.encode("move_end", robot_id=o.robot_id, msg_id=o.move_msg_id, crashed=True)
-                    self._sink.move_end(o.robot_id, end)
+                    self._sink.move_end(o.robot_id, o.move_msg_id, crashed=True)
             elif isinstance(o, Gathered):
                 log.info("gathered at %s (t=%.3f)", o.point, self._t(o.t_s))
 
-    def _refuse(self, exc: ProtocolError, robot_id: int | None, respond: Respond, *, request: str) -> None:
-        """Answer a refused request with an ``error`` reply and log it; the request changed nothing.
+    def _refuse(self, exc: ProtocolError, robot_id: int | None, *, request: str) -> Refusal:
+        """Count and log a refused request (it changed nothing); the refusal to answer with.
 
         ``robot_id`` is the id in the request's key (None for control, or a key
         naming no robot), never one read from the refused payload.
         """
         code = exc.code if isinstance(exc, Refused) else "bad_message"
-        self._reject(code, _cut(str(exc)), robot_id, respond, request=request)
+        return self._reject(code, _cut(str(exc)), robot_id, request=request)
 
-    def _internal(self, exc: Exception, robot_id: int | None, respond: Respond, *, request: str) -> None:
+    def _internal(self, exc: Exception, robot_id: int | None, *, request: str) -> Refusal:
         self.internal_errors += 1
         if self.internal_errors <= 3:  # the first few with their traceback; the count says the rest
             log.error("internal error serving %s (robot %s)", request, robot_id, exc_info=exc)
-        self._reject(INTERNAL, _cut(f"{type(exc).__name__}: {exc}"), robot_id, respond, request=request)
+        return self._reject(INTERNAL, _cut(f"{type(exc).__name__}: {exc}"), robot_id, request=request)
 
-    def _reject(self, code: str, reason: str, robot_id: int | None, respond: Respond, *, request: str) -> None:
+    def _reject(self, code: str, reason: str, robot_id: int | None, *, request: str) -> Refusal:
         self.rejected += 1
-        try:
-            respond(False, messages.error(code, reason))
-        except Exception as exc:  # the asker left: the refusal is still counted and logged
-            log.debug("could not answer a refused %s: %s", request, exc)
         if robot_id is not None and not 0 <= robot_id < self.model.n_robots:
             robot_id = None
         line = events.rejected(robot_id=robot_id, code=code, reason=reason, request=request)
         self._emit(self._now(), line)
         log.debug("rejected %s: %s %s", request, code, reason)
+        return Refusal(code=code, reason=reason)
 
     def _status(self, now: float) -> dict[str, Any]:
         m = self.model
@@ -413,14 +492,14 @@ class WorldCore:
     def _publish_state(self, now: float) -> None:
         m = self.model
         self._state_seq += 1
-        payload = messages.encode(
-            "state",
-            seq=self._state_seq,
-            t_s=self._t(now),
-            positions=m.positions_at(now).tolist(),
-            moving=m.moving.tolist(),
-            alive=m.alive.tolist(),
-            cycles=m.cycles.tolist(),
-            gathered=m.gathering_point() is not None,
+        self._sink.state(
+            {
+                "seq": self._state_seq,
+                "t_s": self._t(now),
+                "positions": m.positions_at(now).tolist(),
+                "moving": m.moving.tolist(),
+                "alive": m.alive.tolist(),
+                "cycles": m.cycles.tolist(),
+                "gathered": m.gathering_point() is not None,
+            }
         )
-        self._sink.state(payload)

@@ -37,9 +37,9 @@ def _plain(value: Any) -> Any:
 
 
 class AsyncEventLog:
-    """An append-only event log at ``path``; ``publish(event)`` is called for every line written."""
+    """An append-only event log at ``path``; ``publish(event)`` (when given) is called for every line written."""
 
-    def __init__(self, path: Path, *, publish: Callable[[Event], None], threaded: bool = True) -> None:
+    def __init__(self, path: Path, *, publish: Callable[[Event], None] | None, threaded: bool = True) -> None:
         self._writer = EventLogWriter(path)
         self._publish = publish
         self._queue: queue.Queue[Any] = queue.Queue()
@@ -78,6 +78,8 @@ class AsyncEventLog:
             event = self._writer.write(kind, t_s=t_s, **{k: _plain(v) for k, v in fields.items()})
         except (OSError, ValueError, TypeError):
             log.exception("could not write a %s event", kind)
+            return
+        if self._publish is None:
             return
         try:
             self._publish(event)

@@ -37,10 +37,12 @@ Point = tuple[float, float, float]
 _STREAM_TAG = 0x57_4F_52_44  # "WORD": keeps world streams apart from robots' [seed, k]
 _TRUNCATION_STREAM = 1
 _SHUFFLE_STREAM = 2
-MAX_MOVE_SCALES = 1e6
-"""A Move longer than this many times the initial configuration's scale is refused (``too_far``): no rule
-climbs that far (the paper's co-circle can be larger than the swarm, see docs/algorithm.md, but by
-factors of 1/h, not a million), and a "teleport" would leave the robot moving for ever."""
+MAX_MOVE_SCALES = 10.0 / REL_TOL
+"""A Move longer than this many times the initial configuration's scale (1e10) is refused (``too_far``).
+The paper's circle through three nearly collinear top robots is about 1/(2h) times the swarm
+(docs/algorithm.md, "Found by the adversarial search"), but h below the rule's tolerance REL_TOL
+makes them collinear: no destination of the rule lies farther than ~1/(2 REL_TOL) scales, while a
+"teleport" of 1e12 would leave the robot moving for ever."""
 MAX_MSG_ID = 2**53
 """Message ids are ints in [0, MAX_MSG_ID] (exact in a JSON reader's double as well as in int64)."""
 
@@ -429,7 +431,7 @@ class WorldModel:
         if not math.isfinite(full) or np.any(~np.isfinite(start + d)):
             raise ValueError(f"displacement {displacement!r} from {look.pos_in_world!r} leaves finite space")
         if full > self.max_move:
-            raise Refused("too_far", f"a move of {full:.6g} (limit {self.max_move:.6g}: 1e6 x the swarm's scale)")
+            raise Refused("too_far", f"a move of {full:.6g} (limit {self.max_move:.6g}: 1e10 x the swarm's scale)")
         # Checks done: from here on nothing raises, every change is committed.
         actual = self._truncated_length(full)
         truncated = actual < full

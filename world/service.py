@@ -30,6 +30,7 @@ from typing import Any
 
 import zenoh
 
+from gather3d import messages
 from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
 from gather3d.eventlog import EVENTS_FILE
@@ -42,7 +43,9 @@ log = logging.getLogger("world")
 
 
 class ZenohSink:
-    """The world's publications on an open session (see :class:`world.core.Sink`)."""
+    """The world's publications on an open session (see :class:`world.core.Sink`), encoded here."""
+
+    live = True
 
     def __init__(self, session: zenoh.Session, keys: RunKeys) -> None:
         self._session = session
@@ -52,23 +55,29 @@ class ZenohSink:
         self._events = session.declare_publisher(keys.world_events, congestion_control=zenoh.CongestionControl.DROP)
         self._state = session.declare_publisher(keys.world_state, congestion_control=zenoh.CongestionControl.DROP)
 
-    def move_end(self, robot_id: int, payload: bytes) -> None:
+    def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
+        fields: dict[str, Any] = {"robot_id": robot_id, "msg_id": msg_id}
+        if crashed:
+            fields["crashed"] = True
         pub = self._move_end.get(robot_id)
         if pub is None:
             pub = self._session.declare_publisher(
                 self._keys.move_end(robot_id), congestion_control=zenoh.CongestionControl.BLOCK
             )
             self._move_end[robot_id] = pub
-        pub.put(payload)
+        pub.put(messages.encode("move_end", **fields))
 
-    def control(self, payload: bytes) -> None:
-        self._control.put(payload)
+    def control(self, command: str) -> None:
+        self._control.put(messages.encode("control", command=command))
 
-    def event(self, payload: bytes) -> None:
-        self._events.put(payload)
+    def event(self, event: dict[str, Any]) -> None:
+        # Nobody subscribed (no observer): no encoding, no put. (The stubs say bool; it is a MatchingStatus.)
+        status: Any = self._events.matching_status
+        if getattr(status, "matching", status):
+            self._events.put(messages.encode("event", event=event))
 
-    def state(self, payload: bytes) -> None:
-        self._state.put(payload)
+    def state(self, state: dict[str, Any]) -> None:
+        self._state.put(messages.encode("state", **state))
 
 
 def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query], None]:

@@ -42,16 +42,18 @@ class Clock:
 
 
 class Sink:
-    def move_end(self, robot_id: int, payload: bytes) -> None:
+    live = False
+
+    def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
         pass
 
-    def control(self, payload: bytes) -> None:
+    def control(self, command: str) -> None:
         pass
 
-    def event(self, payload: bytes) -> None:
+    def event(self, event: dict[str, Any]) -> None:
         pass
 
-    def state(self, payload: bytes) -> None:
+    def state(self, state: dict[str, Any]) -> None:
         pass
 
 

@@ -20,7 +20,7 @@ from gather3d.rule import RULES, gathering3d
 from robot_agent.agent import AgentTimeouts, RobotAgent
 from robot_agent.clock import RobotClock, draw_frame, robot_frame_and_clock, robot_rng
 from robot_agent.compute import plan_move
-from robot_agent.link import Accepted, NoReply, Refused, Snapshot
+from robot_agent.link import Accepted, NoReply, Refusal, Snapshot
 
 
 class FakeWorld:
@@ -73,10 +73,10 @@ class FakeLink:
         if self.world.scripted_look_replies:
             return self.world.scripted_look_replies.pop(0)
         if self.robot_id in self.world.crashed:
-            return Refused(code="crashed", reason="robot crashed")
+            return Refusal(code="crashed", reason="robot crashed")
         if not self.world.started:
             self.world.started = self.looks >= 3  # the run starts while the robot keeps trying
-            return Refused(code="not_started", reason="the run has not started yet")
+            return Refusal(code="not_started", reason="the run has not started yet")
         rel = self.world.positions - self.world.positions[self.robot_id]
         return Snapshot(msg_id=msg_id, points_rel=self.world.rng.permutation(rel))
 
@@ -171,7 +171,7 @@ def test_crashed_stops_cycling_for_good_and_idles_until_stopped() -> None:
 def test_a_refused_move_or_a_silent_world_is_retried_after_a_pause() -> None:
     world = FakeWorld(UNIQUE_TOP)
     world.scripted_look_replies = [NoReply("timeout")]
-    world.scripted_move_replies = [Refused(code="moving", reason="already moving")]
+    world.scripted_move_replies = [Refusal(code="moving", reason="already moving")]
     agent, link = make_agent(world, 3)
     assert not agent.cycle()  # no snapshot
     assert not agent.cycle()  # move refused

@@ -56,7 +56,7 @@ def test_shutdown_waits_then_terminates_then_kills(group: ProcessGroup) -> None:
     assert os.getsid(polite.pid) == polite.pid
     assert os.getpgid(stubborn.pid) == stubborn.pid
     counts = group.shutdown(grace_s=0.2, kill_after_s=1.0)
-    assert counts == {"exited": 1, "terminated": 1, "killed": 1}
+    assert counts == {"exited": 1, "terminated": 1, "killed": 1, "signalled": ["polite", "stubborn"]}
     assert quick.popen.returncode == 0
     assert polite.popen.returncode == -signal.SIGTERM
     assert stubborn.popen.returncode == -signal.SIGKILL
@@ -67,7 +67,7 @@ def test_children_that_leave_by_themselves_are_not_signalled(group: ProcessGroup
     child = group.start("quick", "g3d_quick", [])
     group.write_pids()
     assert group.wait(20.0) == []
-    assert group.shutdown(grace_s=1.0) == {"exited": 1, "terminated": 0, "killed": 0}
+    assert group.shutdown(grace_s=1.0) == {"exited": 1, "terminated": 0, "killed": 0, "signalled": []}
     assert child.popen.returncode == 0
     assert (group.log_dir / "quick.log").read_text() == "done\n"
     assert (group.run_dir / "processes.json").read_text().strip() == f'{{\n "quick": {child.pid}\n}}'

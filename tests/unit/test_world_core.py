@@ -25,23 +25,34 @@ class Clock:
 
 
 class Sink:
+    """The typed sink, recording what a Zenoh sink would publish, as the messages it would encode."""
+
+    live = True
+
     def __init__(self) -> None:
         self.move_ends: list[tuple[int, dict[str, Any]]] = []
         self.controls: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self.states: list[dict[str, Any]] = []
 
-    def move_end(self, robot_id: int, payload: bytes) -> None:
-        self.move_ends.append((robot_id, messages.decode(payload, expect="move_end")))
+    def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
+        msg = {
+            "v": 1,
+            "type": "move_end",
+            "robot_id": robot_id,
+            "msg_id": msg_id,
+            **({"crashed": True} if crashed else {}),
+        }
+        self.move_ends.append((robot_id, msg))
 
-    def control(self, payload: bytes) -> None:
-        self.controls.append(messages.decode(payload, expect="control"))
+    def control(self, command: str) -> None:
+        self.controls.append({"v": 1, "type": "control", "command": command})
 
-    def event(self, payload: bytes) -> None:
-        self.events.append(messages.decode(payload, expect="event")["event"])
+    def event(self, event: dict[str, Any]) -> None:
+        self.events.append(event)
 
-    def state(self, payload: bytes) -> None:
-        self.states.append(messages.decode(payload, expect="state"))
+    def state(self, state: dict[str, Any]) -> None:
+        self.states.append(state)
 
 
 class Harness:
