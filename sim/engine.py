@@ -39,7 +39,7 @@ from gather3d.messages import Refusal
 from gather3d.metrics import summarize
 from gather3d.rule import RULES
 from robot_agent.clock import RobotClock, robot_frame_and_clock
-from robot_agent.compute import Plan, plan_move
+from robot_agent.compute import TELEMETRY_FRAME, Plan, plan_move, telemetry_decision
 from robot_agent.link import Accepted, Snapshot
 from world.core import WorldCore
 
@@ -134,7 +134,13 @@ class SimEngine:
     """One run of ``config`` in ``out_dir`` on simulated time; a scheduler drives it."""
 
     def __init__(
-        self, config: RunConfig, *, out_dir: Path, max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT
+        self,
+        config: RunConfig,
+        *,
+        out_dir: Path,
+        max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT,
+        until_gathered: bool = True,
+        record_telemetry: bool = False,
     ) -> None:
         if config.algorithm not in RULES:
             raise ConfigError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
@@ -156,6 +162,11 @@ class SimEngine:
         """Called every ``PROGRESS_EVERY`` Looks (a long run shows progress; the run never depends on it)."""
         self.max_looks = max_cycles_per_robot * config.n_robots
         self.time_limit_s = config.time_limit_s
+        self.until_gathered = until_gathered
+        """False: the swarm keeps cycling after gathering, to the time limit (``gather3d run --until time-limit``)."""
+        self.telemetry: list[dict[str, Any]] | None = [] if record_telemetry else None
+        """With ``record_telemetry``: each accepted decision's telemetry, as the robot process publishes it
+        (without ``v``/``type``), in order."""
         self._started = False
 
     # ------------------------------------------------------------ time
@@ -238,6 +249,16 @@ class SimEngine:
             return got
         robot.last_msg_id = max(robot.last_msg_id, got.msg_id)
         self.stats.moves += 1
+        if self.telemetry is not None:
+            self.telemetry.append(
+                {
+                    "robot_id": robot_id,
+                    "msg_id": got.msg_id,
+                    "look_msg_id": pending.look_msg_id,
+                    "frame": TELEMETRY_FRAME,
+                    "decision": telemetry_decision(pending.plan, frame=robot.frame),
+                }
+            )
         return Accepted(msg_id=got.msg_id, duration_s=got.t_end_s - got.t_s)
 
     def _refused(self, robot: SimRobot, refusal: Refusal) -> None:
@@ -257,6 +278,8 @@ class SimEngine:
         """The zenoh orchestrator's stop test: the world judges the swarm gathered and no planned crash is pending."""
         # The judgement can only hold once the model has announced it (``gathered_points``): cheap test first.
         m = self.model
+        if not self.until_gathered:
+            return False
         return m.pending_crashes == 0 and bool(m.gathered_points) and m.gathering_point() is not None
 
     def exhausted(self) -> bool:
@@ -278,6 +301,8 @@ class SimResult:
     summary: dict[str, Any]
     wall_s: float
     stats: SimStats
+    telemetry: list[dict[str, Any]] = field(default_factory=list)
+    """Each decision's telemetry (``record_telemetry``), as robot processes publish it."""
 
 
 def run_sim(
@@ -288,6 +313,8 @@ def run_sim(
     write_summary: bool = True,
     progress: Callable[[SimEngine], None] | None = None,
     max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT,
+    until_gathered: bool = True,
+    record_telemetry: bool = False,
 ) -> SimResult:
     """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
 
@@ -301,7 +328,13 @@ def run_sim(
 
     sched = make_scheduler(scheduler, config)
     t0 = time.perf_counter()
-    engine = SimEngine(config, out_dir=out_dir, max_cycles_per_robot=max_cycles_per_robot)
+    engine = SimEngine(
+        config,
+        out_dir=out_dir,
+        max_cycles_per_robot=max_cycles_per_robot,
+        until_gathered=until_gathered,
+        record_telemetry=record_telemetry,
+    )
     engine.on_progress = progress
     engine.start()
 
@@ -335,4 +368,6 @@ def run_sim(
         raise
     engine.stop(reason)
     summary = finish()
-    return SimResult(reason=reason, summary=summary, wall_s=summary["wall_s"], stats=engine.stats)
+    return SimResult(
+        reason=reason, summary=summary, wall_s=summary["wall_s"], stats=engine.stats, telemetry=engine.telemetry or []
+    )

@@ -2,7 +2,7 @@
 
 :class:`Swarm` opens a router-mode session (the children connect to it),
 declares the world's liveliness token, and publishes a real event log (see
-``observer_sim.py``) on ``keys.world_events`` and each decision's telemetry on
+``sim_fixtures.py``) on ``keys.world_events`` and each decision's telemetry on
 ``keys.telemetry(k)``, in the order the world and the robots send them.
 """
 
@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import zenoh
-from observer_sim import SimRun
+from sim_fixtures import SimRun
 
 from gather3d import messages
 from gather3d.keys import RunKeys

@@ -1,8 +1,8 @@
 """The observer process on real Zenoh: a live recording equals one rebuilt from the event log.
 
 The test plays the world and the robots (tests/observer_swarm.py): it
-publishes a real event log (made by the world's pure model and the robots' own
-Compute step, see tests/observer_sim.py) on ``keys.world_events`` and each
+publishes a real event log (made by the sim engine: the world's own core and
+the robots' own loop, see tests/sim_fixtures.py) on ``keys.world_events`` and each
 decision's telemetry on ``keys.telemetry(k)``, in the order the processes send
 them.
 """
@@ -24,8 +24,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import SimRun, frame_events, labelled_rows, make_config, rrd_entities, rrd_rows, simulate
 from observer_swarm import Swarm, start_observer, stop, wait_ready
+from sim_fixtures import SimRun, frame_events, labelled_rows, make_config, rrd_entities, rrd_rows, simulate
 
 from gather3d.config import CrashSpec
 from observer.rebuild import rebuild_recording

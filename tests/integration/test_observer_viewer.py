@@ -23,8 +23,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import make_config, rrd_entities, simulate
 from observer_swarm import Swarm, start_observer, stop, wait_ready
+from sim_fixtures import make_config, rrd_entities, simulate
 
 from observer.rebuild import rebuild_recording
 from orchestrator.view_cmd import viewer_binary

@@ -21,7 +21,7 @@ from run_helpers import Run, assert_all_live_gathered, start_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import frame_events, labelled_rows, rrd_entities, rrd_rows
+from sim_fixtures import frame_events, labelled_rows, rrd_entities, rrd_rows
 
 from gather3d.metrics import final_state
 

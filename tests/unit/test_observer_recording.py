@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import (
+from sim_fixtures import (
     SimRun,
     frame_events,
     labelled_rows,

@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import SimRun, frame_events, make_config, simulate, trail_events
+from sim_fixtures import SimRun, frame_events, make_config, simulate, trail_events
 
 from gather3d import messages
 from gather3d.config import CrashSpec

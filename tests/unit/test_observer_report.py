@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from observer_sim import make_config, simulate
+from sim_fixtures import make_config, simulate
 
 from gather3d.config import CrashSpec
 from gather3d.errors import ConfigError
