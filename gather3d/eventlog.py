@@ -97,21 +97,23 @@ def _numpy_default(value: Any) -> Any:
 
 
 def read_events(path: Path) -> Iterator[Event]:
-    """Events of a log in order. A torn last line (a killed writer) is skipped;
-    a malformed line elsewhere raises ConfigError naming the file and line."""
+    """Events of a log in order, read line by line (memory independent of the log's length).
+
+    A torn last line (a writer killed mid-line: no final newline) is skipped;
+    a malformed line elsewhere raises ConfigError naming the file and line.
+    """
     if not path.exists():
         raise ConfigError(f"no event log at {path}")
-    with path.open(encoding="utf-8") as f:
-        lines = f.readlines()
-    for lineno, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            event = json.loads(line)
-        except json.JSONDecodeError as exc:
-            if lineno == len(lines) and not line.endswith("\n"):
-                return
-            raise ConfigError(f"{path}:{lineno}: not a JSON event ({exc.msg})") from None
-        if not isinstance(event, dict) or event.get("kind") not in EVENT_KINDS:
-            raise ConfigError(f"{path}:{lineno}: not a gather3d event")
-        yield event
+    with path.open("rb") as f:
+        for lineno, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            try:
+                event = orjson.loads(line)
+            except orjson.JSONDecodeError as exc:
+                if not line.endswith(b"\n"):  # only the last line can lack its newline
+                    return
+                raise ConfigError(f"{path}:{lineno}: not a JSON event ({exc})") from None
+            if not isinstance(event, dict) or event.get("kind") not in EVENT_KINDS:
+                raise ConfigError(f"{path}:{lineno}: not a gather3d event")
+            yield event
