@@ -3,8 +3,9 @@
 A step is one event that changes what the 3D view shows (the start, a crash,
 the start or end of a move that goes somewhere): the robots' cloud, a trail
 segment, the figures that changed. Decisions (their geometry) and null moves
-are timed apart; "per event" is the mean over every event of the log. The event logs are real ones:
-the sim engine's (tests/sim_fixtures.py: the world's own core, the robots' own loop), so their ``t_s`` follows the runtime's clock model
+are timed apart; "per event" is the mean over every event of the log. The event
+logs are real ones: the sim engine's (tests/sim_fixtures.py: the world's own
+core, the robots' own loop), so their ``t_s`` follows the runtime's clock model
 and "per minute" means per minute of run time. Everything goes through the
 observer's one logging module, as the live process and ``gather3d record`` do.
 
