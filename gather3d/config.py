@@ -17,6 +17,12 @@ from gather3d.errors import ConfigError
 from gather3d.keys import RunKeys
 
 TRUNCATIONS = ("rigid", "random", "min")
+CONFIG_FILE = "config.json"
+"""A run directory's resolved configuration (:class:`RunConfig`)."""
+SUMMARY_FILE = "summary.json"
+"""A run directory's summary (:func:`gather3d.metrics.summarize` of its event log, plus the engine's figures)."""
+ROBOTS_DIR = "robots"
+"""A run directory's robot specs: ``robots/robot-K.json`` (:class:`RobotSpec`)."""
 
 
 def _number(name: str, value: Any) -> float:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import RunConfig
+from gather3d.config import CONFIG_FILE, RunConfig
 from gather3d.errors import ConfigError, ProtocolError
 from gather3d.eventlog import EVENTS_FILE, Event
 from gather3d.rule import RULES
@@ -37,7 +37,6 @@ from observer.untrusted import Faults, check_event, message_limit
 log = logging.getLogger(__name__)
 
 RECORDING_FILE = "recording.rrd"
-CONFIG_FILE = "config.json"
 
 
 @dataclass(frozen=True)

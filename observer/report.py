@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from gather3d.config import SUMMARY_FILE
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, Event, read_events
 from gather3d.geometry import Array
@@ -34,7 +35,6 @@ from observer.state import SwarmState
 REPORT_FILE = "report.md"
 TRAJECTORIES_PNG = "trajectories.png"
 METRICS_PNG = "metrics.png"
-SUMMARY_FILE = "summary.json"
 
 ALIVE_COLOUR = "#2f6fd6"
 CRASHED_COLOUR = "#d62f2f"

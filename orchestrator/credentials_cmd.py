@@ -18,12 +18,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from gather3d.config import RobotSpec, RunConfig
+from gather3d.config import CONFIG_FILE, ROBOTS_DIR, RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from transport.security import OBSERVER, ORCHESTRATOR, ROUTER_USERS_FILE, SECRETS_DIR, WORLD, RunSecrets, robot_user
-
-CONFIG_FILE = "config.json"
-ROBOTS_DIR = "robots"
 
 
 def add_parser(sub: Any) -> None:

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import RobotSpec, RunConfig
+from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, Event, read_events
 from gather3d.frames import LocalFrame
@@ -33,7 +33,6 @@ from gather3d.rule import RULES
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.compute import plan_move
 
-CONFIG_FILE = "config.json"
 DEFAULT_TOL = 1e-9
 """Share of the snapshot's scale by which a replayed destination may differ (floats are logged exactly)."""
 MAX_SHOWN = 20

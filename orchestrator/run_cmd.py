@@ -32,7 +32,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from gather3d.config import RobotSpec, RunConfig
+from gather3d.config import CONFIG_FILE, ROBOTS_DIR, SUMMARY_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
@@ -52,11 +52,8 @@ from transport.session import SessionSpec, free_loopback_endpoint, open_session,
 
 log = logging.getLogger(__name__)
 
-CONFIG_FILE = "config.json"
-SUMMARY_FILE = "summary.json"
 RECORDING_FILE = "recording.rrd"
 ZENOH_FILE = "zenoh.json"
-ROBOTS_DIR = "robots"
 INSECURE_WARNING = (
     "gather3d run: WARNING: --insecure: no authentication and no access control. Any process that reaches "
     "the router can move, crash or stop robots, fake the world and stop the run."

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
-from sim.engine import SimEngine, run_sim
+from sim.engine import SimEngine
+from sim.run import run_sim
 from sim.schedulers import SCHEDULERS
 
 ENGINES = ("zenoh", "sim")

@@ -44,14 +44,13 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
+from gather3d.config import CONFIG_FILE, SUMMARY_FILE
 from gather3d.errors import ConfigError
 from orchestrator.sweep_grid import RunParams, SweepSpec, builtin_campaigns, load_sweep, resolve_run
 
 RESULTS_JSONL = "results.jsonl"
 RESULTS_CSV = "results.csv"
 RESULTS_PARQUET = "results.parquet"
-CONFIG_FILE = "config.json"
-SUMMARY_FILE = "summary.json"
 ZENOH_GRACE_S = 120.0
 """A zenoh run is given its time limit plus this long (start-up, shutdown) before it is killed."""
 
@@ -117,7 +116,7 @@ def _run_zenoh(run_dir: Path, p: RunParams) -> dict[str, Any]:
 
 def execute_row(p: RunParams, runs_dir: Path) -> dict[str, Any]:
     """Run row ``p`` into ``runs_dir/KEY`` (from scratch) and return its results row."""
-    from sim.engine import run_sim
+    from sim.run import run_sim
 
     run_dir = runs_dir / p.key
     if run_dir.exists():

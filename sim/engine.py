@@ -23,7 +23,6 @@ scheduler give the same event log, byte for byte.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,18 +31,15 @@ from typing import Any
 
 from gather3d.config import RobotSpec, RunConfig
 from gather3d.errors import ConfigError
-from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.frames import LocalFrame
 from gather3d.geometry import Array
 from gather3d.messages import Refusal
-from gather3d.metrics import summarize
 from gather3d.rule import RULES
 from robot_agent.clock import RobotClock, robot_frame_and_clock
 from robot_agent.compute import TELEMETRY_FRAME, Plan, plan_move, telemetry_decision
 from robot_agent.link import Accepted, Snapshot
 from world.core import WorldCore
 
-SUMMARY_FILE = "summary.json"
 PROGRESS_EVERY = 500
 DEFAULT_MAX_CYCLES_PER_ROBOT = 20_000
 """Guard against a rule that never settles at one instant of simulated time: Looks per robot, then stop."""
@@ -291,83 +287,3 @@ class SimEngine:
         got = self.core.control("stop", reason=reason)
         if isinstance(got, Refusal):
             raise RuntimeError(f"the world refused to stop: {got}")
-
-
-@dataclass(frozen=True)
-class SimResult:
-    """What a sim run produced: the end reason, the summary (also in ``summary.json``) and its cost."""
-
-    reason: str
-    summary: dict[str, Any]
-    wall_s: float
-    stats: SimStats
-    telemetry: list[dict[str, Any]] = field(default_factory=list)
-    """Each decision's telemetry (``record_telemetry``), as robot processes publish it."""
-
-
-def run_sim(
-    config: RunConfig,
-    *,
-    out_dir: Path,
-    scheduler: str = "async",
-    write_summary: bool = True,
-    progress: Callable[[SimEngine], None] | None = None,
-    max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT,
-    until_gathered: bool = True,
-    record_telemetry: bool = False,
-) -> SimResult:
-    """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
-
-    Writes ``events.jsonl`` and (``write_summary``) ``summary.json``; the
-    summary is computed from the written log, as the zenoh engine's is, plus
-    ``engine`` = ``"sim"``, ``scheduler`` and the engine's own counters
-    (``sim.look_budget_exhausted``: the guard of ``max_cycles_per_robot``
-    Looks per robot, on average, was reached).
-    """
-    from sim.schedulers import make_scheduler  # schedulers import this module
-
-    sched = make_scheduler(scheduler, config)
-    t0 = time.perf_counter()
-    engine = SimEngine(
-        config,
-        out_dir=out_dir,
-        max_cycles_per_robot=max_cycles_per_robot,
-        until_gathered=until_gathered,
-        record_telemetry=record_telemetry,
-    )
-    engine.on_progress = progress
-    engine.start()
-
-    def finish(*, interrupted: bool = False) -> dict[str, Any]:
-        wall_s = time.perf_counter() - t0
-        summary = summarize(read_events(out_dir / EVENTS_FILE), wall_s=wall_s)
-        summary["engine"] = "sim"
-        summary["scheduler"] = scheduler
-        summary["interrupted"] = interrupted
-        summary["sim"] = {
-            "looks": engine.stats.looks,
-            "moves": engine.stats.moves,
-            "rule_cpu_s": engine.stats.rule_cpu_s,
-            "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
-            # A run ended by the Look budget says "stopped", as one where nothing can happen does.
-            "look_budget_exhausted": engine.exhausted(),
-            **engine.stats.extra,
-        }
-        if write_summary:
-            (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-        return summary
-
-    try:
-        reason = sched.drive(engine)
-    except KeyboardInterrupt:
-        engine.stop("stopped")
-        finish(interrupted=True)  # Ctrl-C: the results so far stay readable, as the zenoh engine's
-        raise
-    except BaseException:
-        engine.stop("stopped")
-        raise
-    engine.stop(reason)
-    summary = finish()
-    return SimResult(
-        reason=reason, summary=summary, wall_s=summary["wall_s"], stats=engine.stats, telemetry=engine.telemetry or []
-    )

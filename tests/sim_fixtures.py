@@ -15,7 +15,7 @@ from typing import Any
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, Event, read_events
 from gather3d.scenarios import SCENARIOS
-from sim.engine import run_sim
+from sim.run import run_sim
 
 
 @dataclass

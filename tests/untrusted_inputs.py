@@ -1,6 +1,6 @@
 """A valid run and catalogues of malformed messages, for the observer's untrusted-input tests.
 
-- :func:`valid_run`: a real run made by the sim engine (``sim.engine.run_sim``: the world
+- :func:`valid_run`: a real run made by the sim engine (``sim.run.run_sim``: the world
   process's own core and the robots' own Compute step), its ``config.json`` and
   ``events.jsonl``, and the decision telemetry the robots would publish (world axes at
   the robot, as docs/protocol.md says; computed here with the run's rule in a frame
@@ -28,7 +28,7 @@ from gather3d.keys import RunKeys
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from observer.decisions import self_index_of
-from sim.engine import run_sim
+from sim.run import run_sim
 
 NAN, INF = float("nan"), float("inf")
 HUGE = 2**64 - 1

@@ -13,7 +13,7 @@ from sim_fixtures import make_config
 from gather3d.config import CrashSpec
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENT_KINDS, EVENTS_FILE, EventLogWriter, read_events
-from sim.engine import run_sim
+from sim.run import run_sim
 
 
 def test_every_event_kind_the_world_writes_round_trips(tmp_path: Path) -> None:

@@ -22,7 +22,7 @@ from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.metrics import summarize
 from orchestrator.run_options import RunRequest, resolve
 from sim import SCHEDULERS, run_sim
-from sim.engine import SimResult
+from sim.run import SimResult
 
 
 def _config(scenario: str = "ball", n: int | None = 8, seed: int = 3, **kw: object) -> RunConfig:
