@@ -36,7 +36,6 @@ class WorldClient:
         self._n_robots = n_robots
         self._cond = threading.Condition()
         self.world_up = False
-        self.world_lost = False
         self.robots_up: set[int] = set()
         self.robots_lost: set[int] = set()
         liveliness = session.liveliness()
@@ -48,7 +47,6 @@ class WorldClient:
     def _on_world(self, sample: zenoh.Sample) -> None:
         with self._cond:
             if sample.kind == zenoh.SampleKind.DELETE:
-                self.world_lost = self.world_up
                 self.world_up = False
             else:
                 self.world_up = True
