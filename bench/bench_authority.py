@@ -14,10 +14,11 @@ it) unless ``--no-observer``.
 
 From each run: every robot's Look round trips (``stats/robot-K.json``
 ``look_rtt_s``, measured in the robot process, so they include its wait for
-a core at nice 19), the world's and the orchestrator's CPU share over the
-window (``/proc/<pid>/stat``; the embedded router lives in the orchestrator's
-process, so its share is where the router's authentication and access
-control would show), whole swarm cycles per second, and signs of lost
+a core at nice 19), the CPU share over the window of the world, the
+orchestrator, the observer and the robots together (``/proc/<pid>/stat``; the
+embedded router lives in the orchestrator's process, so its share is where
+the router's authentication and access control would show) and each one's
+CPU per swarm cycle, whole swarm cycles per second, and signs of lost
 publications: robots' ``move_end`` timeouts, Looks or Moves with no reply,
 and the events the observer received against those the world logged.
 
@@ -45,6 +46,18 @@ from typing import Any
 from procs import cpu_s, pct, sigterm_as_interrupt, spawn, stop_run, wait_file
 
 MODES = ("secured", "insecure")
+COMPONENTS = ("world", "orchestrator", "observer", "robots")
+
+
+def component_cpu_s(orchestrator_pid: int, pids: dict[str, int]) -> dict[str, float] | None:
+    """CPU seconds so far of the run's orchestrator, world, observer and robots (summed); None if one is gone."""
+    out = dict.fromkeys(COMPONENTS, 0.0)
+    for name, pid in [("orchestrator", orchestrator_pid), *pids.items()]:
+        seconds = cpu_s(pid)
+        if seconds is None:
+            return None
+        out[name if name in COMPONENTS else "robots"] += seconds
+    return out
 
 
 def run_once(
@@ -61,18 +74,20 @@ def run_once(
     load = os.getloadavg()[0]
     log = out.with_name(out.name + ".log")
     run: subprocess.Popen[bytes] | None = None
-    samples: list[tuple[float, float, float]] = []  # (wall, world cpu s, orchestrator cpu s)
+    # (wall, CPU seconds per component: world, orchestrator (with the embedded router), observer, robots summed)
+    samples: list[tuple[float, dict[str, float]]] = []
     try:
         run = spawn(args, log)
         if not wait_file(out / "events.jsonl", run, 60.0 + 0.5 * n, '"kind":"run_start"'):
             raise SystemExit(f"N={n}: the run did not start:\n{log.read_text(errors='replace')[-3000:]}")
         t_start = time.monotonic()
-        world_pid = json.loads((out / "processes.json").read_text())["world"]
+        pids = json.loads((out / "processes.json").read_text())
         while run.poll() is None:
             now = time.monotonic()
-            world, orchestrator = cpu_s(world_pid), cpu_s(run.pid)
-            if world is not None and orchestrator is not None and now <= t_start + window_s:
-                samples.append((now, world, orchestrator))
+            if now <= t_start + window_s:
+                cpu = component_cpu_s(run.pid, pids)
+                if cpu is not None:
+                    samples.append((now, cpu))
             time.sleep(0.25)
     finally:
         if run is not None:
@@ -86,10 +101,11 @@ def run_once(
         looks.extend(doc["look_rtt_s"])
         for k in lost:
             lost[k] += int(doc["stats"].get(k, 0))
-    world_share = orchestrator_share = float("nan")
+    shares = dict.fromkeys(COMPONENTS, float("nan"))
     if len(samples) >= 2 and samples[-1][0] > samples[0][0]:
-        (t0, w0, o0), (t1, w1, o1) = samples[0], samples[-1]
-        world_share, orchestrator_share = (w1 - w0) / (t1 - t0), (o1 - o0) / (t1 - t0)
+        (t0, c0), (t1, c1) = samples[0], samples[-1]
+        shares = {k: (c1[k] - c0[k]) / (t1 - t0) for k in COMPONENTS}
+    cycles_per_s = sum(summary["cycles_per_robot"]) / (summary["run_t_s"] or float("nan"))
     events = sum(1 for _ in (out / "events.jsonl").open("rb"))
     observed = observer_dropped = None
     if (out / "observer.json").exists():
@@ -103,9 +119,13 @@ def run_once(
         "look_rtt_s": looks,
         "look_p50_ms": 1e3 * pct(looks, 0.50),
         "look_p99_ms": 1e3 * pct(looks, 0.99),
-        "world_cpu_share": world_share,
-        "orchestrator_cpu_share": orchestrator_share,
-        "cycles_per_s": sum(summary["cycles_per_robot"]) / (summary["run_t_s"] or float("nan")),
+        "world_cpu_share": shares["world"],
+        "orchestrator_cpu_share": shares["orchestrator"],
+        "observer_cpu_share": shares["observer"],
+        "robots_cpu_share": shares["robots"],
+        "cycles_per_s": cycles_per_s,
+        # CPU per whole swarm cycle, by component (microseconds): where a secured cycle spends more.
+        "cpu_us_per_cycle": {k: 1e6 * v / cycles_per_s for k, v in shares.items()},
         "gathered": summary["gathered"],
         "ready_s": summary["orchestrator"]["ready_s"],
         "robot_stats_files": len(stats_files),
@@ -118,15 +138,16 @@ def run_once(
 
 
 COLS = [("N", 4), ("mode", 8), ("load", 5), ("looks", 6), ("p50 ms", 7), ("p99 ms", 7), ("world cpu", 9),
-        ("router+orch", 11), ("cyc/s", 6), ("ready s", 7), ("gathered", 8), ("end t/o", 7), ("no reply", 8),
-        ("obs/world ev", 13), ("obs drop", 8)]  # fmt: skip
+        ("router+orch", 11), ("robots cpu", 10), ("cyc/s", 6), ("ready s", 7), ("gathered", 8), ("end t/o", 7),
+        ("no reply", 8), ("obs/world ev", 13), ("obs drop", 8)]  # fmt: skip
 
 
 def row(r: dict[str, Any]) -> str:
     obs = "-" if r["observer_events"] is None else f"{r['observer_events']}/{r['world_events']}"
     cells = [r["n"], r["mode"], f"{r['load_avg_1m']:.1f}", r["looks"], f"{r['look_p50_ms']:.2f}",
              f"{r['look_p99_ms']:.1f}", f"{100 * r['world_cpu_share']:.0f}%",
-             f"{100 * r['orchestrator_cpu_share']:.0f}%", f"{r['cycles_per_s']:.0f}", f"{r['ready_s']:.1f}",
+             f"{100 * r['orchestrator_cpu_share']:.0f}%", f"{100 * r['robots_cpu_share']:.0f}%",
+             f"{r['cycles_per_s']:.0f}", f"{r['ready_s']:.1f}",
              "yes" if r["gathered"] else "no", r["move_end_timeouts"], r["no_replies"], obs,
              "-" if r["observer_dropped"] is None else r["observer_dropped"]]  # fmt: skip
     return " ".join(f"{c!s:>{w}}" for c, (_, w) in zip(cells, COLS, strict=True))
@@ -146,6 +167,9 @@ def compare(n: int, runs: list[dict[str, Any]]) -> dict[str, Any]:
             "world_cpu_share": [r["world_cpu_share"] for r in mine],
             "orchestrator_cpu_share": [r["orchestrator_cpu_share"] for r in mine],
             "cycles_per_s": [r["cycles_per_s"] for r in mine],
+            "cpu_us_per_cycle_median": {
+                k: statistics.median(r["cpu_us_per_cycle"][k] for r in mine) for k in COMPONENTS
+            },
             "move_end_timeouts": sum(r["move_end_timeouts"] for r in mine),
             "no_replies": sum(r["no_replies"] for r in mine),
             "observer_events": [r["observer_events"] for r in mine],
@@ -196,10 +220,20 @@ def main() -> int:
         print(f"{c['n']:>4} {sec['looks']:>6}/{ins['looks']:<6} {sec['look_p50_ms']:>8.2f} {ins['look_p50_ms']:>8.2f} "
               f"{c['ratio_p50']:>6.2f} {sec['look_p99_ms']:>8.1f} {ins['look_p99_ms']:>8.1f} {c['ratio_p99']:>6.2f} "
               f"{c['ratio_median_run_p50']:>13.2f} {cpu:>17}")  # fmt: skip
+    print("\nCPU per swarm cycle (us, median over runs), secured / insecure:")
+    for c in results:
+        cells = [
+            f"{k} {c['secured']['cpu_us_per_cycle_median'][k]:.0f} / {c['insecure']['cpu_us_per_cycle_median'][k]:.0f}"
+            for k in COMPONENTS
+        ]
+        print(f"{c['n']:>4} " + "; ".join(cells))
     for c in results:
         print(json.dumps(c))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # every child was stopped on the way out
+        sys.exit(130)

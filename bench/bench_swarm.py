@@ -62,7 +62,7 @@ from typing import Any
 from procs import cpu_s, pct, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
 
 from gather3d.keys import RunKeys
-from orchestrator.run_cmd import ROBOT_NICE
+from orchestrator.zenoh_run import ROBOT_NICE
 from transport.session import free_loopback_endpoint, open_session, router_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -265,4 +265,7 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # every child was stopped on the way out
+        sys.exit(130)
