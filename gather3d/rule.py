@@ -15,22 +15,16 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from functools import cached_property, partial
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gather3d.geometry import (
-    Array,
-    Circle2,
-    cocircle,
-    merge_coincident,
-    min_enclosing_circle,
-    snapshot_scale,
-    top_plane,
-)
+from gather3d import kernel
+from gather3d.compiled import compiled_decide
+from gather3d.geometry import Array
+from gather3d.kernel import KernelDecision
 from gather3d.tolerance import REL_TOL, Tolerance
-
-SQRT3_2 = math.sqrt(3.0) / 2.0
 
 
 class Case(StrEnum):
@@ -73,6 +67,22 @@ class Circle3:
     kind: CircleKind
 
 
+_CASES = (
+    Case.STAY_UNIQUE_TOP,
+    Case.TO_UNIQUE_TOP,
+    Case.TO_TRIANGLE_PEAK,
+    Case.TO_CLOSEST_OF_TWO,
+    Case.TO_CONE_VERTEX,
+    Case.TO_CIRCLE_FROM_INSIDE,
+    Case.TO_CIRCLE_FROM_BELOW,
+)
+"""Case by the kernel's case code (gather3d.kernel.STAY_UNIQUE_TOP ...)."""
+
+_KINDS = {kernel.CO_CIRCLE: CircleKind.CO_CIRCLE, kernel.MIN_ENCLOSING: CircleKind.MIN_ENCLOSING}
+
+_EMPTY = np.zeros((0, 3), dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class Decision:
     """A destination and every reason for it, in the snapshot's frame.
@@ -87,6 +97,12 @@ class Decision:
     position) and is empty when the robot climbs or stays.
     ``top_height`` is the highest height on the top plane (its positions differ
     by at most the tolerance); V and T are built on it.
+
+    A Decision made by the rule comes from the one pass of
+    :func:`gather3d.kernel.decide`; the arrays of its reasons (positions, top
+    positions, CS, S, V, T, candidates, tolerance) are built from that pass's
+    output when first read (:class:`_Reasons`): the sim engine reads only the
+    case and the destination.
     """
 
     destination: Array
@@ -103,6 +119,35 @@ class Decision:
     candidates: Array
     tolerance: Tolerance
 
+    @classmethod
+    def _from_kernel(cls, out: KernelDecision, raw: Array, rel_tol: float) -> Decision:
+        """The Decision of a kernel pass, its reasons left to :meth:`__getattr__`."""
+        case, dx, dy, dz, null, _, me, top_height, _, _, _, _, n_cand, _, indices = out
+        decision = object.__new__(cls)
+        vars(decision).update(
+            destination=np.array((dx, dy, dz)),
+            case=_CASES[case],
+            self_index=me,
+            top_count=(len(indices) - n_cand) // 2,
+            top_height=top_height,
+            _null_move=null,
+            _kernel_pass=(out, raw, rel_tol),
+        )
+        return decision
+
+    def __getattr__(self, name: str) -> object:
+        # Called only for an attribute not (yet) in the instance: a reason of a
+        # Decision made by the rule, built now from its kernel pass and kept.
+        state = vars(self)
+        kernel_pass = state.get("_kernel_pass")
+        if kernel_pass is None or name not in _LAZY_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        reasons = state.get("_reasons")
+        if reasons is None:
+            reasons = state["_reasons"] = _Reasons(*kernel_pass)
+        value = state[name] = getattr(reasons, name)
+        return value
+
     @property
     def on_top_plane(self) -> bool:
         """Whether the robot is on the top plane PL1 (CheckLevel3D returned 1)."""
@@ -111,150 +156,123 @@ class Decision:
     @property
     def is_null_move(self) -> bool:
         """True when the destination is the robot's own position (it stays)."""
+        null = vars(self).get("_null_move")
+        if null is not None:  # the kernel compared the same floats
+            return bool(null)
         return bool(np.array_equal(self.destination, self.positions[self.self_index]))
+
+
+class _Reasons:
+    """A kernel pass's output, turned into the reason fields of its :class:`Decision` on demand."""
+
+    def __init__(self, out: KernelDecision, raw: Array, rel_tol: float) -> None:
+        self._out = out
+        self._raw = raw
+        self._rel_tol = rel_tol
+        self._h = (len(out[14]) - out[12]) // 2
+
+    @cached_property
+    def tolerance(self) -> Tolerance:
+        return Tolerance.from_scale(self._out[5], rel_tol=self._rel_tol)
+
+    @cached_property
+    def positions(self) -> Array:
+        merged = self._out[13]
+        if len(merged) == 0:
+            return self._raw
+        return np.array(merged, dtype=np.float64).reshape(-1, 3)
+
+    @cached_property
+    def _indices(self) -> NDArray[np.intp]:
+        return np.asarray(self._out[14], dtype=np.intp)
+
+    @cached_property
+    def top_positions(self) -> Array:
+        top: Array = self.positions[self._indices[: self._h]]
+        return top
+
+    @cached_property
+    def on_circle(self) -> Array:
+        on: Array = self.top_positions[self._indices[self._h : 2 * self._h] == 1]
+        return on
+
+    @cached_property
+    def circle(self) -> Circle3 | None:
+        kind, cx, cy, r = self._out[8:12]
+        if kind == kernel.NO_CIRCLE:
+            return None
+        return Circle3(centre=np.array([cx, cy, self._out[7]]), radius=float(r), kind=_KINDS[int(kind)])
+
+    @cached_property
+    def cone_vertex(self) -> Array | None:
+        return np.array(self._out[1:4]) if self._out[0] == kernel.TO_CONE_VERTEX else None
+
+    @cached_property
+    def triangle_peak(self) -> Array | None:
+        return np.array(self._out[1:4]) if self._out[0] == kernel.TO_TRIANGLE_PEAK else None
+
+    @cached_property
+    def candidates(self) -> Array:
+        cands = self._indices[2 * self._h :]
+        if len(cands) == 0:
+            return _EMPTY
+        picked: Array = self.positions[cands]
+        return picked
+
+
+_LAZY_FIELDS = frozenset(
+    {"positions", "top_positions", "on_circle", "circle", "cone_vertex", "triangle_peak", "candidates", "tolerance"}
+)
 
 
 Rule = Callable[..., Decision]
 """A robot rule: ``rule(points, *, self_index) -> Decision`` (see :func:`gathering3d`)."""
 
-_EMPTY = np.zeros((0, 3), dtype=np.float64)
 
-
-def _validate(points: NDArray[np.float64], self_index: int) -> Array:
-    pts = np.asarray(points, dtype=np.float64)
+def _check_snapshot(pts: Array, self_index: int) -> None:
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise ValueError(f"points must have shape (n, 3) with n >= 1, got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("points must be finite")
     if not 0 <= self_index < len(pts):
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("points must be finite")
         raise ValueError(f"self_index {self_index} out of range for {len(pts)} points")
-    return pts
-
-
-def closest_point(me: Array, candidates: Array, *, eps: float) -> tuple[Array, Array]:
-    """ClosestPoint: the candidate nearest ``me`` (3D Euclidean) and all those tied with it.
-
-    Ties (distances within ``eps`` of the least) are broken by the smallest
-    (X, Y, Z) in the caller's frame: deterministic for the robot, arbitrary as
-    seen from outside since every robot has its own frame.
-    """
-    dist = np.linalg.norm(candidates - me, axis=1)
-    tied = candidates[dist <= dist.min() + eps]
-    if len(tied) > 1:
-        tied = tied[np.lexsort((tied[:, 2], tied[:, 1], tied[:, 0]))]
-    return tied[0].copy(), tied
-
-
-def triangle_peak(a: Array, b: Array) -> Array:
-    """ComputeTrianglePeak3D: apex T of the upward equilateral triangle on two same-height points.
-
-    The base is the horizontal segment between ``a`` and ``b``; it is taken at
-    the higher of their two heights (they differ by at most the tolerance), the
-    same "top height" the cone vertex uses, so the climb never goes down.
-    """
-    side = math.hypot(float(a[0] - b[0]), float(a[1] - b[1]))
-    base_z = max(float(a[2]), float(b[2]))
-    return np.array([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, base_z + SQRT3_2 * side])
-
-
-def cone_vertex(circle: Circle3) -> Array:
-    """ComputeConeVertex: apex V of the upward 45-degree cone on S (height = radius)."""
-    return np.asarray(circle.centre + np.array([0.0, 0.0, circle.radius]), dtype=np.float64)
-
-
-def compute_circle(
-    top_xy: Array, *, top_height: float, tol: Tolerance, use_cocircle: bool
-) -> tuple[Circle3, NDArray[np.bool_]]:
-    """ComputeCircle3D: S for the top positions and the mask of those on it (CS).
-
-    S is the circle of co-circularity when all positions lie on one circle (within
-    tolerance; any three non-collinear ones do), else their minimum enclosing
-    circle. CS is every top position within tolerance of S.
-    """
-    circle2: Circle2 | None = cocircle(top_xy, eps=tol.eps) if use_cocircle else None
-    kind = CircleKind.CO_CIRCLE
-    if circle2 is None:
-        circle2 = min_enclosing_circle(top_xy)
-        kind = CircleKind.MIN_ENCLOSING
-    if kind is CircleKind.CO_CIRCLE:
-        # cocircle() checked every position, in a form that stays exact for
-        # huge circles; recomputing |p - c| - r here would not.
-        on = np.ones(len(top_xy), dtype=np.bool_)
-    else:
-        on = np.abs(circle2.distances(top_xy) - circle2.radius) <= tol.eps
-    centre = np.array([circle2.centre_x, circle2.centre_y, top_height])
-    return Circle3(centre=centre, radius=circle2.radius, kind=kind), on
 
 
 def decide(
-    points: NDArray[np.float64], *, self_index: int, use_cocircle: bool = True, rel_tol: float = REL_TOL
+    points: NDArray[np.float64],
+    *,
+    self_index: int,
+    use_cocircle: bool = True,
+    rel_tol: float = REL_TOL,
+    compiled: bool = False,
 ) -> Decision:
     """ComputeDestination3D with its knobs exposed: :func:`gathering3d` is
     ``decide(points, self_index=i)``, :func:`gathering3d_mec` adds
     ``use_cocircle=False``. ``rel_tol`` scales the tolerance (see
     :mod:`gather3d.tolerance`); anything but the default is for studying
-    decision boundaries, not for robots.
+    decision boundaries, not for robots. ``compiled=True`` runs the same
+    kernel compiled by numba (:mod:`gather3d.compiled`; interpreted, with a
+    one-line notice, when numba is missing): the same Decision, faster.
     """
-    raw = _validate(points, self_index)
-    tol = Tolerance.from_scale(snapshot_scale(raw), rel_tol=rel_tol)
-    pts, me_index = merge_coincident(raw, eps=tol.eps, keep=self_index)
-    me = pts[me_index]
-
-    top_idx = top_plane(pts, eps=tol.eps)
-    top = pts[top_idx]
-    top_height = float(top[:, 2].max())
-    on_top = bool(np.any(top_idx == me_index))  # CheckLevel3D(...) == 1
-    h = len(top_idx)
-
-    circle: Circle3 | None = None
-    vertex: Array | None = None
-    peak: Array | None = None
-    candidates = _EMPTY
-    on_circle = top
-    if h == 1:
-        if on_top:
-            case, dest = Case.STAY_UNIQUE_TOP, me.copy()
-        else:
-            case, dest = Case.TO_UNIQUE_TOP, top[0].copy()
-            candidates = top
-    elif h == 2:
-        if on_top:
-            case = Case.TO_TRIANGLE_PEAK
-            peak = triangle_peak(top[0], top[1])
-            dest = peak.copy()
-        else:
-            case = Case.TO_CLOSEST_OF_TWO
-            dest, candidates = closest_point(me, top, eps=tol.eps)
-    else:
-        circle, on_mask = compute_circle(top[:, :2], top_height=top_height, tol=tol, use_cocircle=use_cocircle)
-        on_circle = top[on_mask]
-        me_on_circle = on_top and bool(on_mask[int(np.nonzero(top_idx == me_index)[0][0])])
-        if me_on_circle:
-            case = Case.TO_CONE_VERTEX
-            vertex = cone_vertex(circle)
-            dest = vertex.copy()
-        else:
-            case = Case.TO_CIRCLE_FROM_INSIDE if on_top else Case.TO_CIRCLE_FROM_BELOW
-            dest, candidates = closest_point(me, on_circle, eps=tol.eps)
-
-    return Decision(
-        destination=dest,
-        case=case,
-        positions=pts,
-        self_index=me_index,
-        top_count=h,
-        top_height=top_height,
-        top_positions=top,
-        on_circle=on_circle,
-        circle=circle,
-        cone_vertex=vertex,
-        triangle_peak=peak,
-        candidates=candidates,
-        tolerance=tol,
-    )
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    _check_snapshot(pts, self_index)
+    if not (rel_tol >= 0.0 and math.isfinite(rel_tol)):
+        raise ValueError(f"rel_tol must be finite and >= 0, got {rel_tol!r}")
+    # One argument type each, so numba compiles (and caches) one signature.
+    args = (int(self_index), bool(use_cocircle), float(rel_tol))
+    fast = compiled_decide() if compiled else None
+    flat = pts.reshape(-1)
+    # Compiled, the kernel takes the array; interpreted, a list (CPython indexes it far faster).
+    out = fast(flat, *args) if fast is not None else kernel.decide(flat.tolist(), *args)
+    if out[0] == kernel.NOT_FINITE:
+        raise ValueError("points must be finite")
+    if not math.isfinite(out[5]):
+        # Only for coordinates near the float limit; Tolerance.from_scale says why.
+        Tolerance.from_scale(out[5], rel_tol=rel_tol)
+    return Decision._from_kernel(out, pts, rel_tol)
 
 
-def gathering3d(points: NDArray[np.float64], *, self_index: int) -> Decision:
+def gathering3d(points: NDArray[np.float64], *, self_index: int, compiled: bool = False) -> Decision:
     """The paper's rule: where the robot at ``points[self_index]`` goes, and why.
 
     ``points`` (shape ``(n, 3)``, finite) are the positions the robot sees, itself
@@ -262,13 +280,28 @@ def gathering3d(points: NDArray[np.float64], *, self_index: int) -> Decision:
     tolerance) count once. The decision is in the same frame.
     Raises ValueError for an empty, misshapen or non-finite snapshot or a bad index.
     """
-    return decide(points, self_index=self_index)
+    return decide(points, self_index=self_index, compiled=compiled)
 
 
-def gathering3d_mec(points: NDArray[np.float64], *, self_index: int) -> Decision:
+def gathering3d_mec(points: NDArray[np.float64], *, self_index: int, compiled: bool = False) -> Decision:
     """Comparison variant: like :func:`gathering3d` but S is always the minimum enclosing circle."""
-    return decide(points, self_index=self_index, use_cocircle=False)
+    return decide(points, self_index=self_index, use_cocircle=False, compiled=compiled)
 
 
 RULES: dict[str, Rule] = {"gathering3d": gathering3d, "gathering3d-mec": gathering3d_mec}
 """Rules by the name ``--algorithm`` takes."""
+
+
+def rule_for(name: str, *, compiled: bool = False) -> Rule:
+    """The rule named ``name`` (a key of :data:`RULES`), interpreted or compiled.
+
+    ``compiled=True`` is for a process that decides for many robots (the sim
+    engine): it compiles the kernel now (or loads it from numba's cache), so
+    the first decision is not the slow one, and falls back to the interpreted
+    rule, with a one-line notice, when numba is not installed. Robot processes
+    use :data:`RULES` and never import numba.
+    """
+    rule = RULES[name]
+    if compiled and compiled_decide() is not None:
+        return partial(rule, compiled=True)
+    return rule
