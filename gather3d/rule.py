@@ -11,6 +11,7 @@ silent are listed, with their reasons, in ``docs/algorithm.md``.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -302,6 +303,7 @@ def rule_for(name: str, *, compiled: bool = False) -> Rule:
     use :data:`RULES` and never import numba.
     """
     rule = RULES[name]
-    if compiled and compiled_decide() is not None:
+    # A rule registered from elsewhere (a test's, a user's) may have no compiled form: it runs as it is.
+    if compiled and "compiled" in inspect.signature(rule).parameters and compiled_decide() is not None:
         return partial(rule, compiled=True)
     return rule

@@ -9,7 +9,8 @@ land in an in-process inbox (only ``move_end`` matters: it tells a robot its
 move ended; nothing else is built, ``live`` is False). Robot k is
 :class:`SimRobot`: the frame and clock ``robot_agent`` draws from its own
 seed, the same :func:`robot_agent.compute.plan_move` (the rule
-``RULES[config.algorithm]`` in the robot's local frame), and the same message
+``RULES[config.algorithm]`` in the robot's local frame, its kernel compiled by
+numba when installed: see :func:`gather3d.rule.rule_for`), and the same message
 ids (1, 2, 3, ... per robot, a Look then its Move).
 
 A scheduler (:mod:`sim.schedulers`) decides when each robot Looks and Moves,
@@ -34,7 +35,7 @@ from gather3d.errors import ConfigError
 from gather3d.frames import LocalFrame
 from gather3d.geometry import Array
 from gather3d.messages import Refusal
-from gather3d.rule import RULES
+from gather3d.rule import RULES, rule_for
 from robot_agent.clock import RobotClock, robot_frame_and_clock
 from robot_agent.compute import TELEMETRY_FRAME, Plan, plan_move, telemetry_decision
 from robot_agent.link import Accepted, Snapshot
@@ -142,7 +143,7 @@ class SimEngine:
             raise ConfigError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
         self.config = config
         self.out_dir = out_dir
-        self.rule = RULES[config.algorithm]
+        self.rule = rule_for(config.algorithm, compiled=True)  # the same kernel the robots run, compiled
         self.clock = SimClock()
         self._inbox = _Inbox(self.clock)
         # The log written inline: there are no queries to keep waiting, and a thread hand-off per event costs.
