@@ -43,6 +43,7 @@ The paper's circle through three nearly collinear top robots is about 1/(2h) tim
 (docs/algorithm.md, "Found by the adversarial search"), but h below the rule's tolerance REL_TOL
 makes them collinear: no destination of the rule lies farther than ~1/(2 REL_TOL) scales, while a
 "teleport" of 1e12 would leave the robot moving for ever."""
+_STALE = object()
 MAX_MSG_ID = 2**53
 """Message ids are ints in [0, MAX_MSG_ID] (exact in a JSON reader's double as well as in int64)."""
 
@@ -244,6 +245,7 @@ class WorldModel:
             if not 0 <= c.robot_id < n:
                 raise ValueError(f"crash plan names robot {c.robot_id}, there are {n}")
         self._armed: list[tuple[float, int]] = []  # (due t_s, robot_id), kept sorted
+        self._due_cache: float | None | object = _STALE
         self._gathered_points: list[Point] = []
         self._first_gathered_t: float | None = None
 
@@ -317,13 +319,19 @@ class WorldModel:
         return np.where(en_route[:, None], interp, self._stop)
 
     def next_due_s(self) -> float | None:
-        """The time of the next move end or armed crash, or None when nothing is due."""
-        due = math.inf
-        if self._moving.any():
-            due = float(self._t1[self._moving].min())
-        if self._armed:
-            due = min(due, self._armed[0][0])
-        return None if due == math.inf else due
+        """The time of the next move end or armed crash, or None when nothing is due.
+
+        Cached: asked a dozen times a cycle, it changes only when a move starts
+        or ends, a robot crashes or a crash is armed (each clears the cache).
+        """
+        if self._due_cache is _STALE:
+            due = math.inf
+            if self._moving.any():
+                due = float(self._t1[self._moving].min())
+            if self._armed:
+                due = min(due, self._armed[0][0])
+            self._due_cache = None if due == math.inf else due
+        return self._due_cache  # type: ignore[return-value]
 
     def gathering_point(self) -> Point | None:
         """The gathering judgement on ground truth, or None when it does not hold.
@@ -448,6 +456,7 @@ class WorldModel:
         self._t0[robot_id] = t_s
         self._t1[robot_id] = t_s + duration
         self._moving[robot_id] = True
+        self._due_cache = _STALE
         self._move_msg[robot_id] = msg_id
         self._move_null[robot_id] = null_move
         self._move_look_epoch[robot_id] = look.epoch
@@ -493,6 +502,7 @@ class WorldModel:
                     out.extend(self._judge(due))
                 continue
             _, robot_id = self._armed.pop(0)
+            self._due_cache = _STALE
             if self._alive[robot_id]:
                 out.append(self._crash(robot_id, t_s=due, cause="plan"))
                 out.extend(self._judge(due))
@@ -538,6 +548,7 @@ class WorldModel:
         self._pos[robot_id] = stop
         self._stop[robot_id] = stop
         self._moving[robot_id] = False
+        self._due_cache = _STALE
         self._cycles[robot_id] += 1
         self._null_epoch[robot_id] = self._move_look_epoch[robot_id] if null_move else -1
         if not np.array_equal(stop, start):
@@ -565,6 +576,7 @@ class WorldModel:
             self._pos[robot_id] = here
             self._stop[robot_id] = here
             self._moving[robot_id] = False
+            self._due_cache = _STALE
             self._move_msg[robot_id] = -1
         self._alive[robot_id] = False
         return Crash(
@@ -591,6 +603,7 @@ class WorldModel:
     def _arm(self, due_s: float, robot_id: int) -> None:
         self._armed.append((due_s, robot_id))
         self._armed.sort()
+        self._due_cache = _STALE
 
     def _advance_clock(self, t_s: float) -> None:
         self._check_advanced(t_s)
