@@ -61,7 +61,9 @@ def fingerprint(m: WorldModel) -> Any:
     """Everything a request could change, as comparable plain data."""
     arrays = {k: v.tolist() for k, v in vars(m).items() if isinstance(v, np.ndarray)}
     plain = {
-        k: v for k, v in vars(m).items() if not isinstance(v, np.ndarray | np.random.Generator) and k not in ("_now", "_due_cache")
+        k: v
+        for k, v in vars(m).items()
+        if not isinstance(v, np.ndarray | np.random.Generator) and k not in ("_now", "_due_cache")
     }
     rngs = {k: v.bit_generator.state for k, v in vars(m).items() if isinstance(v, np.random.Generator)}
     return repr((arrays, plain, rngs))
