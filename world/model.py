@@ -245,7 +245,7 @@ class WorldModel:
             if not 0 <= c.robot_id < n:
                 raise ValueError(f"crash plan names robot {c.robot_id}, there are {n}")
         self._armed: list[tuple[float, int]] = []  # (due t_s, robot_id), kept sorted
-        self._due_cache: float | None | object = _STALE
+        self._due_cache: float | object | None = _STALE
         self._gathered_points: list[Point] = []
         self._first_gathered_t: float | None = None
 
