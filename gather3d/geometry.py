@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gather3d import kernel
+from gather3d.tolerance import Tolerance
 
 Array = NDArray[np.float64]
 
@@ -141,3 +142,44 @@ def horizontal_planes(points: Array, *, eps: float) -> list[NDArray[np.intp]]:
     z = points[order, 2]
     cuts = np.nonzero(z[:-1] - z[1:] > eps)[0] + 1
     return [np.sort(part) for part in np.split(order, cuts)]
+
+
+def diameter(points: Array) -> float:
+    """The largest distance between two of ``points`` (shape ``(n, 3)``, any frame); 0 for fewer than two.
+
+    Exactly ``max |p_i - p_j|`` as numpy's norm computes it, in O(n) memory:
+    duplicates are dropped (a gathered swarm is one point), squared distances
+    come from the Gram matrix of the centred points in row blocks (one matrix
+    product, not n x n x 3 differences), and the rows whose farthest point is
+    within 1e-9 of the largest are measured again directly, so rounding in the
+    Gram form cannot pick the wrong pair.
+    """
+    p = np.unique(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0)
+    if len(p) < 2:
+        return 0.0
+    c = p - p.mean(axis=0)
+    sq = np.einsum("ij,ij->i", c, c)
+    block = 512
+    row_max = np.empty(len(c))
+    for i in range(0, len(c), block):
+        d2 = sq[i : i + block, None] + sq[None, :] - 2.0 * (c[i : i + block] @ c.T)
+        row_max[i : i + block] = d2.max(axis=1)
+    # Only rows whose farthest point is nearly the farthest of all can hold the diameter.
+    rows = np.nonzero(row_max >= float(row_max.max()) * (1.0 - 1e-9))[0]
+    return max(float(np.linalg.norm(p - p[r], axis=1).max()) for r in rows)
+
+
+def distinct_and_top(points: Array) -> tuple[int, int]:
+    """How many distinct positions ``points`` hold and how many of them lie on the top plane.
+
+    "Distinct" and "on the top plane" with the tolerance a robot seeing these
+    points would use (:class:`gather3d.tolerance.Tolerance` of their
+    :func:`snapshot_scale`, the rule's own): the one count the world's status,
+    the progress line and the observer all report.
+    """
+    unique = np.unique(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0)
+    if len(unique) == 0:
+        return 0, 0
+    eps = Tolerance.from_scale(snapshot_scale(unique)).eps
+    distinct, _ = merge_coincident(unique, eps=eps, keep=0)
+    return len(distinct), len(horizontal_planes(distinct, eps=eps)[0])

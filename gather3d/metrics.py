@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from gather3d.eventlog import Event
-from gather3d.geometry import Array, snapshot_scale
+from gather3d.geometry import Array, diameter, snapshot_scale
 
 INVARIANT_REL_TOL = 1e-7
 """Height drops smaller than this share of the initial scale are rounding, not breaches."""
@@ -62,19 +62,6 @@ def _run_start(events: Sequence[Event]) -> Event:
 def initial_positions(events: Sequence[Event]) -> Array:
     """Robot k's starting position is row k (world frame)."""
     return np.array(_run_start(events)["positions"], dtype=np.float64).reshape(-1, 3)
-
-
-def diameter(points: Array) -> float:
-    """The largest distance between two of ``points`` (0 for fewer than two)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if len(p) < 2:
-        return 0.0
-    best = 0.0
-    # Row blocks keep memory at O(block x n) for large swarms.
-    for i in range(0, len(p), 256):
-        d = np.linalg.norm(p[i : i + 256, None, :] - p[None, :, :], axis=2)
-        best = max(best, float(d.max()))
-    return best
 
 
 def final_state(events: Sequence[Event]) -> tuple[Array, np.ndarray[Any, np.dtype[np.bool_]]]:

@@ -21,8 +21,7 @@ from typing import Any
 import numpy as np
 
 from gather3d.eventlog import Event
-from gather3d.geometry import Array, horizontal_planes, merge_coincident, snapshot_scale
-from gather3d.tolerance import Tolerance
+from gather3d.geometry import Array, diameter, distinct_and_top
 
 
 @dataclass(frozen=True)
@@ -59,38 +58,16 @@ class Change:
 NOTHING = Change()
 
 
-def diameter(points: Array) -> float:
-    """Largest distance between two of ``points`` (shape ``(n, 3)``); 0 for fewer than two.
-
-    Exact duplicates are dropped first (a gathered swarm is one point), and the
-    distances come from the Gram matrix of the centred points: one matrix
-    product instead of n x n x 3 differences (measured ~5x faster at 200 robots
-    than :func:`gather3d.metrics.diameter`, equal within ~1e-12 of the scale).
-    """
-    p = np.unique(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0)
-    if len(p) < 2:
-        return 0.0
-    p = p - p.mean(axis=0)
-    sq = np.einsum("ij,ij->i", p, p)
-    d2 = sq[:, None] + sq[None, :] - 2.0 * (p @ p.T)
-    return float(np.sqrt(max(float(d2.max()), 0.0)))
-
-
 def configuration_metrics(positions: Array, alive: np.ndarray[Any, np.dtype[np.bool_]], *, cycles_done: int) -> Metrics:
     """:class:`Metrics` of robots at ``positions`` (crashed ones included: robots see them),
     with the core's own tolerance for "same point" and "same plane"."""
-    # Exact duplicates first (a gathered swarm is mostly that): merging them is
-    # what merge_coincident would do, at numpy speed.
-    unique = np.unique(positions, axis=0)
-    tol = Tolerance.from_scale(snapshot_scale(unique))
-    distinct, _ = merge_coincident(unique, eps=tol.eps, keep=0)
-    top = horizontal_planes(distinct, eps=tol.eps)[0]
+    distinct, top = distinct_and_top(positions)
     live = positions[alive]
     return Metrics(
         diameter=diameter(positions),
         diameter_live=diameter(live),
-        distinct_positions=len(distinct),
-        top_plane_positions=len(top),
+        distinct_positions=distinct,
+        top_plane_positions=top,
         top_height=float(positions[:, 2].max()),
         cycles_done=cycles_done,
         live_robots=int(alive.sum()),

@@ -31,8 +31,7 @@ import numpy as np
 
 from gather3d.config import ClockSpec, CrashSpec, RunConfig
 from gather3d.errors import ConfigError
-from gather3d.geometry import Array
-from gather3d.metrics import diameter
+from gather3d.geometry import Array, diameter
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 

@@ -48,8 +48,7 @@ import numpy as np
 
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
-from gather3d.geometry import snapshot_scale, top_plane
-from gather3d.metrics import diameter
+from gather3d.geometry import diameter, snapshot_scale, top_plane
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from gather3d.tolerance import REL_TOL

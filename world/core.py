@@ -33,13 +33,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-import numpy as np
-
 from gather3d import messages
 from gather3d.config import RunConfig
 from gather3d.errors import ProtocolError
 from gather3d.eventlog import EVENTS_FILE
-from gather3d.geometry import horizontal_planes
+from gather3d.geometry import diameter, distinct_and_top
 from gather3d.messages import Refusal
 from world import events
 from world.logwriter import AsyncEventLog
@@ -464,11 +462,7 @@ class WorldCore:
         m = self.model
         positions = m.positions_at(now)
         point = m.gathering_point()
-        diameter = 0.0
-        if len(positions) > 1:
-            diff = positions[:, None, :] - positions[None, :, :]
-            diameter = float(np.sqrt((diff * diff).sum(axis=2).max()))
-        top = positions[horizontal_planes(positions, eps=m.contact_tol)[0]]
+        _, top_count = distinct_and_top(positions)
         return {
             "t_s": self._t(now) if self._start_t is not None else 0.0,
             "started": self._start_t is not None,
@@ -480,8 +474,8 @@ class WorldCore:
             "cycles": m.cycles.tolist(),
             "gathered": point is not None,
             "gathering_point": None if point is None else _lst(point),
-            "diameter": diameter,
-            "top_count": len(np.unique(top, axis=0)),
+            "diameter": diameter(positions),
+            "top_count": top_count,
             "pending_crashes": m.pending_crashes,
             "truncated_moves": m.truncated_moves,
             "rejected": self.rejected,

@@ -24,7 +24,7 @@ import pytest
 
 from gather3d import rule as rule_mod
 from gather3d.config import RunConfig
-from gather3d.metrics import diameter
+from gather3d.geometry import diameter
 from orchestrator.replay_cmd import replay_run
 from sim import run_sim
 

@@ -156,13 +156,25 @@ def test_a_log_without_run_start_is_refused() -> None:
         metrics.summarize([{"seq": 0, "t_s": 0.0, "kind": "join", "robot_id": 0}])
 
 
-def test_diameter_is_blockwise_exact() -> None:
+@pytest.mark.parametrize("n", [2, 3, 10, 600, 1300])
+@pytest.mark.parametrize("shape", ["ball", "far", "gathered", "line"])
+def test_the_one_diameter_equals_brute_force_exactly(n: int, shape: str) -> None:
     import numpy as np
 
-    pts = np.random.default_rng(0).normal(size=(600, 3))
+    from gather3d.geometry import diameter
+
+    rng = np.random.default_rng(n)
+    pts = rng.normal(size=(n, 3))
+    if shape == "far":  # far from the origin: the Gram form loses digits, the result must not
+        pts = pts * 1e-3 + 1e6
+    elif shape == "gathered":
+        pts[: n // 2] = pts[0]
+    elif shape == "line":
+        pts = np.outer(rng.uniform(size=n), [1.0, 2.0, 3.0])
     brute = float(np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2).max())
-    assert metrics.diameter(pts) == brute
-    assert metrics.diameter(pts[:1]) == 0.0
+    assert diameter(pts) == brute
+    assert diameter(pts[:1]) == 0.0
+    assert diameter(np.repeat(pts[:1], 5, axis=0)) == 0.0
 
 
 def test_looks_seeing_motion_matches_a_brute_force_count() -> None:

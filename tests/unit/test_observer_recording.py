@@ -23,7 +23,8 @@ from sim_fixtures import (
 
 from gather3d.config import CrashSpec
 from gather3d.errors import ConfigError
-from gather3d.metrics import diameter, final_state
+from gather3d.geometry import diameter
+from gather3d.metrics import final_state
 from observer.rebuild import rebuild_recording
 from observer.state import SwarmState
 

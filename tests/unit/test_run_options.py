@@ -10,7 +10,7 @@ import pytest
 
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.errors import ConfigError
-from gather3d.metrics import diameter
+from gather3d.geometry import diameter
 from orchestrator import cli
 from orchestrator.progress import Progress, status_line
 from orchestrator.run_options import RunRequest, parse_crash_plan, resolve
