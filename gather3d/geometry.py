@@ -164,8 +164,11 @@ def diameter(points: Array) -> float:
     for i in range(0, len(c), block):
         d2 = sq[i : i + block, None] + sq[None, :] - 2.0 * (c[i : i + block] @ c.T)
         row_max[i : i + block] = d2.max(axis=1)
-    # Only rows whose farthest point is nearly the farthest of all can hold the diameter.
-    rows = np.nonzero(row_max >= float(row_max.max()) * (1.0 - 1e-9))[0]
+    if np.isfinite(row_max).all():
+        # Only rows whose farthest point is nearly the farthest of all can hold the diameter.
+        rows = np.nonzero(row_max >= float(row_max.max()) * (1.0 - 1e-9))[0]
+    else:  # squares overflowed (coordinates near the float limit): measure every row directly
+        rows = np.arange(len(p))
     return max(float(np.linalg.norm(p - p[r], axis=1).max()) for r in rows)
 
 

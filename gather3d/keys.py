@@ -7,7 +7,6 @@ robot k its own keys and nothing else (``transport/security.py``):
 
     gather3d/run/<run_id>/world/alive           liveliness token of the world
     gather3d/run/<run_id>/world/control         queryable (world): start, status, stop (orchestrator asks)
-    gather3d/run/<run_id>/world/state           publication (world): ground truth, for observers
     gather3d/run/<run_id>/world/events          publication (world): every event-log line, live
     gather3d/run/<run_id>/control               publication (world -> robots): start, stop
     gather3d/run/<run_id>/observer/alive        liveliness token of the observer (subscribed, recording open)
@@ -63,10 +62,6 @@ class RunKeys:
     @property
     def world_control(self) -> str:
         return f"{self.prefix}/world/control"
-
-    @property
-    def world_state(self) -> str:
-        return f"{self.prefix}/world/state"
 
     @property
     def world_events(self) -> str:

@@ -25,8 +25,6 @@ Types (direction; fields besides ``v`` and ``type``):
   ``decision`` (see :func:`decision_to_wire`, in world coordinates).
 - ``control`` (orchestrator <-> world; world -> robots): ``command`` (``start``,
   ``status``, ``stop``) and, in replies, whatever the command reports.
-- ``state`` (world -> observers, published): ``seq``, ``t_s``, ``positions``,
-  ``moving``, ``alive``, ``cycles``, ``gathered``.
 - ``event`` (world -> observers, published): ``event`` (one event-log line, see
   :mod:`gather3d.eventlog`).
 - ``error`` (reply to anything refused): ``code``, ``reason``.
@@ -47,9 +45,7 @@ SCHEMA_VERSION = 1
 MAX_COORDINATE = 1e12
 """Coordinates (world units) larger than this are refused as absurd."""
 
-TYPES = frozenset(
-    {"look", "snapshot", "move", "move_ack", "move_end", "decision", "control", "state", "event", "error"}
-)
+TYPES = frozenset({"look", "snapshot", "move", "move_ack", "move_end", "decision", "control", "event", "error"})
 
 Message = dict[str, Any]
 

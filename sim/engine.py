@@ -89,9 +89,6 @@ class _Inbox:
     def event(self, event: dict[str, Any]) -> None:
         pass
 
-    def state(self, state: dict[str, Any]) -> None:
-        pass
-
 
 @dataclass
 class SimRobot:

@@ -147,7 +147,7 @@ def envelope_breakers(good: bytes) -> list[tuple[str, bytes]]:
         ("version true", _pack({**msg, "v": True})),
         ("version 1.0", _pack({**msg, "v": 1.0})),
         ("version missing", _pack({k: v for k, v in msg.items() if k != "v"})),
-        ("a state message", messages.encode("state", seq=1, t_s=0.0, positions=[], moving=[], alive=[], cycles=[])),
+        ("a state message", _pack({"v": 1, "type": "state", "seq": 1, "t_s": 0.0, "positions": []})),
         ("nested 50000 deep", _raw_map(msg, body, b"\x91" * 50_000 + b"\xc0")),
         ("int map keys", _raw_map(msg, body, _pack({1: 2}))),
         ("an ext type", _pack({**msg, body: msgpack.ExtType(5, b"xx")})),
@@ -289,8 +289,8 @@ def hostile_telemetry(run: ValidRun) -> list[tuple[str, str, bytes]]:
 
 
 def hostile_state() -> list[bytes]:
-    """Payloads for ``keys.world_state`` (the observer does not subscribe to it: they must change nothing)."""
-    return [_pack({"v": 1, "type": []}), random.Random(8).randbytes(100), messages.encode("state", seq="x")]
+    """Payloads for a key the observer does not subscribe to (``.../world/state``): they must change nothing."""
+    return [_pack({"v": 1, "type": []}), random.Random(8).randbytes(100), _pack({"v": 1, "type": "state", "seq": "x"})]
 
 
 def robot_rows(path: Path) -> list[tuple[int, list[Any]]]:

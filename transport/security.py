@@ -229,8 +229,8 @@ def acl_settings(keys: RunKeys, n_robots: int) -> dict[str, Any]:
     n = _check_n(n_robots)
     robots = [robot_user(k) for k in range(n)]
     served = [keys.world_control, keys.look_pattern, keys.move_pattern]
-    world_puts = [keys.world_state, keys.world_events, keys.control, *(keys.move_end(k) for k in range(n))]
-    observed = [keys.world_events, keys.world_state, keys.telemetry_pattern]
+    world_puts = [keys.world_events, keys.control, *(keys.move_end(k) for k in range(n))]
+    observed = [keys.world_events, keys.telemetry_pattern]
     acl = _Acl()
     acl.allow([WORLD], "world/serve", ["declare_queryable", "reply"], "ingress", served)
     acl.allow([WORLD], "world/asked", ["query"], "egress", served)

@@ -46,8 +46,6 @@ from world.model import MAX_MSG_ID, Crash, Gathered, Look, MoveEnd, MoveStart, O
 log = logging.getLogger(__name__)
 _T = TypeVar("_T")
 
-STATE_PERIOD_S = 0.05
-"""``keys.world_state`` is published this often (20 Hz) once the run has started."""
 MAX_WAIT_S = 0.5
 """The scheduler re-checks at least this often, so a stop is never waited on for long."""
 STOP_REASONS = ("gathered", "time_limit", "stopped")
@@ -69,7 +67,7 @@ class Sink(Protocol):
     """Where the world's publications go (a Zenoh implementation in :mod:`world.service`).
 
     Typed: a sink that publishes encodes. ``live`` False (the sim engine: nobody
-    listens in-process) skips building the event and state publications at all.
+    listens in-process) skips building the event publications at all.
     """
 
     live: bool
@@ -82,9 +80,6 @@ class Sink(Protocol):
 
     def event(self, event: dict[str, Any]) -> None:
         """Publish one event-log line as written (may be dropped)."""
-
-    def state(self, state: dict[str, Any]) -> None:
-        """Publish the ground truth now (may be dropped)."""
 
 
 def _lst(p: Any) -> list[float]:
@@ -146,8 +141,6 @@ class WorldCore:
         self._start_t: float | None = None
         self._early: list[tuple[float, str, dict[str, Any]]] = []
         self._stopping = False  # a stop was announced: robot tokens vanishing are not crashes
-        self._state_seq = 0
-        self._next_state_t = 0.0
         self._log = AsyncEventLog(
             out_dir / EVENTS_FILE, publish=sink.event if sink.live else None, threaded=log_in_thread
         )
@@ -276,24 +269,17 @@ class WorldCore:
                 self._apply(self.model.crash(robot_id, t_s=now, cause="killed"))
 
     def tick(self) -> float:
-        """Scheduler step (lock held by the caller): process what fell due, publish the state when due.
+        """Scheduler step (lock held by the caller): process what fell due.
 
         Returns how long the caller may wait on :attr:`wake` before the next step.
         """
         if self.closed:
             return MAX_WAIT_S
         now = self._now()
-        if self._start_t is not None and now >= self._next_state_t and self._sink.live:
-            self._publish_state(now)
-            self._next_state_t += STATE_PERIOD_S
-            if self._next_state_t <= now:  # fell behind (a long lock hold): keep the period, skip the backlog
-                self._next_state_t = now + STATE_PERIOD_S
         wait = MAX_WAIT_S
         due = self.model.next_due_s()
         if due is not None:
             wait = min(wait, due - now)
-        if self._start_t is not None:
-            wait = min(wait, self._next_state_t - now)
         return max(wait, 0.0)
 
     def flush_log(self) -> None:
@@ -387,7 +373,6 @@ class WorldCore:
         self.model.start(t_s=now)
         self._emit_early()
         self._emit(now, events.run_start(self.config, self.model))
-        self._next_state_t = now
         self._sink.control("start")
         self.wake.notify_all()
 
@@ -482,18 +467,3 @@ class WorldCore:
             "internal_errors": self.internal_errors,
             "contact_tol": m.contact_tol,
         }
-
-    def _publish_state(self, now: float) -> None:
-        m = self.model
-        self._state_seq += 1
-        self._sink.state(
-            {
-                "seq": self._state_seq,
-                "t_s": self._t(now),
-                "positions": m.positions_at(now).tolist(),
-                "moving": m.moving.tolist(),
-                "alive": m.alive.tolist(),
-                "cycles": m.cycles.tolist(),
-                "gathered": m.gathering_point() is not None,
-            }
-        )

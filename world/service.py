@@ -4,7 +4,7 @@ Declares the queryables ``keys.look_pattern`` and ``keys.move_pattern`` (one
 each for every robot's own key: the robot is the one its key names, see
 :func:`gather3d.keys.parse_robot_id`) and ``keys.world_control``, the
 publishers (``move_end`` per robot and ``keys.control`` with congestion
-control BLOCK; ``keys.world_events`` and ``keys.world_state`` with DROP), a
+control BLOCK; ``keys.world_events`` with DROP, and only while someone subscribes), a
 liveliness subscriber on ``keys.robot_alive_pattern`` (joins and crashes),
 then the world's own liveliness token ``keys.world_alive``: the sign it is
 ready. With access control on (``transport/security.py``) only the world may
@@ -53,7 +53,6 @@ class ZenohSink:
         self._move_end: dict[int, Any] = {}
         self._control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
         self._events = session.declare_publisher(keys.world_events, congestion_control=zenoh.CongestionControl.DROP)
-        self._state = session.declare_publisher(keys.world_state, congestion_control=zenoh.CongestionControl.DROP)
 
     def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
         fields: dict[str, Any] = {"robot_id": robot_id, "msg_id": msg_id}
@@ -75,9 +74,6 @@ class ZenohSink:
         status: Any = self._events.matching_status
         if getattr(status, "matching", status):
             self._events.put(messages.encode("event", event=event))
-
-    def state(self, state: dict[str, Any]) -> None:
-        self._state.put(messages.encode("state", **state))
 
 
 def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query], None]:

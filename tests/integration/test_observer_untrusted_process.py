@@ -6,7 +6,7 @@ telemetry on ``keys.telemetry(k)``, in the order the processes send them, with e
 tests/untrusted_inputs.py's catalogues mixed in: malformed envelopes, random bytes, truncated
 msgpack, wrong versions, wrong kinds and field types, NaN positions, robot ids "04", -1,
 2**64-1 and true (10**30 in a key), 1 MB payloads, lists of 10**5 points, telemetry on keys that
-name no robot of the run, and garbage on ``keys.world_state`` (which the observer does not read).
+name no robot of the run, and garbage on ``.../world/state`` (a key the observer does not read).
 The observer must stay up, end by itself on the real ``run_end``, report every refusal by
 category, and record exactly what it records of the valid run alone.
 """
@@ -54,7 +54,7 @@ def _batch(run: ValidRun) -> list[tuple[str, bytes]]:
     ]
     hostile = [(keys.world_events, p) for _, p in hostile_events(run)]
     hostile += [(key, p) for _, key, p in hostile_telemetry(run)]
-    hostile += [(keys.world_state, p) for p in hostile_state()]
+    hostile += [(f"{keys.prefix}/world/state", p) for p in hostile_state()]  # a key nobody reads
     hostile.sort(key=lambda item: len(item[1]))  # large and small ones alike spread over the run
     *body, run_end = valid
     out: list[tuple[str, bytes]] = []
@@ -103,7 +103,7 @@ def test_the_observer_survives_hostile_messages_and_records_the_valid_run(
     stats = json.loads((out / "observer.json").read_text())
     n_events, n_telemetry = len(run.events), len(run.telemetry)
     n_bad_events, n_bad_telemetry = len(hostile_events(run)), len(hostile_telemetry(run))
-    assert stats["received"] == n_events + n_telemetry + n_bad_events + n_bad_telemetry  # world_state: not read
+    assert stats["received"] == n_events + n_telemetry + n_bad_events + n_bad_telemetry  # world/state: not read
     assert stats["dropped"] == 0
     assert (stats["malformed_events"], stats["malformed_telemetry"]) == (n_bad_events, n_bad_telemetry)
     assert stats["malformed"] == n_bad_events + n_bad_telemetry

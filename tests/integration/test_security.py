@@ -206,12 +206,11 @@ def test_publications_reach_their_subscribers_through_declared_publishers(run: S
     robot = run.login("robot-2")
     observer = run.login("observer")
     robot_inbox = subscribe(run, robot, KEYS.control, KEYS.move_end(2))
-    observer_inbox = subscribe(run, observer, KEYS.world_events, KEYS.world_state, KEYS.telemetry_pattern)
+    observer_inbox = subscribe(run, observer, KEYS.world_events, KEYS.telemetry_pattern)
 
     for sender, key, inbox in [
         (world, KEYS.move_end(2), robot_inbox),
         (world, KEYS.control, robot_inbox),
-        (world, KEYS.world_state, observer_inbox),
         (world, KEYS.world_events, observer_inbox),
         (robot, KEYS.telemetry(2), observer_inbox),
     ]:

@@ -53,9 +53,6 @@ class Sink:
     def event(self, event: dict[str, Any]) -> None:
         pass
 
-    def state(self, state: dict[str, Any]) -> None:
-        pass
-
 
 def fingerprint(m: WorldModel) -> Any:
     """Everything a request could change, as comparable plain data."""

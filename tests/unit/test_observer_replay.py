@@ -227,7 +227,7 @@ def test_live_observer_skips_malformed_messages(tmp_path: Path, crash_run: SimRu
     )
     live.handle("event", b"\xc1 not msgpack")
     live.handle("event", messages.encode("event", event="not a map"))
-    live.handle("telemetry", messages.encode("state", seq=1))
+    live.handle("telemetry", messages.encode("event", event={}))  # not a decision
     live.handle("event", messages.encode("event", event=crash_run.events[0]))
     rec.flush()
     rec.disconnect()

@@ -11,7 +11,7 @@ import pytest
 from gather3d import messages
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
-from world.core import STATE_PERIOD_S, WorldCore
+from world.core import MAX_WAIT_S, WorldCore
 
 POSITIONS = ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (0.0, 0.0, 5.0))
 
@@ -33,7 +33,6 @@ class Sink:
         self.move_ends: list[tuple[int, dict[str, Any]]] = []
         self.controls: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
-        self.states: list[dict[str, Any]] = []
 
     def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
         msg = {
@@ -50,9 +49,6 @@ class Sink:
 
     def event(self, event: dict[str, Any]) -> None:
         self.events.append(event)
-
-    def state(self, state: dict[str, Any]) -> None:
-        self.states.append(state)
 
 
 class Harness:
@@ -160,14 +156,12 @@ def test_null_move_ends_at_once_and_is_published(make: Callable[..., Harness]) -
     assert kinds[-3:] == ["decision", "move_start", "move_end"]
 
 
-def test_scheduler_ends_moves_on_time_and_publishes_state(make: Callable[..., Harness]) -> None:
+def test_scheduler_ends_moves_on_time(make: Callable[..., Harness]) -> None:
     h = make()
     h.control("start")
     h.look(0, 0)
     h.move(0, 1, [3.0, 0.0, 0.0], look_msg_id=0)  # 1.5 s
-    assert h.tick() == pytest.approx(STATE_PERIOD_S)
-    assert len(h.sink.states) == 1
-    assert h.sink.states[0]["moving"] == [True, False, False]
+    assert h.tick() == pytest.approx(MAX_WAIT_S)  # the move ends in 1.5 s: re-check at least every 0.5 s
     h.clock.t += 1.49
     assert h.tick() == pytest.approx(0.01)  # the move end is the next thing due
     assert h.sink.move_ends == []
@@ -177,12 +171,9 @@ def test_scheduler_ends_moves_on_time_and_publishes_state(make: Callable[..., Ha
     end = h.events()[-1]
     assert end["kind"] == "move_end"
     assert end["t_s"] == pytest.approx(1.5)  # its own time, not the tick's
-    n_states = len(h.sink.states)
-    h.clock.t += STATE_PERIOD_S
-    h.tick()
-    assert len(h.sink.states) == n_states + 1
-    assert h.sink.states[-1]["positions"][0] == [3.0, 0.0, 0.0]
-    assert h.sink.states[-1]["cycles"] == [1, 0, 0]
+    _, status = h.control("status")
+    assert status["positions"][0] == [3.0, 0.0, 0.0]
+    assert status["cycles"] == [1, 0, 0]
 
 
 def test_a_kill_mid_move_is_a_crash_and_the_robot_is_told(make: Callable[..., Harness]) -> None:
