@@ -103,7 +103,7 @@ def main() -> int:
     sizes = [int(v) for v in args.sizes.split(",") if v]
     zsizes = [int(v) for v in args.zenoh_sizes.split(",") if v]
     print(f"{'engine':<8} {'scheduler':<9} {'n':>5} {'cycles/s':>10} {'per CPU s':>10} {'rule us':>9} {'other us':>9} "
-          f"{'bare rule us':>12} {'cycles':>7} {'log MB':>7}")  # fmt: skip
+          f"{'bare rule us':>12} {'cycles':>7} {'log MB':>7} {'log B/cycle':>11}")  # fmt: skip
     sim_at: dict[int, float] = {}
     for n in sizes:
         bare = bare_rule_us(n)
@@ -118,7 +118,8 @@ def main() -> int:
             print(
                 f"{'sim':<8} {sched:<9} {n:>5} {med['cycles_per_s']:>10,.0f} {med['cycles_per_cpu_s']:>10,.0f} "
                 f"{med['rule_us']:>9.0f} "
-                f"{med['other_us']:>9.0f} {bare:>12.0f} {int(med['cycles']):>7} {med['log_mb']:>7.1f}"
+                f"{med['other_us']:>9.0f} {bare:>12.0f} {int(med['cycles']):>7} {med['log_mb']:>7.1f} "
+                f"{med['log_mb'] * 1e6 / max(med['cycles'], 1):>11,.0f}"
                 + (f"   (min..max {min(spread):,.0f}..{max(spread):,.0f})" if len(runs) > 1 else "")
             )
     for n in zsizes:

@@ -13,12 +13,13 @@ run_start      ``run_id``, ``config`` (the resolved run configuration),
                ``positions`` (initial, index = robot_id)
 join           ``robot_id``
 look           ``robot_id``, ``msg_id``, ``pos`` (the robot at that instant),
-               ``snapshot`` (the positions served, in the order served)
+               ``tm`` (model time; no ``snapshot``: see below)
 decision       ``robot_id``, ``msg_id``, ``look_msg_id``, ``case``,
                ``destination``, ``null_move``
 move_start     ``robot_id``, ``msg_id``, ``from``, ``to`` (requested),
                ``stop_at`` (where it will really stop), ``requested_distance``,
-               ``actual_distance``, ``truncated``
+               ``actual_distance``, ``truncated``, ``duration_s``, ``tm`` and
+               ``t_end_m`` (model times of its start and end)
 move_end       ``robot_id``, ``msg_id``, ``pos``, ``distance``
 crash          ``robot_id``, ``pos``, ``cause`` (``plan`` or ``killed``),
                ``mid_move``
@@ -26,6 +27,13 @@ rejected       ``robot_id`` (or null), ``code``, ``reason``
 gathered       ``point``
 run_end        ``reason`` (``gathered``, ``time_limit``, ``stopped``)
 =============  ==============================================================
+
+``tm`` and ``t_end_m`` are the world's model times (``t_s`` is model time
+minus the start time, which rounds): a Look's snapshot is not logged but
+rebuilt exactly from them and the motion events by :mod:`gather3d.replay`,
+the one reader of snapshots. Logs written before (a ``look`` carrying
+``snapshot``, the positions in the order served) still read: that snapshot
+is used.
 
 A writer flushes every line as it goes, so a killed process loses at most the
 line it was writing; the reader skips a torn last line.

@@ -17,7 +17,8 @@ Definitions:
 - *Invariants* the rule guarantees, checked on the log: no robot's height
   ever decreases (its Looks, moves and crash), no move is requested downwards,
   and the top height of the configuration (the highest robot in each served
-  snapshot, and in the replayed positions) never decreases. Heights are
+  snapshot, rebuilt by :mod:`gather3d.replay`, and in the replayed positions)
+  never decreases. Heights are
   compared with a tolerance of ``INVARIANT_REL_TOL`` times the initial scale.
 """
 
@@ -32,6 +33,7 @@ import numpy as np
 
 from gather3d.eventlog import Event
 from gather3d.geometry import Array, diameter, snapshot_scale
+from gather3d.replay import SnapshotReplay
 
 INVARIANT_REL_TOL = 1e-7
 """Height drops smaller than this share of the initial scale are rounding, not breaches."""
@@ -197,6 +199,7 @@ def invariant_violations(events: Sequence[Event]) -> list[dict[str, Any]]:
     top = float(height.max())
     top_seen = -math.inf
     out: list[dict[str, Any]] = []
+    seen = SnapshotReplay(init)  # each Look's snapshot, rebuilt (only its heights matter here: no order)
 
     def robot_at(e: Event, r: int, z: float, what: str) -> None:
         if z < height[r] - tol:
@@ -215,12 +218,12 @@ def invariant_violations(events: Sequence[Event]) -> list[dict[str, Any]]:
 
     for e in events:
         kind = e["kind"]
+        snap = seen.apply(e)
         if kind == "look":
             r = int(e["robot_id"])
             robot_at(e, r, float(e["pos"][2]), "look")
-            snap = e.get("snapshot") or []
-            if snap:
-                z = max(float(p[2]) for p in snap)
+            if snap is not None and len(snap):
+                z = float(snap[:, 2].max())
                 if z < top_seen - tol:
                     out.append({"kind": "top_height_decreased", "seq": e.get("seq"), "t_s": e["t_s"],
                                 "from_z": top_seen, "to_z": z, "at": "snapshot"})  # fmt: skip

@@ -7,7 +7,8 @@ Two sources give the same :class:`DecisionGeometry`:
   the robot at its Look, to which the robot's position from the world's
   ``look`` event is added;
 - from the event log alone (:func:`from_look_event`): the pure rule run again
-  on the ``look`` event's snapshot in world coordinates. The rule is
+  on the ``look`` event's snapshot in world coordinates (rebuilt from the
+  log by :mod:`gather3d.replay`, or the one an old log's event carries). The rule is
   equivariant under the robots' frame changes, so this is what the robot
   computed, up to rounding, except which of several tied candidates it chose
   (ties are broken in the robot's own frame): the destination is therefore
@@ -178,18 +179,25 @@ def self_index_of(snapshot: Array, pos: Array) -> int:
     return int(np.argmin(np.linalg.norm(snapshot - pos, axis=1)))
 
 
-def from_look_event(look: Event, *, rule: Rule, destination: Array | None) -> DecisionGeometry:
+def from_look_event(
+    look: Event, *, rule: Rule, destination: Array | None, snapshot: Array | None = None
+) -> DecisionGeometry:
     """The rule run again, in world coordinates, on the snapshot of a ``look`` event.
 
-    ``destination`` (from the world's ``decision`` event) replaces the
-    recomputed one, which may differ among tied candidates. Raises
-    ProtocolError when the event lacks a usable ``pos`` or ``snapshot``.
+    ``snapshot`` is the one it was served (:class:`gather3d.replay.SnapshotReplay`),
+    else the event's own ``snapshot`` (an old log). ``destination`` (from the
+    world's ``decision`` event) replaces the recomputed one, which may differ
+    among tied candidates. Raises ProtocolError when the event lacks a usable
+    ``pos`` or there is no snapshot.
     """
     robot_id = look.get("robot_id")
     if isinstance(robot_id, bool) or not isinstance(robot_id, int):
         raise ProtocolError("look event has no robot_id")
     pos = np.array(check_point(look.get("pos"), name="look pos"), dtype=np.float64)
-    snapshot = points_array(look.get("snapshot"), "snapshot")
+    if snapshot is None:
+        if look.get("snapshot") is None:
+            raise ProtocolError("look event has no snapshot and none was rebuilt")
+        snapshot = points_array(look.get("snapshot"), "snapshot")
     if len(snapshot) == 0:
         raise ProtocolError("look event has an empty snapshot")
     # The rule merges coincident points anyway; dropping exact duplicates first

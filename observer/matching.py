@@ -4,7 +4,11 @@ A decision's geometry needs three things: the robot's position at its Look
 (the world's ``look`` event, matched by ``robot_id`` and ``msg_id`` =
 ``look_msg_id``), the time to show it at (the world's ``decision`` event,
 matched by ``robot_id`` and ``msg_id``), and the reasons (the robot's
-telemetry, or the rule run again on the Look's snapshot).
+telemetry, or the rule run again on the Look's snapshot). The snapshot is
+not in the ``look`` event: the matcher replays every event it is fed
+through a :class:`~gather3d.replay.SnapshotReplay` (made at ``run_start``)
+and keeps the rebuilt snapshot with the Look (an old log's ``look`` carries
+its own, which is used instead).
 
 With ``use_telemetry`` (the live observer), a decision waits for its
 telemetry; if that never comes (telemetry is sent with congestion control
@@ -33,7 +37,9 @@ import numpy as np
 
 from gather3d.errors import ProtocolError
 from gather3d.eventlog import Event
+from gather3d.geometry import Array
 from gather3d.messages import check_point
+from gather3d.replay import SnapshotReplay
 from gather3d.rule import Rule
 from observer.decisions import DecisionGeometry, from_look_event, from_telemetry
 from observer.untrusted import Faults
@@ -53,6 +59,8 @@ class Ready:
 
 
 Key = tuple[int, int]
+SeenLook = tuple[Event, Array | None]
+"""A ``look`` event and the snapshot it was served (None: none could be rebuilt)."""
 
 
 @dataclass(frozen=True)
@@ -60,7 +68,7 @@ class _Waiting:
     """A decision event, its Look, and since when (caller's clock) it waits for telemetry."""
 
     decision: Event
-    look: Event
+    look: SeenLook
     since_s: float
 
 
@@ -82,7 +90,8 @@ class DecisionMatcher:
         self.use_telemetry = use_telemetry
         self.wait_s = wait_s
         self.capacity = capacity
-        self._looks: dict[int, OrderedDict[int, Event]] = {}
+        self._looks: dict[int, OrderedDict[int, SeenLook]] = {}
+        self._replay: SnapshotReplay | None = None
         self._decisions: OrderedDict[Key, _Waiting] = OrderedDict()
         self._telemetry: OrderedDict[Key, Mapping[str, Any]] = OrderedDict()
         self.from_telemetry = 0
@@ -92,12 +101,13 @@ class DecisionMatcher:
 
     def on_event(self, event: Event, *, now_s: float = 0.0) -> list[Ready]:
         kind = event.get("kind")
+        snapshot = self._replayed(event)
         robot_id = event.get("robot_id")
         if not isinstance(robot_id, int) or isinstance(robot_id, bool):
             return []
         if kind == "look":
             looks = self._looks.setdefault(robot_id, OrderedDict())
-            looks[int(event.get("msg_id", -1))] = event
+            looks[int(event.get("msg_id", -1))] = (event, snapshot)
             while len(looks) > LOOKS_PER_ROBOT:
                 looks.popitem(last=False)
             return []
@@ -159,13 +169,25 @@ class DecisionMatcher:
             ready += self._recompute(w.decision, w.look)
         return ready
 
-    def _look_for(self, decision: Event) -> Event | None:
+    def _replayed(self, event: Event) -> Array | None:
+        """Feed ``event`` to the replay (made at ``run_start``); a ``look``'s snapshot, else None."""
+        try:
+            if event.get("kind") == "run_start":
+                self._replay = SnapshotReplay(event["positions"])  # row order is no matter here
+                return None
+            return None if self._replay is None else self._replay.apply(event)
+        except (KeyError, TypeError, ValueError) as exc:
+            log.debug("cannot replay a %s event: %s", event.get("kind"), exc)
+            self.malformed += 1
+            return None
+
+    def _look_for(self, decision: Event) -> SeenLook | None:
         looks = self._looks.get(int(decision["robot_id"]))
         return None if looks is None else looks.get(int(decision.get("look_msg_id", -1)))
 
-    def _from_message(self, decision: Event, look: Event, message: Mapping[str, Any]) -> list[Ready]:
+    def _from_message(self, decision: Event, look: SeenLook, message: Mapping[str, Any]) -> list[Ready]:
         try:
-            pos = np.array(check_point(look.get("pos"), name="look pos"), dtype=np.float64)
+            pos = np.array(check_point(look[0].get("pos"), name="look pos"), dtype=np.float64)
             geometry = from_telemetry(message, pos_at_look=pos)
         except ProtocolError as exc:
             log.warning("bad decision telemetry from robot %s: %s", decision.get("robot_id"), exc)
@@ -179,11 +201,11 @@ class DecisionMatcher:
         self.from_telemetry += 1
         return [Ready(geometry, int(decision.get("seq", 0)), float(decision.get("t_s", 0.0)))]
 
-    def _recompute(self, decision: Event, look: Event) -> list[Ready]:
+    def _recompute(self, decision: Event, look: SeenLook) -> list[Ready]:
         destination = decision.get("destination")
         try:
             dest = None if destination is None else np.array(check_point(destination), dtype=np.float64)
-            geometry = from_look_event(look, rule=self.rule, destination=dest)
+            geometry = from_look_event(look[0], rule=self.rule, destination=dest, snapshot=look[1])
         except (ProtocolError, ValueError) as exc:
             log.warning("cannot recompute decision of robot %s: %s", decision.get("robot_id"), exc)
             self.malformed += 1

@@ -1,9 +1,10 @@
 """Rebuild a run's Rerun recording from its event log alone (``gather3d record``).
 
 The event log is the record of the run; the recording is a view of it. The
-decision geometry is recomputed from each ``look`` event's snapshot with the
-run's rule (see :mod:`observer.decisions`). The new file is written beside the
-old one and moved over it only when complete.
+decision geometry is recomputed from each ``look`` event's snapshot (rebuilt
+from the motion events, :mod:`gather3d.replay`) with the run's rule (see
+:mod:`observer.decisions`). The new file is written beside the old one and
+moved over it only when complete.
 
 A log may have been damaged or tampered with: each line is checked as the live
 observer checks an event (:func:`observer.untrusted.check_event`, with the

@@ -16,7 +16,7 @@ Bounds, for a run of n robots:
   bytes: 64 KiB plus 512 bytes per robot (the largest anyone sends, a
   ``run_start`` with its config or a telemetry message with three lists of up to
   n points, holds about 120 bytes per robot);
-- a list of points holds at most n points (a snapshot holds every robot; the
+- a list of points holds at most n points (an old log's snapshot holds every robot; the
   top positions, the points on the circle and the tied candidates are among them);
   a ``run_start`` holds exactly n;
 - ``seq`` and message ids are ints in ``[0, 2**53]`` (exact in a JSON reader's
@@ -118,7 +118,7 @@ def _every_robot(value: Any, name: str, n_robots: int) -> list[Any]:
 FIELDS: dict[str, dict[str, Check]] = {
     "run_start": {"run_id": _str, "positions": _every_robot},
     "join": {"robot_id": _robot},
-    "look": {"robot_id": _robot, "msg_id": _id, "pos": _point, "snapshot": _snapshot},
+    "look": {"robot_id": _robot, "msg_id": _id, "pos": _point},
     "decision": {
         "robot_id": _robot,
         "msg_id": _id,
@@ -136,13 +136,21 @@ FIELDS: dict[str, dict[str, Check]] = {
 }
 """The fields the observer reads, per event kind (every one required), and how each is checked."""
 
+OPTIONAL: dict[str, dict[str, Check]] = {
+    "look": {"tm": _time, "snapshot": _snapshot},
+    "move_start": {"tm": _time, "t_end_m": _time, "duration_s": _time},
+}
+"""Fields read when present: the model times a Look's snapshot is rebuilt from (:mod:`gather3d.replay`),
+and the snapshot itself, which logs before those times carried."""
+
 
 # ------------------------------------------------------------------ messages
 
 
 def check_event(event: Any, *, n_robots: int) -> Event:
     """A clean copy of one event (a map, as the world writes it): ``seq``, ``t_s``, ``kind`` and the
-    kind's fields of :data:`FIELDS`, checked; other fields are left out (nothing downstream reads them).
+    kind's fields of :data:`FIELDS`, checked, and those of :data:`OPTIONAL` that it holds; other fields
+    are left out (nothing downstream reads them).
 
     Raises ProtocolError on anything else: not a map, an unknown kind, a field missing or out of bounds.
     """
@@ -157,6 +165,9 @@ def check_event(event: Any, *, n_robots: int) -> Event:
         if name not in event:
             raise ProtocolError(f"{kind} event without {name!r}")
         clean[name] = check(event[name], f"{kind} {name}", n_robots)
+    for name, check in OPTIONAL.get(kind, {}).items():
+        if event.get(name) is not None:
+            clean[name] = check(event[name], f"{kind} {name}", n_robots)
     return clean
 
 

@@ -3,7 +3,8 @@
 For each ``look`` event of ``RUN_DIR/events.jsonl`` whose ``decision`` was
 logged (same robot, ``look_msg_id``), the robot is rebuilt from
 ``RUN_DIR/config.json`` as both engines build it (its frame from
-``default_rng([seed, k])``), the served snapshot is made relative to the
+``default_rng([seed, k])``), the served snapshot (rebuilt from the log by
+:mod:`gather3d.replay`, rows in the served order) is made relative to the
 robot (``snapshot - pos``, world axes, as the world served it), and
 :func:`robot_agent.compute.plan_move` runs the rule in the robot's frame. The
 replayed destination (``pos`` + displacement, world frame) must equal the
@@ -28,7 +29,8 @@ from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, Event, read_events
 from gather3d.frames import LocalFrame
-from gather3d.geometry import snapshot_scale
+from gather3d.geometry import Array, snapshot_scale
+from gather3d.replay import SnapshotReplay
 from gather3d.rule import RULES
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.compute import plan_move
@@ -79,24 +81,27 @@ def replay_events(
         raise ConfigError(f"unknown algorithm {name!r} (known: {', '.join(sorted(RULES))})")
     rule = RULES[name]
     frames: dict[int, LocalFrame] = {}
-    looks: dict[tuple[int, int], Event] = {}
+    looks: dict[tuple[int, int], tuple[Event, Array]] = {}
     mismatches: list[Mismatch] = []
     report = ReplayReport(algorithm=name, mismatches=mismatches)
+    # Rows in the served order (the run's seed draws the world's shuffles again): the rule's floats depend on it.
+    seen = SnapshotReplay(config.positions, seed=config.seed)
     for e in events:
-        if e["kind"] == "look":
-            looks[(int(e["robot_id"]), int(e["msg_id"]))] = e
+        snap = seen.apply(e)
+        if e["kind"] == "look" and snap is not None:
+            looks[(int(e["robot_id"]), int(e["msg_id"]))] = (e, snap)
             report.looks += 1
             continue
         if e["kind"] != "decision":
             continue
         robot_id = int(e["robot_id"])
-        look = looks.pop((robot_id, int(e["look_msg_id"])), None)
-        if look is None:
+        found = looks.pop((robot_id, int(e["look_msg_id"])), None)
+        if found is None:
             continue  # a decision from a Look the log does not hold
+        look, snapshot = found
         if robot_id not in frames:
             frames[robot_id] = robot_frame_and_clock(RobotSpec.for_robot(config, robot_id))[0]
         pos = np.asarray(look["pos"], dtype=np.float64)
-        snapshot = np.asarray(look["snapshot"], dtype=np.float64).reshape(-1, 3)
         plan = plan_move(snapshot - pos, frame=frames[robot_id], rule=rule)
         replayed = pos + np.asarray(plan.displacement_in_world)
         logged = np.asarray(e["destination"], dtype=np.float64)

@@ -25,6 +25,7 @@ from gather3d.config import CrashSpec, RunConfig
 from gather3d.decision_io import decision_to_dict
 from gather3d.eventlog import EVENTS_FILE, Event, read_events
 from gather3d.keys import RunKeys
+from gather3d.replay import looks_with_snapshots
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from observer.decisions import self_index_of
@@ -89,14 +90,14 @@ def valid_run(run_dir: Path, *, n: int = 6, seed: int = 4, run_id: str = "untrus
 
 def _telemetry(events: list[Event], config: RunConfig) -> list[dict[str, Any]]:
     rule = RULES[config.algorithm]
-    looks = {(e["robot_id"], e["msg_id"]): e for e in events if e["kind"] == "look"}
+    looks = {(e["robot_id"], e["msg_id"]): (e, snap) for e, snap in looks_with_snapshots(events)}
     out = []
     for e in events:
         if e["kind"] != "decision":
             continue
-        look = looks[(e["robot_id"], e["look_msg_id"])]
+        look, served = looks[(e["robot_id"], e["look_msg_id"])]
         pos = np.array(look["pos"], dtype=np.float64)
-        snapshot = np.unique(np.array(look["snapshot"], dtype=np.float64), axis=0)
+        snapshot = np.unique(served, axis=0)
         decision = rule(snapshot, self_index=self_index_of(snapshot, pos))
         out.append(
             {
@@ -191,11 +192,14 @@ def hostile_events(run: ValidRun) -> list[tuple[str, bytes]]:
         ("look snapshot of n+1 points", _event(look, snapshot=[look["pos"]] * (n + 1))),
         ("look snapshot of 10**5 points", _event(look, snapshot=[look["pos"]] * MANY)),
         ("look snapshot empty", _event(look, snapshot=[])),
-        ("look snapshot holds a string", _event(look, snapshot=[[0.0, 0.0, "3"], *look["snapshot"][1:]])),
-        ("look snapshot holds a bool", _event(look, snapshot=[[0.0, False, 0.0], *look["snapshot"][1:]])),
-        ("look snapshot holds NaN", _event(look, snapshot=[[0.0, NAN, 0.0], *look["snapshot"][1:]])),
-        ("look snapshot nested deeper", _event(look, snapshot=[[[0.0], 0.0, 0.0], *look["snapshot"][1:]])),
+        ("look snapshot holds a string", _event(look, snapshot=[[0.0, 0.0, "3"], *[look["pos"]] * (n - 1)])),
+        ("look snapshot holds a bool", _event(look, snapshot=[[0.0, False, 0.0], *[look["pos"]] * (n - 1)])),
+        ("look snapshot holds NaN", _event(look, snapshot=[[0.0, NAN, 0.0], *[look["pos"]] * (n - 1)])),
+        ("look snapshot nested deeper", _event(look, snapshot=[[[0.0], 0.0, 0.0], *[look["pos"]] * (n - 1)])),
         ("look snapshot a map", _event(look, snapshot={"a": 1})),
+        ("look tm a string", _event(look, tm="0")),
+        ("look tm infinite", _event(look, tm=INF)),
+        ("look tm a bool", _event(look, tm=True)),
         ("look msg_id -1", _event(look, msg_id=-1)),
         ("look msg_id a string", _event(look, msg_id="1")),
         ("look msg_id missing", _event_without(look, "msg_id")),
@@ -214,6 +218,8 @@ def hostile_events(run: ValidRun) -> list[tuple[str, bytes]]:
         ("decision look_msg_id missing", _event_without(decision, "look_msg_id")),
         ("move_start from NaN", _event(move_start, **{"from": [NAN, NAN, NAN]})),
         ("move_start stop_at missing", _event_without(move_start, "stop_at")),
+        ("move_start t_end_m NaN", _event(move_start, t_end_m=NAN)),
+        ("move_start tm a string", _event(move_start, tm="1")),
         ("move_end pos infinite", _event(move_end, pos=[INF, 0.0, 0.0])),
         ("move_end robot_id -1", _event(move_end, robot_id=-1)),
         ('crash mid_move "no"', _event(crash, mid_move="no")),

@@ -28,6 +28,7 @@ world stops, whichever comes first.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -58,6 +59,10 @@ MAX_REASON_CHARS = 240
 a refused 1 MB payload must not become a 1 MB log line."""
 INTERNAL = "internal"
 """The error code of a request whose handling raised an unexpected exception (a bug): counted, never fatal."""
+
+LOG_SNAPSHOTS_ENV = "GATHER3D_LOG_SNAPSHOTS"
+"""Set to ``1``, a world also logs every Look's snapshot (see :attr:`WorldCore.log_snapshots`): how a test
+makes the world processes of a real run write the old format, to compare it with the rebuilt snapshots."""
 
 Respond = Callable[[bool, bytes], None]
 """``respond(ok, payload)``: send the reply (``ok`` False for an ``error`` reply)."""
@@ -111,7 +116,9 @@ class WorldCore:
     """One run's world: the model, the clock, the event log in ``out_dir`` and the publications.
 
     ``log_in_thread`` False writes every event at once in the caller's thread
-    (for the sim engine; see :mod:`world.logwriter`).
+    (for the sim engine; see :mod:`world.logwriter`). ``log_snapshots`` (default:
+    the environment variable :data:`LOG_SNAPSHOTS_ENV` is ``1``) also logs each
+    Look's snapshot, as the log did before readers rebuilt it.
     """
 
     def __init__(
@@ -122,8 +129,11 @@ class WorldCore:
         sink: Sink,
         clock: Callable[[], float],
         log_in_thread: bool = True,
+        log_snapshots: bool | None = None,
     ) -> None:
         self.config = config
+        self.log_snapshots = os.environ.get(LOG_SNAPSHOTS_ENV) == "1" if log_snapshots is None else log_snapshots
+        """Also log each Look's snapshot as served (the old format), for tests of the rebuilt ones."""
         self.model = WorldModel.from_config(config)
         self.lock = threading.Lock()
         self.wake = threading.Condition(self.lock)
@@ -308,7 +318,7 @@ class WorldCore:
         now = self._now()
         self._check_open(now)
         seen = self.model.look(asker, msg_id=msg_id, t_s=now)
-        self._emit(now, events.look(seen))
+        self._emit(now, events.look(seen, with_snapshot=self.log_snapshots))
         return seen
 
     def _move(

@@ -2,9 +2,11 @@
 
 Each function returns ``(kind, fields)`` for :class:`gather3d.eventlog.EventLogWriter`
 (the caller adds ``t_s``: event time = seconds since the run started). Points
-are ``[x, y, z]`` lists in the world frame, except a Look's ``snapshot``,
-which stays a numpy array (the log's writer converts it; see
-:mod:`world.logwriter`). The fields are listed in ``docs/world.md``.
+are ``[x, y, z]`` lists in the world frame. ``tm`` and ``t_end_m`` are model
+times (the world's own clock; ``t_s`` is model time minus the start time): a
+reader rebuilds a Look's snapshot from them and the motion events exactly
+(:mod:`gather3d.replay`), so a Look does not copy the snapshot. The fields
+are listed in ``docs/world.md``.
 """
 
 from __future__ import annotations
@@ -30,13 +32,13 @@ def run_start(config: RunConfig, model: WorldModel) -> tuple[str, Fields]:
     }
 
 
-def look(seen: Look) -> tuple[str, Fields]:
-    return "look", {
-        "robot_id": seen.robot_id,
-        "msg_id": seen.msg_id,
-        "pos": _lst(seen.pos_in_world),
-        "snapshot": seen.snapshot_in_world,
-    }
+def look(seen: Look, *, with_snapshot: bool = False) -> tuple[str, Fields]:
+    """``with_snapshot``: also the snapshot as served (the old format; a numpy array, which the
+    log's writer converts, see :mod:`world.logwriter`), for tests that check the rebuilt one."""
+    fields: Fields = {"robot_id": seen.robot_id, "msg_id": seen.msg_id, "pos": _lst(seen.pos_in_world), "tm": seen.t_s}
+    if with_snapshot:
+        fields["snapshot"] = seen.snapshot_in_world
+    return "look", fields
 
 
 def decision(start: MoveStart, *, look_msg_id: int, case: str) -> tuple[str, Fields]:
@@ -61,6 +63,8 @@ def move_start(start: MoveStart) -> tuple[str, Fields]:
         "actual_distance": start.actual_distance,
         "truncated": start.truncated,
         "duration_s": start.t_end_s - start.t_s,
+        "tm": start.t_s,
+        "t_end_m": start.t_end_s,
     }
 
 

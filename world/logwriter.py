@@ -3,8 +3,9 @@
 Zenoh delivers a query's reply only when the queryable's callback returns
 (measured: work done after ``query.reply`` inside the callback, even after
 ``query.drop()``, delays the reply by as long), and encoding a Look's
-snapshot as JSON is the slowest part of a Look (about 0.2 ms for 100 robots:
-CPython's float-to-text). So the world's handlers only *queue* events, under
+snapshot as JSON was the slowest part of a Look (about 0.2 ms for 100 robots:
+CPython's float-to-text) while Looks logged it (now only with
+``GATHER3D_LOG_SNAPSHOTS=1``, see :mod:`world.core`). So the world's handlers only *queue* events, under
 the world's lock, in the order things happen; this thread numbers, encodes,
 writes, flushes and publishes them in that order (:class:`~gather3d.eventlog.
 EventLogWriter` flushes every line). :meth:`AsyncEventLog.flush` waits until

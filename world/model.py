@@ -29,14 +29,13 @@ from numpy.typing import NDArray
 from gather3d.config import TRUNCATIONS, CrashSpec, RunConfig
 from gather3d.errors import ProtocolError
 from gather3d.geometry import snapshot_scale
+from gather3d.motion import TRUNCATION_STREAM, WORLD_STREAM_TAG, shuffle_rng
+from gather3d.motion import positions_at as _positions_at
 from gather3d.tolerance import REL_TOL
 
 Array = NDArray[np.float64]
 Point = tuple[float, float, float]
 
-_STREAM_TAG = 0x57_4F_52_44  # "WORD": keeps world streams apart from robots' [seed, k]
-_TRUNCATION_STREAM = 1
-_SHUFFLE_STREAM = 2
 MAX_MOVE_SCALES = 10.0 / REL_TOL
 """A Move longer than this many times the initial configuration's scale (1e10) is refused (``too_far``).
 The paper's circle through three nearly collinear top robots is about 1/(2h) times the swarm
@@ -212,8 +211,8 @@ class WorldModel:
         self.contact_tol = contact_tolerance(pos)
         scale = snapshot_scale(pos)
         self.max_move = MAX_MOVE_SCALES * scale if scale > 0.0 else math.inf
-        self._trunc_rng = np.random.default_rng([seed, _STREAM_TAG, _TRUNCATION_STREAM])
-        self._shuffle_rng = np.random.default_rng([seed, _STREAM_TAG, _SHUFFLE_STREAM])
+        self._trunc_rng = np.random.default_rng([seed, WORLD_STREAM_TAG, TRUNCATION_STREAM])
+        self._shuffle_rng = shuffle_rng(seed)
         self.initial_positions = pos.copy()
         self.initial_positions.setflags(write=False)
         # Static position, or the start of the current move.
@@ -309,14 +308,7 @@ class WorldModel:
         A moving robot is on the segment from its start to its stop point, at
         ``speed * (t_s - start)`` from the start (its stop point from its end time on).
         """
-        if not self._moving.any():
-            return self._stop.copy()  # static robots: stop point == position
-        # Whole-array arithmetic (no fancy indexing): cheaper for the sizes a world holds.
-        dur = self._t1 - self._t0
-        frac = np.divide(t_s - self._t0, dur, out=np.ones(self.n_robots), where=dur > 0.0)
-        en_route = self._moving & (frac < 1.0)
-        interp = self._pos + (self._stop - self._pos) * np.clip(frac, 0.0, 1.0)[:, None]
-        return np.where(en_route[:, None], interp, self._stop)
+        return _positions_at(self._pos, self._stop, self._t0, self._t1, self._moving, t_s)
 
     def next_due_s(self) -> float | None:
         """The time of the next move end or armed crash, or None when nothing is due.

@@ -16,6 +16,8 @@ import pytest
 from proc_helpers import Child
 from run_helpers import assert_all_live_gathered, start_run
 
+from gather3d.replay import looks_with_snapshots
+
 pytestmark = pytest.mark.integration
 
 
@@ -89,13 +91,11 @@ def test_random_truncation_stops_long_moves_between_delta_and_the_destination(
 
 
 def _assert_looks_saw_a_robot_between_its_ends(events: list[dict]) -> None:
-    """Some served snapshot holds a point strictly inside a move's segment (a robot seen mid-move)."""
+    """Some served snapshot (rebuilt from the log) holds a point strictly inside a move's segment (a robot mid-move)."""
     segments = [(np.array(e["from"]), np.array(e["stop_at"])) for e in events if e["kind"] == "move_start"]
     segments = [(a, b) for a, b in segments if np.linalg.norm(b - a) > 0.0]
-    for e in events:
-        if e["kind"] != "look":
-            continue
-        for p in np.array(e["snapshot"]):
+    for _, snapshot in looks_with_snapshots(events):
+        for p in snapshot:
             for a, b in segments:
                 ab = b - a
                 t = float(np.dot(p - a, ab) / np.dot(ab, ab))

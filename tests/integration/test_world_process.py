@@ -24,6 +24,7 @@ from gather3d import messages
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
+from gather3d.replay import looks_with_snapshots
 
 pytestmark = pytest.mark.integration
 
@@ -112,9 +113,11 @@ def test_looks_see_a_robot_mid_move_at_an_intermediate_point(start_world: Callab
     assert ack["accepted"] is True
     assert math.isclose(ack["duration_s"], 4.0)
     seen_mid = []
+    served: dict[int, list[list[float]]] = {}
     for msg_id in range(100, 300):
         ok, snap = world.look(1, msg_id)
         assert ok, snap
+        served[msg_id] = snap["points_rel"]
         assert [0.0, 0.0, 0.0] in snap["points_rel"]  # the asker itself, exactly
         xs = sorted(p[0] + 10.0 for p in snap["points_rel"] if abs(p[2]) < 1e-12 and p != [0.0, 0.0, 0.0])
         if xs and 0.2 < xs[0] < 3.8:
@@ -129,7 +132,11 @@ def test_looks_see_a_robot_mid_move_at_an_intermediate_point(start_world: Callab
     assert looks[0]["robot_id"] == 0
     assert looks[1]["robot_id"] == 1
     assert looks[1]["pos"] == [10.0, 0.0, 0.0]
-    assert len(looks[1]["snapshot"]) == 3
+    # Each reply, robot 0 mid-move included, is the snapshot the log rebuilds, bit for bit and in order.
+    wait_for(lambda: len(world.kinds("look")) >= 1 + len(served), what="every look event")
+    rebuilt = {e["msg_id"]: snap for e, snap in looks_with_snapshots(world.events()) if e["robot_id"] == 1}
+    for msg_id, points_rel in served.items():
+        assert (rebuilt[msg_id] - np.array([10.0, 0.0, 0.0])).tolist() == points_rel
 
 
 def test_min_truncation_stops_at_delta_and_tells_the_robot(start_world: Callable[..., World]) -> None:

@@ -16,6 +16,7 @@ from gather3d import messages
 from gather3d.config import CrashSpec
 from gather3d.errors import ProtocolError
 from gather3d.metrics import cycles_per_robot, final_state
+from gather3d.replay import looks_with_snapshots
 from gather3d.rule import RULES
 from observer.decisions import from_look_event, from_telemetry, parse_decision
 from observer.live import Inbox
@@ -34,9 +35,12 @@ def two_top_run(tmp_path_factory: pytest.TempPathFactory) -> SimRun:
     return simulate(tmp_path_factory.mktemp("two"), make_config(scenario="two-top", n=6, seed=2, truncation="min"))
 
 
-def _decisions_and_looks(run: SimRun) -> tuple[dict[tuple[int, int], dict], dict[tuple[int, int], dict]]:
+def _decisions_and_looks(
+    run: SimRun,
+) -> tuple[dict[tuple[int, int], dict], dict[tuple[int, int], tuple[dict, np.ndarray]]]:
+    """Decisions by (robot, move msg_id); Looks, with their rebuilt snapshots, by (robot, look msg_id)."""
     decisions = {(e["robot_id"], e["msg_id"]): e for e in run.events if e["kind"] == "decision"}
-    looks = {(e["robot_id"], e["msg_id"]): e for e in run.events if e["kind"] == "look"}
+    looks = {(e["robot_id"], e["msg_id"]): (e, snap) for e, snap in looks_with_snapshots(run.events)}
     return decisions, looks
 
 
@@ -99,10 +103,10 @@ def test_recomputed_geometry_equals_the_robots_own(run_name: str, request: pytes
     seen_cases: set[str] = set()
     for msg in run.telemetry:
         decision = decisions[(msg["robot_id"], msg["msg_id"])]
-        look = looks[(msg["robot_id"], msg["look_msg_id"])]
+        look, snapshot = looks[(msg["robot_id"], msg["look_msg_id"])]
         live = from_telemetry(msg, pos_at_look=np.array(look["pos"]))
-        again = from_look_event(look, rule=rule, destination=np.array(decision["destination"]))
-        scale = max(1.0, float(np.abs(np.array(look["snapshot"])).max()))
+        again = from_look_event(look, rule=rule, destination=np.array(decision["destination"]), snapshot=snapshot)
+        scale = max(1.0, float(np.abs(snapshot).max()))
         tol = 1e-7 * scale
         assert live.case == again.case == decision["case"]
         seen_cases.add(live.case)

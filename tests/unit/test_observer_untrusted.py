@@ -42,7 +42,7 @@ from observer.live import EVENT, MAX_KEPT, TELEMETRY, Inbox, LiveObserver
 from observer.matching import DecisionMatcher
 from observer.rebuild import rebuild_recording
 from observer.recording import SwarmRecorder, open_recording
-from observer.untrusted import FIELDS, Faults, check_event, message_limit
+from observer.untrusted import FIELDS, OPTIONAL, Faults, check_event, message_limit
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +94,9 @@ def test_the_checks_know_every_event_kind_and_pass_every_event_of_a_real_run(run
     assert set(FIELDS) == EVENT_KINDS
     for e in run.events:
         clean = check_event(e, n_robots=run.n)
-        assert clean == {k: e[k] for k in ("seq", "t_s", "kind", *FIELDS[e["kind"]])}
+        kept = ("seq", "t_s", "kind", *FIELDS[e["kind"]], *(k for k in OPTIONAL.get(e["kind"], {}) if k in e))
+        assert clean == {k: e[k] for k in kept}
+        assert "snapshot" not in e  # a look carries its model time instead; the snapshot is rebuilt
     for m in run.telemetry:
         payload = messages.encode("decision", **m)
         assert untrusted.telemetry_message(payload, n_robots=run.n, sender=m["robot_id"]) == m

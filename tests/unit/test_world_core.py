@@ -11,6 +11,7 @@ import pytest
 from gather3d import messages
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.replay import looks_with_snapshots
 from world.core import MAX_WAIT_S, WorldCore
 
 POSITIONS = ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (0.0, 0.0, 5.0))
@@ -140,7 +141,9 @@ def test_look_reply_is_relative_and_logged_in_world_coordinates(make: Callable[.
     look = h.events()[-1]
     assert look["kind"] == "look"
     assert look["pos"] == [10.0, 0.0, 0.0]
-    assert [[p - q for p, q in zip(s, look["pos"], strict=True)] for s in look["snapshot"]] == snap["points_rel"]
+    assert "snapshot" not in look  # rebuilt by readers, in the served order
+    [(_, rebuilt)] = list(looks_with_snapshots(h.events()))
+    assert [[p - q for p, q in zip(s, look["pos"], strict=True)] for s in rebuilt.tolist()] == snap["points_rel"]
 
 
 def test_null_move_ends_at_once_and_is_published(make: Callable[..., Harness]) -> None:
