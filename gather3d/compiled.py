@@ -16,6 +16,7 @@ caller runs the interpreted kernel.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import sys
@@ -43,6 +44,23 @@ def cache_dir() -> Path:
         return Path(sys.prefix) / "var" / "cache" / "gather3d-numba"
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "gather3d" / "numba"
+
+
+def will_compile() -> bool:
+    """True when asking for the compiled rule would compile it now (numba is there, its cache is not).
+
+    For a progress notice: the first compile on a machine takes tens of seconds.
+    """
+    if "decide" in _compiled or importlib.util.find_spec("numba") is None:
+        return False
+    return not any(cache_dir().rglob("kernel.decide-*.nbi"))
+
+
+def warm(notice: Callable[[str], None]) -> None:
+    """Compile the rule now if that is needed (or load it), telling ``notice`` first when it will take a while."""
+    if will_compile():
+        notice(f"compiling the rule for the sim engine (once per machine, about 20 s; cached in {cache_dir()})")
+    compiled_decide()
 
 
 def compiled_decide() -> Callable[..., kernel.KernelDecision] | None:

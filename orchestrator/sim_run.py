@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from gather3d.compiled import warm
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
 from sim.engine import SimEngine
@@ -56,6 +57,7 @@ def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False
 
     ``quiet`` silences the progress lines, not the outcome line on stdout.
     """
+    warm(lambda text: None if quiet else print(text, file=sys.stderr, flush=True))
     try:
         result = run_sim(config, out_dir=out, scheduler=scheduler, progress=None if quiet else _Progress())
     except KeyboardInterrupt:  # run_sim has written the summary of the run so far

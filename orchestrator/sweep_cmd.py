@@ -44,6 +44,7 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
+from gather3d.compiled import warm
 from gather3d.config import CONFIG_FILE, SUMMARY_FILE
 from gather3d.errors import ConfigError
 from orchestrator.sweep_grid import RunParams, SweepSpec, builtin_campaigns, load_sweep, resolve_run
@@ -257,6 +258,8 @@ def _submit_all(spec: SweepSpec, todo: list[RunParams], runs_dir: Path) -> Itera
             executors.append(zpool)
             futures |= {zpool.submit(execute_row, p, runs_dir) for p in zen}
         if sim and spec.workers > 0:
+            # The compiled rule once here, so the workers load it from the cache instead of each compiling it.
+            warm(lambda text: print(text, file=sys.stderr, flush=True))
             # spawn: never fork a process that may hold threads (and, for zenoh rows, sessions).
             ctx = multiprocessing.get_context("spawn")
             pool = ProcessPoolExecutor(max_workers=min(spec.workers, len(sim)), mp_context=ctx)

@@ -10,6 +10,7 @@ Without numba the compiled path falls back to the interpreted one, with a notice
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,3 +117,13 @@ def test_without_numba_the_compiled_rule_is_the_interpreted_one(
     notices = [r for r in caplog.records if r.name == "gather3d.compiled"]
     assert len(notices) == 1
     assert "numba is not installed" in notices[0].getMessage()
+
+
+def test_a_first_compile_is_announced_and_a_warm_cache_is_not(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("numba")
+    monkeypatch.setattr(compiled_mod, "_compiled", {})  # as in a new process
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert compiled_mod.will_compile()
+    (tmp_path / "gather3d_x").mkdir()
+    (tmp_path / "gather3d_x" / "kernel.decide-524.py311.nbi").write_bytes(b"")
+    assert not compiled_mod.will_compile()
