@@ -37,13 +37,12 @@ import json
 import os
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, pct, sigterm_as_interrupt, spawn, stop_run, wait_file
+from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop_run, wait_file
 
 MODES = ("secured", "insecure")
 COMPONENTS = ("world", "orchestrator", "observer", "robots")
@@ -233,7 +232,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # every child was stopped on the way out
-        sys.exit(130)
+    run_main(main)

@@ -45,7 +45,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from procs import REPO, cpu_s, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
+from procs import REPO, cpu_s, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
 
 HOSTILE = REPO / "tests" / "integration" / "hostile_client.py"
 FUZZ_ROBOT = 3
@@ -180,7 +180,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # every child was stopped on the way out
-        sys.exit(130)
+    run_main(main)

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, pct, sigterm_as_interrupt, spawn, stop, wait_file
+from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop, wait_file
 
 from gather3d.keys import RunKeys
 from transport.security import WORLD, RunSecrets, robot_user, router_security_settings
@@ -198,7 +198,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # every child was stopped on the way out
-        sys.exit(130)
+    run_main(main)

@@ -53,13 +53,12 @@ import json
 import os
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, pct, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
+from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
 
 from gather3d.keys import RunKeys
 from orchestrator.zenoh_run import ROBOT_NICE
@@ -265,7 +264,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # every child was stopped on the way out
-        sys.exit(130)
+    run_main(main)

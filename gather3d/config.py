@@ -272,6 +272,18 @@ class RobotSpec:
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
 
+    @staticmethod
+    def path_in(run_dir: Path, robot_id: int) -> Path:
+        """Where robot ``robot_id``'s spec lives in a run directory: ``robots/robot-K.json``."""
+        return run_dir / ROBOTS_DIR / f"robot-{robot_id}.json"
+
+    @classmethod
+    def save_all(cls, config: RunConfig, run_dir: Path) -> None:
+        """Every robot's spec of ``config`` into ``run_dir/robots/`` (made if missing)."""
+        (run_dir / ROBOTS_DIR).mkdir(parents=True, exist_ok=True)
+        for k in range(config.n_robots):
+            cls.for_robot(config, k).save(cls.path_in(run_dir, k))
+
     @classmethod
     def load(cls, path: Path) -> RobotSpec:
         try:

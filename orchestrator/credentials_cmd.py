@@ -42,10 +42,9 @@ def write_run_files(config: RunConfig, out: Path, *, force: bool = False) -> Run
     if (out / SECRETS_DIR / ROUTER_USERS_FILE).exists() and not force:
         raise ConfigError(f"--out {out} already holds credentials ({SECRETS_DIR}/); --force makes new ones")
     try:
-        (out / ROBOTS_DIR).mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
         config.save(out / CONFIG_FILE)
-        for k in range(config.n_robots):
-            RobotSpec.for_robot(config, k).save(out / ROBOTS_DIR / f"robot-{k}.json")
+        RobotSpec.save_all(config, out)
     except OSError as exc:
         raise ConfigError(f"--out {out}: cannot write there ({exc.strerror})") from None
     return RunSecrets.create(out, n_robots=config.n_robots)

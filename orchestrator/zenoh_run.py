@@ -30,7 +30,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from gather3d.config import CONFIG_FILE, ROBOTS_DIR, SUMMARY_FILE, RobotSpec, RunConfig
+from gather3d.config import CONFIG_FILE, SUMMARY_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
@@ -178,6 +178,7 @@ class RunDriver:
             raise TransportError("the world did not declare its liveliness token within 30 s (see logs/world.log)")
         if not world.running():
             raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
+        RobotSpec.save_all(config, out)  # what each robot may know: its own share, no positions
         robots = [
             group.start(f"robot-{k}", "robot_agent", [*as_(f"robot-{k}").to_args(), *self._robot_args(k)])
             for k in range(n)
@@ -235,11 +236,8 @@ class RunDriver:
             self.abort.wait(STATUS_PERIOD_S)
 
     def _robot_args(self, robot_id: int) -> list[str]:
-        """Robot ``robot_id``'s spec file (written here: what it may know) and its flags."""
-        spec_path = self.out / ROBOTS_DIR / f"robot-{robot_id}.json"
-        spec_path.parent.mkdir(exist_ok=True)
-        RobotSpec.for_robot(self.config, robot_id).save(spec_path)
-        args = ["--spec", str(spec_path), "--nice", str(ROBOT_NICE)]
+        """Robot ``robot_id``'s flags: its spec file (written before the robots start) and more."""
+        args = ["--spec", str(RobotSpec.path_in(self.out, robot_id)), "--nice", str(ROBOT_NICE)]
         if self.robot_stats:
             args += ["--stats-out", str(self.out / "stats" / f"robot-{robot_id}.json")]
         return args

@@ -222,7 +222,7 @@ class WorldCore:
                     messages.field_int(msg, "msg_id", maximum=MAX_MSG_ID),
                     messages.field_int(msg, "look_msg_id", maximum=MAX_MSG_ID),
                     messages.field_point(msg, "displacement"),
-                    messages.field_str(msg, "case", max_chars=MAX_CASE_CHARS),
+                    messages.field_str(msg, "case"),  # its length: checked in _move, for both doors
                 )
 
             got = self._guard(move, robot_id, request="move")

@@ -443,7 +443,6 @@ class WorldModel:
             stop = start + d
         duration = actual / self.speed
         del self._open_look[robot_id]
-        self._pos[robot_id] = start
         self._stop[robot_id] = stop
         self._t0[robot_id] = t_s
         self._t1[robot_id] = t_s + duration

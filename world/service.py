@@ -20,6 +20,7 @@ Exit status 0 after a stop, 2 on a bad configuration or an unreachable router.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import sys
 import threading
@@ -76,27 +77,28 @@ class ZenohSink:
             self._events.put(messages.encode("event", event=event))
 
 
+def _answer(query: zenoh.Query, handler: Callable[[bytes, Respond], None]) -> None:
+    """The query's payload to ``handler``, its answer back as the query's reply."""
+    try:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+    except Exception:
+        payload = b""
+
+    def respond(ok: bool, data: bytes) -> None:
+        if ok:
+            query.reply(query.key_expr, data)
+        else:
+            query.reply_err(data)
+
+    try:
+        handler(payload, respond)
+    except Exception:  # the core answers its own errors; this is the last guard of Zenoh's thread
+        log.exception("error while serving %s", query.key_expr)
+
+
 def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query], None]:
-    """A queryable callback: the query's payload to ``handler``, its answer back as the reply."""
-
-    def on_query(query: zenoh.Query) -> None:
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-        except Exception:
-            payload = b""
-
-        def respond(ok: bool, data: bytes) -> None:
-            if ok:
-                query.reply(query.key_expr, data)
-            else:
-                query.reply_err(data)
-
-        try:
-            handler(payload, respond)
-        except Exception:  # the core answers its own errors; this is the last guard of Zenoh's thread
-            log.exception("error while serving %s", query.key_expr)
-
-    return on_query
+    """A queryable callback answering with ``handler``."""
+    return lambda query: _answer(query, handler)
 
 
 def _serve_robot(
@@ -106,13 +108,13 @@ def _serve_robot(
 
     def with_robot(query: zenoh.Query) -> None:
         robot_id = keys.robot_id_of(str(query.key_expr), n_robots=n_robots)
-        _serve(lambda payload, respond: handler(robot_id, payload, respond))(query)
+        _answer(query, functools.partial(handler, robot_id))
 
     return with_robot
 
 
 def _scheduler(core: WorldCore) -> None:
-    """Process move ends, planned crashes and state ticks at their times, until the run ends."""
+    """Process move ends and planned crashes at their times, until the run ends."""
     while not core.stop_requested.is_set():
         with core.wake:
             wait_s = core.tick()

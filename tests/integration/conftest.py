@@ -11,13 +11,12 @@ Helpers (liveliness waits, one-shot queries, polling) are in ``proc_helpers.py``
 
 from __future__ import annotations
 
-import subprocess
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
-from proc_helpers import REPO, Child, Router, stop_group
+from proc_helpers import Child, Router, start_child, stop_group
 
 from transport.session import free_loopback_endpoint, open_session, router_spec
 
@@ -39,11 +38,7 @@ def spawn(tmp_path: Path) -> Iterator[Callable[..., Child]]:
 
     def start(args: Sequence[str], *, name: str = "child") -> Child:
         argv = [sys.executable, *args] if args and args[0] in ("-m", "-c") else list(args)
-        out = tmp_path / f"{name}-{len(children)}.out"
-        err = tmp_path / f"{name}-{len(children)}.err"
-        with out.open("wb") as fo, err.open("wb") as fe:
-            proc = subprocess.Popen(argv, cwd=REPO, stdout=fo, stderr=fe, start_new_session=True)
-        child = Child(proc=proc, stdout=out, stderr=err)
+        child = start_child(argv, out_dir=tmp_path, name=f"{name}-{len(children)}")
         children.append(child)
         return child
 

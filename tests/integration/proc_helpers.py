@@ -15,7 +15,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,6 +53,14 @@ class Child:
     def signal_group(self, signum: int) -> None:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.proc.pid, signum)
+
+
+def start_child(argv: Sequence[str], *, out_dir: Path, name: str) -> Child:
+    """``argv`` from the repository root in its own process group, stdout and stderr to ``out_dir/name.*``."""
+    out, err = out_dir / f"{name}.out", out_dir / f"{name}.err"
+    with out.open("wb") as fo, err.open("wb") as fe:
+        proc = subprocess.Popen(list(argv), cwd=REPO, stdout=fo, stderr=fe, start_new_session=True)
+    return Child(proc=proc, stdout=out, stderr=err)
 
 
 def stop_group(child: Child) -> None:

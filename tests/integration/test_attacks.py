@@ -14,7 +14,6 @@ alive to the end.
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import Any
 
 import pytest
 from hostile_client import ATTACK_ID
-from proc_helpers import REPO, Child, stop_group, wait_for
+from proc_helpers import Child, start_child, stop_group, wait_for
 from run_helpers import Run, assert_all_live_gathered, assert_clean_exits, assert_nothing_left
 
 pytestmark = pytest.mark.integration
@@ -47,12 +46,8 @@ def _attack(tmp: Path, who: str) -> Iterator[Attacked]:
     children: list[Child] = []
 
     def spawn(argv: list[str], name: str) -> Child:
-        stdout, stderr = tmp / f"{name}.out", tmp / f"{name}.err"
-        with stdout.open("wb") as fo, stderr.open("wb") as fe:
-            proc = subprocess.Popen(argv, cwd=REPO, stdout=fo, stderr=fe, start_new_session=True)
-        child = Child(proc=proc, stdout=stdout, stderr=stderr)
-        children.append(child)
-        return child
+        children.append(start_child(argv, out_dir=tmp, name=name))
+        return children[-1]
 
     try:
         run_child = spawn([sys.executable, "-m", "orchestrator", "run", "--out", str(out), *RUN_ARGS], "run")
@@ -118,10 +113,10 @@ def test_moves_for_robots_are_refused(attacked: Attacked, attack: str) -> None:
 
 
 def test_the_teleport_is_refused_by_the_world_as_too_far_or_stale(attacked: Attacked) -> None:
-    own_moves = [r for r in _each(attacked, "teleport") if _own(attacked, r["key"]) and r["key"].endswith("/move")]
     if _who(attacked) != "robot-3":
-        assert own_moves == []
-        return
+        pytest.skip("only robot 3's credentials reach a world that can refuse it (the router drops the rest)")
+    own_moves = [r for r in _each(attacked, "teleport") if _own(attacked, r["key"]) and r["key"].endswith("/move")]
+    assert own_moves
     assert {r["result"] for r in own_moves} <= {"error:too_far", "error:stale_look", "error:moving"}
 
 
