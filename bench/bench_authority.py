@@ -42,7 +42,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop_run, wait_file
+from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop_run, wait_event
+
+from gather3d.eventlog import EVENTS_FILE, read_events
 
 MODES = ("secured", "insecure")
 COMPONENTS = ("world", "orchestrator", "observer", "robots")
@@ -77,7 +79,7 @@ def run_once(
     samples: list[tuple[float, dict[str, float]]] = []
     try:
         run = spawn(args, log)
-        if not wait_file(out / "events.jsonl", run, 60.0 + 0.5 * n, '"kind":"run_start"'):
+        if not wait_event(out / EVENTS_FILE, run, 60.0 + 0.5 * n, "run_start"):
             raise SystemExit(f"N={n}: the run did not start:\n{log.read_text(errors='replace')[-3000:]}")
         t_start = time.monotonic()
         pids = json.loads((out / "processes.json").read_text())
@@ -105,7 +107,7 @@ def run_once(
         (t0, c0), (t1, c1) = samples[0], samples[-1]
         shares = {k: (c1[k] - c0[k]) / (t1 - t0) for k in COMPONENTS}
     cycles_per_s = sum(summary["cycles_per_robot"]) / (summary["run_t_s"] or float("nan"))
-    events = sum(1 for _ in (out / "events.jsonl").open("rb"))
+    events = sum(1 for _ in read_events(out / EVENTS_FILE))
     observed = observer_dropped = None
     if (out / "observer.json").exists():
         doc = json.loads((out / "observer.json").read_text())

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gather3d.eventlog import EVENTS_FILE
 from gather3d.rule import gathering3d
 from gather3d.scenarios import SCENARIOS
 from orchestrator.run_options import RunRequest, resolve
@@ -61,7 +62,7 @@ def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         engine.stop("stopped")
         moves = engine.stats.moves
-        log_mb = (out / "events.jsonl").stat().st_size / 1e6
+        log_mb = (out / EVENTS_FILE).stat().st_size / 1e6
     finally:
         shutil.rmtree(out, ignore_errors=True)
     return {

@@ -45,29 +45,27 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from procs import REPO, cpu_s, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
+from procs import REPO, cpu_s, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_event
+
+from gather3d.eventlog import EVENTS_FILE, read_events
 
 HOSTILE = REPO / "tests" / "integration" / "hostile_client.py"
 FUZZ_ROBOT = 3
 
 
 class EventTail:
-    """The kinds of the event log's lines (and robot 3's rejections), read as the log grows."""
+    """The kinds of the event log's events (and robot 3's rejections), as the log grows."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.offset = 0
         self.kinds: Counter[str] = Counter()
         self.fuzz_rejected = 0
 
     def poll(self) -> None:
-        with self.path.open("rb") as f:
-            f.seek(self.offset)
-            data = f.read()
-        end = data.rfind(b"\n") + 1  # a half-written last line waits for the next poll
-        self.offset += end
-        for line in data[:end].splitlines():
-            event = json.loads(line)
+        # The whole log again (read_events skips a half-written last record): a short bench run's.
+        self.kinds = Counter()
+        self.fuzz_rejected = 0
+        for event in read_events(self.path):
             self.kinds[event["kind"]] += 1
             if event["kind"] == "rejected" and event.get("robot_id") == FUZZ_ROBOT:
                 self.fuzz_rejected += 1
@@ -92,12 +90,12 @@ def bench(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     fuzzer: subprocess.Popen[bytes] | None = None
     try:
         run = spawn(run_args, tmp / "run.log")
-        if not wait_file(out / "events.jsonl", run, 120.0, '"kind":"run_start"'):
+        if not wait_event(out / EVENTS_FILE, run, 120.0, "run_start"):
             raise SystemExit(f"bench_fuzz: the run did not start:\n{(tmp / 'run.log').read_text()[-3000:]}")
-        if not wait_file(out / "events.jsonl", run, 30.0, '"kind":"gathered"'):
+        if not wait_event(out / EVENTS_FILE, run, 30.0, "gathered"):
             print("bench_fuzz: warning: the swarm had not gathered 30 s after the start", file=sys.stderr)
         world_pid = json.loads((out / "processes.json").read_text())["world"]
-        tail = EventTail(out / "events.jsonl")
+        tail = EventTail(out / EVENTS_FILE)
         base0 = measure(world_pid, tail)
         time.sleep(args.baseline)
         base1 = measure(world_pid, tail)

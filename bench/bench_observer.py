@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from sim_fixtures import make_config, simulate
 
+from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.rule import RULES
 from observer.matching import DecisionMatcher
 from observer.recording import SwarmRecorder, open_recording, robot_radius_for
@@ -100,11 +101,11 @@ def bench_real(n: int, *, window_s: float, tmp: Path) -> dict[str, float] | None
            "--until", "time-limit", "--time-limit", str(window_s), "--quiet", "--out", str(out)]  # fmt: skip
     repo = Path(__file__).resolve().parents[1]
     subprocess.run(cmd, cwd=repo, timeout=window_s + 120 + n, check=False, stdout=subprocess.DEVNULL)
-    if not (out / "observer.json").exists() or not (out / "events.jsonl").exists():
+    if not (out / "observer.json").exists() or not (out / EVENTS_FILE).exists():
         return None
     stats = json.loads((out / "observer.json").read_text())
-    lines = (out / "events.jsonl").read_text().splitlines()
-    run_s = json.loads(lines[-1])["t_s"]
+    lines = list(read_events(out / EVENTS_FILE))
+    run_s = lines[-1]["t_s"]
     if run_s <= 0.0:
         return None
     size = (out / "recording.rrd").stat().st_size

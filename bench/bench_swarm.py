@@ -58,8 +58,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_file
+from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_event
 
+from gather3d.eventlog import EVENTS_FILE
 from gather3d.keys import RunKeys
 from orchestrator.zenoh_run import ROBOT_NICE
 from transport.session import free_loopback_endpoint, open_session, router_spec
@@ -144,7 +145,7 @@ def bench_one(
     rss: list[tuple[float, float, float]] = []
     try:
         run = spawn(run_args, tmp / f"run-{n}.log")
-        if not wait_file(out / "events.jsonl", run, 60.0 + 0.5 * n, '"kind":"run_start"'):
+        if not wait_event(out / EVENTS_FILE, run, 60.0 + 0.5 * n, "run_start"):
             raise SystemExit(f"N={n}: the run did not start:\n{(tmp / f'run-{n}.log').read_text()[-3000:]}")
         attach = json.loads((out / "zenoh.json").read_text())
         pids = json.loads((out / "processes.json").read_text())
@@ -155,7 +156,7 @@ def bench_one(
         t_start = time.monotonic()
         # The prober's Looks (as robot 0) would keep the world from judging robot 0's cycles:
         # it starts once the swarm has gathered (or half-way through the window).
-        wait_file(out / "events.jsonl", run, window_s / 2.0, '"kind":"gathered"')
+        wait_event(out / EVENTS_FILE, run, window_s / 2.0, "gathered")
         probe_s = max(1.0, window_s - (time.monotonic() - t_start) - 1.5)
         probe_args = ["-c", PROBE, attach["connect"], credentials, bare_endpoint, ECHO_KEY, keys.look(0),
                       str(probe_s), "0.005", str(ROBOT_NICE)]  # fmt: skip

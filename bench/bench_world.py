@@ -37,6 +37,7 @@ from procs import cpu_s, spawn, stop
 
 from gather3d import messages
 from gather3d.config import RunConfig
+from gather3d.eventlog import EVENTS_FILE
 from gather3d.keys import RunKeys
 from gather3d.scenarios import SCENARIOS
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
@@ -191,7 +192,7 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
         "world_idle_cpu_share": idle_cpu_per_s,
         "probe_s": probe_s,
         "echo_cpu_us_per_query": echo_cpu_s / (len(look) + max(samples // 10, 50)) * 1e6,
-        "log_bytes": (run_dir / "events.jsonl").stat().st_size,
+        "log_bytes": (run_dir / EVENTS_FILE).stat().st_size,
     }
 
 

@@ -13,6 +13,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 
+from gather3d.eventlog import read_events
+
 REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -88,6 +90,17 @@ def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
         if path.exists() and (text is None or text in path.read_text(errors="replace")):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def wait_event(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, kind: str) -> bool:
+    """Wait until the event log at ``path`` holds an event of ``kind``, while ``proc`` runs; False on
+    timeout or exit. (Reads the log from its start each time: for the first minutes of a run.)"""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists() and any(e["kind"] == kind for e in read_events(path)):
             return True
         time.sleep(0.05)
     return False

@@ -1,94 +1,208 @@
-"""The event log: the record of a run, one JSON object per line (``events.jsonl``).
+"""The event log on disk: a compact binary file of the events of :mod:`gather3d.events`.
 
-Both engines write it and everything downstream (summary, observer's
-``record``, ``report``, ``replay``) reads it. Every line holds ``seq`` (0, 1,
-2, ... in write order), ``t_s`` (seconds since the run started: wall time for
-the zenoh engine, simulated time for the sim engine), ``kind`` and the kind's
-fields. Points are ``[x, y, z]`` in the world frame.
+Both engines write it (``events.msgpack`` in the run directory) and everything
+downstream (summary, observer's ``record``, ``report``, ``replay``, ``gather3d
+events``, which prints it as JSON Lines) reads it through :func:`read_events`,
+which yields the events as maps, one at a time (memory independent of the
+log's length).
 
-=============  ==============================================================
-kind           fields
-=============  ==============================================================
-run_start      ``run_id``, ``config`` (the resolved run configuration),
-               ``positions`` (initial, index = robot_id)
-join           ``robot_id``
-look           ``robot_id``, ``msg_id``, ``pos`` (the robot at that instant),
-               ``tm`` (model time; no ``snapshot``: see below)
-decision       ``robot_id``, ``msg_id``, ``look_msg_id``, ``case``,
-               ``destination``, ``null_move``
-move_start     ``robot_id``, ``msg_id``, ``from``, ``to`` (requested),
-               ``stop_at`` (where it will really stop), ``requested_distance``,
-               ``actual_distance``, ``truncated``, ``duration_s``, ``tm`` and
-               ``t_end_m`` (model times of its start and end)
-move_end       ``robot_id``, ``msg_id``, ``pos``, ``distance``
-crash          ``robot_id``, ``pos``, ``cause`` (``plan`` or ``killed``),
-               ``mid_move``
-rejected       ``robot_id`` (or null), ``code``, ``reason``
-gathered       ``point``
-run_end        ``reason`` (``gathered``, ``time_limit``, ``stopped``)
-=============  ==============================================================
+Format: a stream of msgpack values. The first is the header
+``{"format": "gather3d-events", "version": 1}``; every other is one record,
+an array ``[code, t_s, v1, v2, ...]`` holding the values of the kind's fields
+in the schema's order (``seq`` is not stored: it is the record's index), then,
+if the event has any of the kind's optional fields, a map of them. A Move's
+``decision`` and ``move_start`` (written together by the world, at one
+instant) are stored as one record of code :data:`MOVE_CODE`, from which both
+events are rebuilt exactly (the decision's ``destination`` is the move's
+``to``, ``duration_s`` is ``t_end_m - tm`` as the world computes it). Floats
+are stored as float64, so a log reads back bit for bit. A robot cycle
+(``look``, ``decision``, ``move_start``, ``move_end``) takes about 270 bytes,
+whatever the number of robots.
 
-``tm`` and ``t_end_m`` are the world's model times (``t_s`` is model time
-minus the start time, which rounds): a Look's snapshot is not logged but
-rebuilt exactly from them and the motion events by :mod:`gather3d.replay`,
-the one reader of snapshots. Logs written before (a ``look`` carrying
-``snapshot``, the positions in the order served) still read: that snapshot
-is used.
+Crash consistency: a writer killed mid-record leaves a torn last record; the
+reader detects it (the stream ends inside a value) and skips it. Malformed data
+anywhere else is a :class:`~gather3d.errors.ConfigError` naming the file and
+the record. Non-finite numbers are refused at writing (ValueError), so they
+never reach a log.
 
-A writer flushes every line as it goes, so a killed process loses at most the
-line it was writing; the reader skips a torn last line.
+Logs written before this format (``events.jsonl``: one JSON object per line,
+carrying ``seq``) still read: :func:`read_events` takes either and
+:func:`events_path` finds whichever a run directory holds.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import msgpack
+import numpy as np
 import orjson
 
 from gather3d.errors import ConfigError
+from gather3d.events import BY_CODE, BY_NAME, EVENT_KINDS, Event, Kind, kind_of
 
-EVENT_KINDS = frozenset(
-    {"run_start", "join", "look", "decision", "move_start", "move_end", "crash", "rejected", "gathered", "run_end"}
+EVENTS_FILE = "events.msgpack"
+LEGACY_EVENTS_FILE = "events.jsonl"
+HEADER = {"format": "gather3d-events", "version": 1}
+MOVE_CODE = 11
+"""The record of a ``decision`` and its ``move_start`` together."""
+
+_MOVE_FIELDS = (
+    "robot_id",
+    "msg_id",
+    "look_msg_id",
+    "case",
+    "null_move",
+    "from",
+    "to",
+    "stop_at",
+    "requested_distance",
+    "actual_distance",
+    "truncated",
+    "tm",
+    "t_end_m",
 )
-EVENTS_FILE = "events.jsonl"
+_FLOATY = frozenset({"time", "float", "point", "points", "positions"})
 
-Event = dict[str, Any]
+
+@dataclass(frozen=True)
+class _Layout:
+    """A kind's fields as the writer needs them: stored names, the numeric ones, the optional ones."""
+
+    names: tuple[str, ...]
+    floaty: tuple[str, ...]
+    optional: tuple[str, ...]
+    allowed: frozenset[str]
+
+
+_LAYOUTS = {
+    k.name: _Layout(
+        names=k.names,
+        floaty=tuple(name for name, tag in k.fields if tag in _FLOATY),
+        optional=tuple(name for name, _ in k.optional),
+        allowed=frozenset(k.names) | {name for name, _ in k.optional},
+    )
+    for k in BY_NAME.values()
+}
+
+
+def events_path(run_dir: Path) -> Path:
+    """The event log of a run directory: ``events.msgpack``, else an older ``events.jsonl``, else
+    the path ``events.msgpack`` would have (reading it then says there is no log)."""
+    path = run_dir / EVENTS_FILE
+    if not path.exists() and (run_dir / LEGACY_EVENTS_FILE).exists():
+        return run_dir / LEGACY_EVENTS_FILE
+    return path
+
+
+def has_log(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds an event log (of either format)."""
+    return (run_dir / EVENTS_FILE).exists() or (run_dir / LEGACY_EVENTS_FILE).exists()
+
+
+def _check_finite(value: Any, name: str) -> None:
+    """ValueError unless ``value`` (a number, a point or a list of points) is made of finite numbers."""
+    try:
+        if isinstance(value, int | float):
+            ok = math.isfinite(value)
+        elif isinstance(value, np.ndarray) or (len(value) and not isinstance(value[0], int | float)):
+            ok = bool(np.all(np.isfinite(np.asarray(value, dtype=np.float64))))
+        else:  # a point: a sum of finite numbers is finite (fsum raises when it would overflow)
+            ok = math.isfinite(math.fsum(value))
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be finite numbers, got {value!r}")
+
+
+def _plain(value: Any) -> Any:
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+def _plain_or_fail(value: Any) -> Any:
+    """What msgpack cannot pack itself: numpy arrays and scalars, as lists and Python numbers."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} cannot be logged")
 
 
 class EventLogWriter:
-    """Appends events to a JSON Lines file, numbering and flushing each one."""
+    """Appends events to a binary log (a new file, or one this format already holds).
 
-    def __init__(self, path: Path) -> None:
+    ``flush_each``: flush after every event (a killed process then loses at most
+    the event it was writing); otherwise :meth:`flush` decides (the world's log
+    thread flushes whenever its queue is empty, the sim engine at the end).
+    """
+
+    def __init__(self, path: Path, *, flush_each: bool = True) -> None:
         self.path = path
-        self._file: IO[bytes] = path.open("ab")
         self._seq = 0
+        if path.exists() and path.stat().st_size > 0:
+            self._seq = sum(1 for _ in read_events(path))
+        new = not path.exists() or path.stat().st_size == 0
+        self._file: IO[bytes] = path.open("ab")
+        self._packer = msgpack.Packer(use_bin_type=True, default=_plain_or_fail)
+        self._flush_each = flush_each
+        self._pending: tuple[float, dict[str, Any]] | None = None  # a decision waiting for its move_start
+        if new:
+            self._file.write(self._packer.pack(HEADER))
+            self._file.flush()
+
+    @property
+    def count(self) -> int:
+        """Events written so far (the next event's ``seq``)."""
+        return self._seq
 
     def write(self, kind: str, *, t_s: float, **fields: Any) -> Event:
-        """Append one event and flush it; returns the event as written."""
-        if kind not in EVENT_KINDS:
-            raise ValueError(f"unknown event kind {kind!r}")
+        """Append one event; returns it as a reader will see it (``seq``, ``t_s``, ``kind``, fields)."""
+        seq = self.append(kind, t_s, fields)
+        return {"seq": seq, "t_s": t_s, "kind": kind, **{k: _plain(v) for k, v in fields.items()}}
+
+    def append(self, kind: str, t_s: float, fields: dict[str, Any]) -> int:
+        """Append one event given as a map of its fields; returns its ``seq``.
+
+        ValueError (nothing written) for an unknown kind, a missing or unknown
+        field, or a number that is not finite.
+        """
+        spec = kind_of(kind)
         if not math.isfinite(t_s):
             raise ValueError(f"event time must be finite, got {t_s!r}")
-        event: Event = {"seq": self._seq, "t_s": t_s, "kind": kind, **fields}
-        # orjson: the stdlib encoder's float-to-text made a 100-robot Look's line
-        # ~0.2 ms, the slowest part of a Look. orjson writes NaN and infinities
-        # as null, so a line holding a null value is encoded again by the stdlib
-        # (allow_nan=False) to refuse them; null values are rare (rejected messages).
-        line = orjson.dumps(event, option=orjson.OPT_SERIALIZE_NUMPY)
-        if b":null" in line or b"[null" in line or b",null" in line:
-            json.dumps(event, allow_nan=False, default=_numpy_default)
-        self._file.write(line + b"\n")
-        self._file.flush()
+        record = self._record(spec, t_s, fields)
+        if self._pending is not None:
+            d_t, decision = self._pending
+            if (
+                kind == "move_start"
+                and t_s == d_t
+                and fields["robot_id"] == decision["robot_id"]
+                and fields["msg_id"] == decision["msg_id"]
+                and list(fields["to"]) == list(decision["destination"])
+                and fields["duration_s"] == fields["t_end_m"] - fields["tm"]
+            ):
+                self._pending = None
+                merged = {**decision, **fields}
+                self._emit([MOVE_CODE, t_s, *[merged[name] for name in _MOVE_FIELDS]])
+                self._seq += 1
+                return self._seq - 1
+            self._emit_pending()
+        if kind == "decision":
+            self._pending = (t_s, fields)
+        else:
+            self._emit(record)
         self._seq += 1
-        return event
+        return self._seq - 1
+
+    def flush(self) -> None:
+        """Everything appended so far on disk (a decision still waiting for its move is written alone)."""
+        self._emit_pending()
+        self._file.flush()
 
     def close(self) -> None:
         if not self._file.closed:
-            self._file.flush()
+            self.flush()
             self._file.close()
 
     def __enter__(self) -> EventLogWriter:
@@ -97,31 +211,224 @@ class EventLogWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _record(self, spec: Kind, t_s: float, fields: dict[str, Any]) -> list[Any]:
+        layout = _LAYOUTS[spec.name]
+        try:
+            record = [spec.code, t_s, *[fields[name] for name in layout.names]]
+        except KeyError as exc:
+            raise ValueError(f"{spec.name} event without {exc.args[0]!r}") from None
+        if len(fields) != len(layout.names):
+            unknown = set(fields) - layout.allowed
+            if unknown:
+                raise ValueError(f"{spec.name} event with unknown fields {sorted(unknown)}")
+            extra = {name: fields[name] for name in layout.optional if fields.get(name) is not None}
+            for name in extra:
+                _check_finite(extra[name], f"{spec.name} {name}")
+            if extra:
+                record.append(extra)
+        # One sum over every number: NaN or an infinity anywhere makes it non-finite (a finite
+        # overflow, near 1e308, is told apart by checking each value).
+        total = 0.0
+        try:
+            for name in layout.floaty:
+                value = fields[name]
+                if value is None:
+                    continue
+                total += value if type(value) is float else math.fsum(value)
+        except (TypeError, ValueError, OverflowError):
+            total = math.nan
+        if not math.isfinite(total):
+            for name in layout.floaty:
+                if fields[name] is not None:
+                    _check_finite(fields[name], f"{spec.name} {name}")
+        return record
 
-def _numpy_default(value: Any) -> Any:
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+    def _emit_pending(self) -> None:
+        if self._pending is not None:
+            t_s, decision = self._pending
+            self._pending = None
+            self._emit(self._record(BY_NAME["decision"], t_s, decision))
+
+    def _emit(self, record: list[Any]) -> None:
+        self._file.write(self._packer.pack(record))
+        if self._flush_each:
+            self._file.flush()
 
 
-def read_events(path: Path) -> Iterator[Event]:
-    """Events of a log in order, read line by line (memory independent of the log's length).
+@dataclass(frozen=True)
+class Unreadable:
+    """A part of a log that is not an event: ``where`` (file and record or line), ``reason``;
+    ``fatal``: nothing after it can be read (a binary stream that lost its framing)."""
 
-    A torn last line (a writer killed mid-line: no final newline) is skipped;
-    a malformed line elsewhere raises ConfigError naming the file and line.
+    where: str
+    reason: str
+    fatal: bool = False
+
+
+Progress = Callable[[int, int], None]
+"""``progress(bytes_read, bytes_total)``, called every :data:`PROGRESS_EVERY` events."""
+PROGRESS_EVERY = 500
+
+
+def read_events(path: Path, *, progress: Progress | None = None) -> Iterator[Event]:
+    """Events of a log in order, one at a time (memory independent of the log's length).
+
+    Takes the binary format or an older JSON Lines log (``*.jsonl``). A torn
+    last record (a writer killed mid-record) is skipped; anything else that is
+    not an event raises ConfigError naming the file and the record.
     """
+    for item in scan_events(path, progress=progress):
+        if isinstance(item, Unreadable):
+            raise ConfigError(f"{item.where}: {item.reason}")
+        yield item
+
+
+def scan_events(
+    path: Path, *, progress: Progress | None = None, max_record_bytes: int | None = None
+) -> Iterator[Event | Unreadable]:
+    """Like :func:`read_events`, but what is not an event is yielded as :class:`Unreadable` and the
+    reading goes on where it can (the next line of a JSON log; nothing after a binary record that
+    breaks the stream's framing). ``max_record_bytes``: longer records are :class:`Unreadable` too."""
     if not path.exists():
         raise ConfigError(f"no event log at {path}")
+    if path.suffix == ".jsonl":
+        yield from _scan_jsonl(path, progress=progress, max_record_bytes=max_record_bytes)
+        return
+    total = path.stat().st_size
+    with path.open("rb") as f:
+        unpacker = msgpack.Unpacker(f, raw=False, strict_map_key=True, max_buffer_size=_MAX_BUFFER)
+        header = _next(unpacker)
+        if header is None:
+            return
+        if isinstance(header, Unreadable) or header != HEADER:
+            yield Unreadable(str(path), "not a gather3d event log (no header)", fatal=True)
+            return
+        seq = 0
+        index = 0
+        while True:
+            before = unpacker.tell()
+            record = _next(unpacker)
+            if record is None:
+                return
+            where = f"{path}: record {index}"
+            index += 1
+            if isinstance(record, Unreadable):
+                yield Unreadable(where, record.reason, fatal=True)
+                return
+            if max_record_bytes is not None and unpacker.tell() - before > max_record_bytes:
+                yield Unreadable(where, f"a record of {unpacker.tell() - before} bytes (limit {max_record_bytes})")
+                continue
+            try:
+                decoded = _decode(record, seq=seq)
+            except ValueError as exc:
+                yield Unreadable(where, str(exc))
+                continue
+            for event in decoded:
+                yield event
+                seq += 1
+                if progress is not None and seq % PROGRESS_EVERY == 0:
+                    progress(unpacker.tell(), total)
+
+
+_MAX_BUFFER = 64 * 1024 * 1024
+"""The largest record a reader holds (the ``run_start`` of 100,000 robots is about 3 MB)."""
+
+
+def _next(unpacker: msgpack.Unpacker) -> Any:
+    """The next value; None at the end of the stream (a torn last value included); Unreadable when
+    the bytes are not msgpack."""
+    try:
+        return unpacker.unpack()
+    except msgpack.OutOfData:
+        return None
+    except (ValueError, msgpack.UnpackException) as exc:
+        return Unreadable("", f"not a gather3d event ({type(exc).__name__}: {exc})")
+
+
+def _decode(record: Any, *, seq: int) -> list[Event]:
+    """The events of one record (two for a move); ValueError when it is not one."""
+    if not isinstance(record, list) or len(record) < 2 or type(record[0]) is not int:
+        raise ValueError("not a gather3d event")
+    code, t_s, values = record[0], record[1], record[2:]
+    if code == MOVE_CODE:
+        if len(values) != len(_MOVE_FIELDS):
+            raise ValueError(f"a move record of {len(values)} values, not {len(_MOVE_FIELDS)}")
+        m = dict(zip(_MOVE_FIELDS, values, strict=True))
+        try:
+            duration_s = m["t_end_m"] - m["tm"]
+        except TypeError:
+            raise ValueError("a move record whose times are not numbers") from None
+        decision: Event = {
+            "seq": seq,
+            "t_s": t_s,
+            "kind": "decision",
+            "robot_id": m["robot_id"],
+            "msg_id": m["msg_id"],
+            "look_msg_id": m["look_msg_id"],
+            "case": m["case"],
+            "destination": m["to"],
+            "null_move": m["null_move"],
+        }
+        start: Event = {
+            "seq": seq + 1,
+            "t_s": t_s,
+            "kind": "move_start",
+            "robot_id": m["robot_id"],
+            "msg_id": m["msg_id"],
+            "from": m["from"],
+            "to": m["to"],
+            "stop_at": m["stop_at"],
+            "requested_distance": m["requested_distance"],
+            "actual_distance": m["actual_distance"],
+            "truncated": m["truncated"],
+            "duration_s": duration_s,
+            "tm": m["tm"],
+            "t_end_m": m["t_end_m"],
+        }
+        return [decision, start]
+    spec = BY_CODE.get(code)
+    if spec is None:
+        raise ValueError(f"unknown kind code {code!r}")
+    n = len(spec.fields)
+    extra: Any = {}
+    if len(values) == n + 1 and spec.optional:
+        extra = values[n]
+        values = values[:n]
+    if len(values) != n or not isinstance(extra, dict):
+        raise ValueError(f"a {spec.name} record of {len(values)} values, not {n}")
+    event: Event = {"seq": seq, "t_s": t_s, "kind": spec.name}
+    event.update(zip(spec.names, values, strict=True))
+    event.update(extra)
+    return [event]
+
+
+def _scan_jsonl(path: Path, *, progress: Progress | None, max_record_bytes: int | None) -> Iterator[Event | Unreadable]:
+    total = path.stat().st_size
+    count = 0
     with path.open("rb") as f:
         for lineno, line in enumerate(f, start=1):
             if not line.strip():
                 continue
+            where = f"{path}:{lineno}"
+            if max_record_bytes is not None and len(line) > max_record_bytes:
+                yield Unreadable(where, f"a line of {len(line)} bytes (limit {max_record_bytes})")
+                continue
             try:
                 event = orjson.loads(line)
             except orjson.JSONDecodeError as exc:
-                if not line.endswith(b"\n"):  # only the last line can lack its newline
+                if not line.endswith(b"\n"):  # only the last line can lack its newline: a torn one
                     return
-                raise ConfigError(f"{path}:{lineno}: not a JSON event ({exc})") from None
+                yield Unreadable(where, f"not a JSON event ({exc})")
+                continue
             if not isinstance(event, dict) or event.get("kind") not in EVENT_KINDS:
-                raise ConfigError(f"{path}:{lineno}: not a gather3d event")
+                yield Unreadable(where, "not a gather3d event")
+                continue
             yield event
+            count += 1
+            if progress is not None and count % PROGRESS_EVERY == 0:
+                progress(f.tell(), total)
+
+
+def to_json_line(event: Event) -> bytes:
+    """One event as a line of JSON (``gather3d events``), keys in the schema's order."""
+    return orjson.dumps(event) + b"\n"

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.eventlog import Event
+from gather3d.events import Event
 from gather3d.geometry import Array, diameter, snapshot_scale
 from gather3d.replay import SnapshotReplay
 

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gather3d.eventlog import Event
+from gather3d.events import Event
 from gather3d.motion import Array, positions_at, shuffle_rng
 
 

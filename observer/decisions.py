@@ -29,7 +29,7 @@ import numpy as np
 
 from gather3d.decision_io import decision_to_dict
 from gather3d.errors import ProtocolError
-from gather3d.eventlog import Event
+from gather3d.events import Event
 from gather3d.geometry import Array
 from gather3d.messages import MAX_COORDINATE, check_point
 from gather3d.rule import Rule

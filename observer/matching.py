@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from gather3d.errors import ProtocolError
-from gather3d.eventlog import Event
+from gather3d.events import Event
 from gather3d.geometry import Array
 from gather3d.messages import check_point
 from gather3d.replay import SnapshotReplay

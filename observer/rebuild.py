@@ -17,19 +17,18 @@ silently, as :func:`gather3d.eventlog.read_events` does.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from gather3d.config import CONFIG_FILE, RunConfig
 from gather3d.errors import ConfigError, ProtocolError
-from gather3d.eventlog import EVENTS_FILE, Event
+from gather3d.eventlog import Progress, Unreadable, events_path, scan_events
+from gather3d.events import Event
 from gather3d.rule import RULES
 from observer.matching import DecisionMatcher
 from observer.recording import SwarmRecorder, open_recording, robot_radius_for
@@ -75,83 +74,52 @@ def recomputing_matcher(config: RunConfig, *, faults: Faults | None = None) -> D
     return DecisionMatcher(RULES[config.algorithm], use_telemetry=False, faults=faults)
 
 
-PROGRESS_EVERY = 500
-"""Events between two calls of a rebuild's ``progress`` callback."""
-
-
-def _lines(path: Path) -> Iterator[tuple[int, bytes, bool]]:
-    """``(line number, line, torn)`` of every non-blank line; ``torn``: the last line, without its newline."""
-    if not path.exists():
-        raise ConfigError(f"no event log at {path}")
-    data = path.read_bytes()
-    lines = data.split(b"\n")
-    for lineno, line in enumerate(lines, start=1):
-        if line.strip():
-            yield lineno, line, lineno == len(lines)
-
-
-def _parse(line: bytes) -> Any:
-    """The JSON value of one line; ProtocolError when it is none (bad UTF-8 or JSON, too deeply nested,
-    an int of more digits than Python reads)."""
-    try:
-        return json.loads(line)
-    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
-        raise ProtocolError(f"not JSON ({type(exc).__name__})") from None
-
-
 def _config_from_log(run_dir: Path, path: Path) -> RunConfig:
-    """:func:`load_run_config` when ``config.json`` is missing, from the log's parseable ``run_start`` lines."""
+    """:func:`load_run_config` when ``config.json`` is missing, from the log's first ``run_start``."""
     if (run_dir / CONFIG_FILE).exists():
         return load_run_config(run_dir)
     starts: list[Event] = []
-    for _, line, _ in _lines(path):
-        if b"run_start" in line:
-            try:
-                value = _parse(line)
-            except ProtocolError:
-                continue
-            if isinstance(value, dict):
-                starts.append(value)
+    for item in scan_events(path):
+        if not isinstance(item, Unreadable) and item.get("kind") == "run_start":
+            starts.append(item)
+            break
     return load_run_config(run_dir, starts)
 
 
-def read_checked_events(path: Path, *, n_robots: int, faults: Faults) -> list[Event]:
+def read_checked_events(
+    path: Path, *, n_robots: int, faults: Faults, progress: Progress | None = None
+) -> Iterator[Event]:
     """The events of the log at ``path`` that pass :func:`~observer.untrusted.check_event` (clean copies,
-    in order); every other line is counted in ``faults`` as a malformed event, except a torn last line."""
+    in order, one at a time); everything else is counted in ``faults`` as a malformed event, except a
+    torn last record."""
     limit = message_limit(n_robots)
-    events: list[Event] = []
-    for lineno, line, torn in _lines(path):
+    for item in scan_events(path, progress=progress, max_record_bytes=limit):
+        if isinstance(item, Unreadable):
+            faults.refuse("events", f"{item.where}: {item.reason}")
+            continue
         try:
-            if len(line) > limit:
-                raise ProtocolError(f"a line of {len(line)} bytes (limit {limit})")
-            try:
-                value = _parse(line)
-            except ProtocolError:
-                if torn:
-                    continue  # a killed writer's last line
-                raise
-            events.append(check_event(value, n_robots=n_robots))
+            yield check_event(item, n_robots=n_robots)
         except ProtocolError as exc:
-            faults.refuse("events", f"{path.name}:{lineno}: {exc}")
-    return events
+            faults.refuse("events", f"{path.name} seq {item.get('seq')}: {exc}")
 
 
 def rebuild_recording(
     run_dir: Path, *, out: Path | None = None, progress: Callable[[int, int], None] | None = None
 ) -> RebuildStats:
-    """Write ``out`` (default ``RUN_DIR/recording.rrd``) from ``RUN_DIR/events.jsonl``.
+    """Write ``out`` (default ``RUN_DIR/recording.rrd``) from the run's event log, read once, streaming.
 
-    ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` events (for a person waiting).
+    ``progress(bytes_read, bytes_total)`` is called every few thousand events (for a person waiting).
     Bad lines are skipped and counted (see the module docstring); a log that holds none is still
     rebuilt (a recording of the initial configuration). Raises ConfigError when there is no log or
     no configuration.
     """
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
-    path = run_dir / EVENTS_FILE
+    path = events_path(run_dir)
     config = _config_from_log(run_dir, path)
     faults = Faults()
-    events = read_checked_events(path, n_robots=config.n_robots, faults=faults)
+    events = read_checked_events(path, n_robots=config.n_robots, faults=faults, progress=progress)
+    count = 0
     matcher = recomputing_matcher(config, faults=faults)
     target = out if out is not None else run_dir / RECORDING_FILE
     partial = target.with_name(target.name + ".partial")
@@ -159,9 +127,8 @@ def rebuild_recording(
     rec = open_recording(partial, run_id=config.run_id, initial_positions=initial)
     try:
         recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
-        for i, event in enumerate(events):
-            if progress is not None and i % PROGRESS_EVERY == 0:
-                progress(i, len(events))
+        for event in events:
+            count += 1
             try:
                 recorder.log_event(event)
                 for ready in matcher.on_event(event):
@@ -178,7 +145,7 @@ def rebuild_recording(
         log.warning("%s: skipped %d malformed line(s); %d internal error(s)", path, skipped, errors)
     return RebuildStats(
         path=target,
-        events=len(events),
+        events=count,
         frames=recorder.frames,
         decisions=recorder.decisions,
         unmatched_decisions=matcher.unmatched,

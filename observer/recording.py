@@ -28,7 +28,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from gather3d.eventlog import Event
+from gather3d.events import Event
 from observer.decisions import DecisionGeometry, circle_polyline, cone_lines, triangle_polyline
 from observer.state import Change, SwarmState
 

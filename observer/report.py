@@ -27,7 +27,8 @@ import numpy as np
 
 from gather3d.config import SUMMARY_FILE
 from gather3d.errors import ConfigError
-from gather3d.eventlog import EVENTS_FILE, Event, read_events
+from gather3d.eventlog import events_path, read_events
+from gather3d.events import Event
 from gather3d.geometry import Array
 from gather3d.metrics import summarize
 from observer.state import SwarmState
@@ -222,9 +223,9 @@ def write_report(run_dir: Path) -> ReportFiles:
     """Write ``report.md``, ``trajectories.png`` and ``metrics.png`` into ``run_dir``."""
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
-    events = list(read_events(run_dir / EVENTS_FILE))
+    events = list(read_events(events_path(run_dir)))
     if not events:
-        raise ConfigError(f"{run_dir / EVENTS_FILE} holds no events")
+        raise ConfigError(f"{events_path(run_dir)} holds no events")
     summary_path = run_dir / SUMMARY_FILE
     if summary_path.exists():
         try:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.eventlog import Event
+from gather3d.events import Event
 from gather3d.geometry import Array, diameter, distinct_and_top
 
 

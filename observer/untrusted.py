@@ -28,6 +28,7 @@ Bounds, for a run of n robots:
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -37,7 +38,7 @@ import numpy as np
 
 from gather3d import messages
 from gather3d.errors import ProtocolError
-from gather3d.eventlog import Event
+from gather3d.events import KINDS, Event, FieldType
 from observer.decisions import parse_decision, points_array, short
 
 log = logging.getLogger(__name__)
@@ -115,33 +116,64 @@ def _every_robot(value: Any, name: str, n_robots: int) -> list[Any]:
     return list(value)
 
 
-FIELDS: dict[str, dict[str, Check]] = {
-    "run_start": {"run_id": _str, "positions": _every_robot},
-    "join": {"robot_id": _robot},
-    "look": {"robot_id": _robot, "msg_id": _id, "pos": _point},
-    "decision": {
-        "robot_id": _robot,
-        "msg_id": _id,
-        "look_msg_id": _id,
-        "case": _str,
-        "destination": _point,
-        "null_move": _bool,
-    },
-    "move_start": {"robot_id": _robot, "msg_id": _id, "from": _point, "stop_at": _point},
-    "move_end": {"robot_id": _robot, "msg_id": _id, "pos": _point},
-    "crash": {"robot_id": _robot, "pos": _point, "cause": _str, "mid_move": _bool},
-    "rejected": {"robot_id": _robot_or_none, "code": _str, "reason": _str},
-    "gathered": {"point": _point},
-    "run_end": {"reason": _str},
-}
-"""The fields the observer reads, per event kind (every one required), and how each is checked."""
+def _count(value: Any, name: str, n_robots: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_ID:
+        raise ProtocolError(f"{name} must be a count in [0, 2**53], got {short(value)}")
+    return value
 
-OPTIONAL: dict[str, dict[str, Check]] = {
-    "look": {"tm": _time, "snapshot": _snapshot},
-    "move_start": {"tm": _time, "t_end_m": _time, "duration_s": _time},
+
+def _number(value: Any, name: str, n_robots: int) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ProtocolError(f"{name} must be a finite number, got {short(value)}")
+    return float(value)
+
+
+def _id_or_none(value: Any, name: str, n_robots: int) -> int | None:
+    return None if value is None else _id(value, name, n_robots)
+
+
+def _per_robot(kind: type) -> Check:
+    def check(value: Any, name: str, n_robots: int) -> list[Any]:
+        if not isinstance(value, list) or len(value) != n_robots:
+            raise ProtocolError(f"{name} must hold one value per robot ({n_robots})")
+        for v in value:
+            if type(v) is not kind or (type(v) is int and not 0 <= v <= MAX_ID):
+                raise ProtocolError(f"{name} holds {short(v)}, not a {kind.__name__}")
+        return list(value)
+
+    return check
+
+
+def _map(value: Any, name: str, n_robots: int) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ProtocolError(f"{name} must be a map, got {short(value)}")
+    return dict(value)
+
+
+CHECKS: dict[FieldType, Check] = {
+    "robot": _robot,
+    "robot?": _robot_or_none,
+    "id": _id,
+    "id?": _id_or_none,
+    "int": _count,
+    "time": _time,
+    "float": _number,
+    "bool": _bool,
+    "str": _str,
+    "point": _point,
+    "positions": _every_robot,
+    "points": _snapshot,
+    "bools": _per_robot(bool),
+    "ints": _per_robot(int),
+    "map": _map,
 }
-"""Fields read when present: the model times a Look's snapshot is rebuilt from (:mod:`gather3d.replay`),
-and the snapshot itself, which logs before those times carried."""
+"""How a field of each type of the schema (:data:`gather3d.events.KINDS`) is checked."""
+
+FIELDS: dict[str, dict[str, Check]] = {k.name: {name: CHECKS[tag] for name, tag in k.fields} for k in KINDS}
+"""Every kind's fields (all required), and how each is checked: the schema's."""
+
+OPTIONAL: dict[str, dict[str, Check]] = {k.name: {name: CHECKS[tag] for name, tag in k.optional} for k in KINDS}
+"""Fields checked when present (a Look's snapshot, which older logs carried)."""
 
 
 # ------------------------------------------------------------------ messages

@@ -20,6 +20,7 @@ from orchestrator import (
     certs_cmd,
     credentials_cmd,
     decide_cmd,
+    events_cmd,
     record_cmd,
     replay_cmd,
     report_cmd,
@@ -32,6 +33,7 @@ from orchestrator import (
 COMMANDS = [
     decide_cmd,
     run_cmd,
+    events_cmd,
     record_cmd,
     view_cmd,
     report_cmd,

@@ -37,7 +37,8 @@ def rebuild_progress(bar: Progress, *, after_s: float = 1.0) -> Callable[[int, i
 
     def show(done: int, total: int) -> None:
         if time.perf_counter() - t0 >= after_s:
-            bar.show(f"gather3d: rebuilding the recording: {done}/{total} events ({100 * done // max(total, 1)} %)")
+            mb = f"{done / 1e6:.1f}/{total / 1e6:.1f} MB of the event log"
+            bar.show(f"gather3d: rebuilding the recording: {mb} ({100 * done // max(total, 1)} %)")
 
     return show
 

@@ -27,7 +27,8 @@ import numpy as np
 
 from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError
-from gather3d.eventlog import EVENTS_FILE, Event, read_events
+from gather3d.eventlog import events_path, read_events
+from gather3d.events import Event
 from gather3d.frames import LocalFrame
 from gather3d.geometry import Array, snapshot_scale
 from gather3d.replay import SnapshotReplay
@@ -133,9 +134,9 @@ def replay_run(run_dir: Path, *, algorithm: str | None = None, tol: float = DEFA
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
     config = RunConfig.load(run_dir / CONFIG_FILE)
-    events = list(read_events(run_dir / EVENTS_FILE))
+    events = list(read_events(events_path(run_dir)))
     if not events:  # "0 of 0 differ" would read as a pass
-        raise ConfigError(f"{run_dir / EVENTS_FILE} holds no events")
+        raise ConfigError(f"{events_path(run_dir)} holds no events")
     return replay_events(events, config, algorithm=algorithm, tol=tol)
 
 

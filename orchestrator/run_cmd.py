@@ -21,7 +21,7 @@ from typing import Any
 
 from gather3d.config import CONFIG_FILE, RunConfig
 from gather3d.errors import ConfigError
-from gather3d.eventlog import EVENTS_FILE
+from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from orchestrator import sim_run
@@ -165,7 +165,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
 
 
 def prepare_out(out: Path) -> None:
-    if (out / EVENTS_FILE).exists():
+    if has_log(out):
         raise ConfigError(f"--out {out} already holds a run ({EVENTS_FILE}); choose another directory")
     try:
         out.mkdir(parents=True, exist_ok=True)

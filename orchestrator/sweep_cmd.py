@@ -3,7 +3,7 @@
 The grid (see :mod:`orchestrator.sweep_grid`; FILE may also name a built-in
 campaign, ``--list`` shows them) runs into ``OUT`` (default
 ``sweeps/NAME``): ``OUT/runs/KEY/`` is each run's own directory
-(``config.json``, ``events.jsonl``, ``summary.json``, as ``gather3d run``
+(``config.json``, ``events.msgpack``, ``summary.json``, as ``gather3d run``
 writes it), ``OUT/results.jsonl`` gets one line per finished run, appended
 and flushed as it finishes, and ``OUT/results.csv`` and
 ``OUT/results.parquet`` hold the same rows as tables (every parameter and
@@ -47,6 +47,7 @@ from typing import IO, Any
 from gather3d.compiled import warm
 from gather3d.config import CONFIG_FILE, SUMMARY_FILE
 from gather3d.errors import ConfigError
+from gather3d.eventlog import has_log
 from orchestrator.sweep_grid import RunParams, SweepSpec, builtin_campaigns, load_sweep, resolve_run
 
 RESULTS_JSONL = "results.jsonl"
@@ -296,8 +297,10 @@ def run_sweep(
             f"--out {out} holds {len(foreign)} run(s) of a different sweep grid ({RESULTS_JSONL}); "
             "choose another --out (a grid may only grow: same parameters, more values)"
         )
-    if (out / "events.jsonl").exists():
-        raise ConfigError(f"--out {out} is a run directory (events.jsonl), not a sweep's; choose another --out")
+    if has_log(out):
+        raise ConfigError(
+            f"--out {out} is a run directory (it holds an event log), not a sweep's; choose another --out"
+        )
     try:
         out.mkdir(parents=True, exist_ok=True)
         runs_dir = out / "runs"

@@ -35,13 +35,14 @@ def make_config(
     truncation: str = "rigid",
     crashes: tuple[CrashSpec, ...] = (),
     run_id: str = "obs-test",
+    delta: float = 0.05,
 ) -> RunConfig:
     positions = SCENARIOS[scenario].positions(n, seed=seed)
     return RunConfig(
         run_id=run_id,
         seed=seed,
         positions=tuple(tuple(float(v) for v in p) for p in positions),
-        delta=0.05,
+        delta=delta,
         truncation=truncation,
         speed=4.0,
         crashes=crashes,

@@ -23,7 +23,7 @@ import numpy as np
 from gather3d import messages
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.decision_io import decision_to_dict
-from gather3d.eventlog import EVENTS_FILE, Event, read_events
+from gather3d.eventlog import Event, events_path, read_events
 from gather3d.keys import RunKeys
 from gather3d.replay import looks_with_snapshots
 from gather3d.rule import RULES
@@ -84,7 +84,7 @@ def valid_run(run_dir: Path, *, n: int = 6, seed: int = 4, run_id: str = "untrus
     run_dir.mkdir(parents=True, exist_ok=True)
     config.save(run_dir / "config.json")
     run_sim(config, out_dir=run_dir, write_summary=False)
-    events = list(read_events(run_dir / EVENTS_FILE))
+    events = list(read_events(events_path(run_dir)))
     return ValidRun(run_dir, config, events, _telemetry(events, config))
 
 

@@ -2,48 +2,50 @@
 
 Zenoh delivers a query's reply only when the queryable's callback returns
 (measured: work done after ``query.reply`` inside the callback, even after
-``query.drop()``, delays the reply by as long), and encoding a Look's
-snapshot as JSON was the slowest part of a Look (about 0.2 ms for 100 robots:
-CPython's float-to-text) while Looks logged it (now only with
-``GATHER3D_LOG_SNAPSHOTS=1``, see :mod:`world.core`). So the world's handlers only *queue* events, under
-the world's lock, in the order things happen; this thread numbers, encodes,
-writes, flushes and publishes them in that order (:class:`~gather3d.eventlog.
-EventLogWriter` flushes every line). :meth:`AsyncEventLog.flush` waits until
+``query.drop()``, delays the reply by as long). So the world's handlers only
+*queue* events, under the world's lock, in the order things happen: a queued
+event is appended to a deque, which wakes nobody. This thread wakes every
+:data:`BATCH_S` (or at once when someone waits in :meth:`AsyncEventLog.flush`),
+and encodes, writes, flushes and publishes everything queued since, in order;
+a burst of Looks costs it one wake-up, not one per reply (waking it on every
+reply added about a quarter of a bare query's time to each Look). A killed
+world loses at most the last batch. :meth:`AsyncEventLog.flush` waits until
 everything queued is on disk; :meth:`AsyncEventLog.close` drains and closes.
-With ``threaded=False`` (the sim engine: no queries to keep waiting, and no
-thread hand-off per event) every event is written at once, in the caller's thread.
+With ``threaded=False`` (the sim engine: no queries to keep waiting) every
+event is encoded at once, in the caller's thread, and the file is flushed by
+:meth:`~AsyncEventLog.flush` and :meth:`~AsyncEventLog.close` only.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from gather3d.eventlog import Event, EventLogWriter
+from gather3d.eventlog import EventLogWriter
+from gather3d.events import Event
 
 log = logging.getLogger(__name__)
 
-_CLOSE = object()
-
-
-def _plain(value: Any) -> Any:
-    """Numpy arrays (kept as such while queued: converting is part of the cost we defer) to lists."""
-    return value.tolist() if isinstance(value, np.ndarray) else value
+BATCH_S = 0.005
+"""The longest an event waits in the queue before the log thread writes it (and publishes it live)."""
 
 
 class AsyncEventLog:
-    """An append-only event log at ``path``; ``publish(event)`` (when given) is called for every line written."""
+    """An append-only event log at ``path``; ``publish(event)`` (when given) is called for every event written."""
 
     def __init__(self, path: Path, *, publish: Callable[[Event], None] | None, threaded: bool = True) -> None:
-        self._writer = EventLogWriter(path)
+        self._writer = EventLogWriter(path, flush_each=False)
         self._publish = publish
-        self._queue: queue.Queue[Any] = queue.Queue()
+        self._items: deque[tuple[str, float, dict[str, Any]]] = deque()
+        self._queued = 0  # events queued so far (puts are serialised by the caller's lock)
+        self._written = 0  # events the thread has written and flushed
+        self._done = threading.Condition()
+        self._kick = threading.Event()
+        self._closing = False
         self._closed = False
         self._thread: threading.Thread | None = None
         if threaded:
@@ -52,50 +54,71 @@ class AsyncEventLog:
 
     def put(self, kind: str, *, t_s: float, fields: dict[str, Any]) -> None:
         """Queue one event (written in the order queued). Ignored after :meth:`close`."""
-        if self._closed:
+        if self._closing:
             return
         if self._thread is None:
             self._write(kind, t_s, fields)
-        else:
-            self._queue.put((kind, t_s, fields))
+            return
+        self._items.append((kind, t_s, fields))
+        self._queued += 1
 
     def flush(self) -> None:
         """Wait until every event queued so far is written and flushed."""
-        self._queue.join()
+        if self._thread is None:
+            self._writer.flush()
+            return
+        target = self._queued
+        with self._done:
+            self._kick.set()
+            self._done.wait_for(lambda: self._written >= target or not self._thread_alive())
 
     def close(self) -> None:
         """Write what is queued, stop the thread, close the file; safe to call twice."""
         if self._closed:
             return
+        self._closing = True
+        if self._thread is not None:
+            self._kick.set()
+            self._thread.join()
+        self._writer.close()
         self._closed = True
-        if self._thread is None:
-            self._writer.close()
-            return
-        self._queue.put(_CLOSE)
-        self._thread.join()
+
+    def _thread_alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
 
     def _write(self, kind: str, t_s: float, fields: dict[str, Any]) -> None:
         try:
-            event = self._writer.write(kind, t_s=t_s, **{k: _plain(v) for k, v in fields.items()})
+            if self._publish is None:
+                self._writer.append(kind, t_s, fields)
+                return
+            event = self._writer.write(kind, t_s=t_s, **fields)
         except (OSError, ValueError, TypeError):
             log.exception("could not write a %s event", kind)
-            return
-        if self._publish is None:
             return
         try:
             self._publish(event)
         except Exception:  # a failed live publication must not stop the record
             log.exception("could not publish a %s event", kind)
 
+    def _drain(self) -> None:
+        wrote = 0
+        while self._items:
+            self._write(*self._items.popleft())
+            wrote += 1
+        if wrote:
+            try:
+                self._writer.flush()
+            except OSError:
+                log.exception("could not flush the event log")
+        with self._done:
+            self._written += wrote
+            self._done.notify_all()
+
     def _run(self) -> None:
-        try:
-            while True:
-                item = self._queue.get()
-                try:
-                    if item is _CLOSE:
-                        return
-                    self._write(*item)
-                finally:
-                    self._queue.task_done()
-        finally:
-            self._writer.close()
+        while True:
+            self._kick.wait(BATCH_S)
+            self._kick.clear()
+            closing = self._closing  # read before draining: whatever was queued before close is written
+            self._drain()
+            if closing:
+                return

@@ -34,7 +34,7 @@ import zenoh
 from gather3d import messages
 from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
-from gather3d.eventlog import EVENTS_FILE
+from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.keys import RunKeys
 from transport.lifecycle import stop_event
 from transport.session import add_session_args, open_session, spec_from_args
@@ -170,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = stop_event()
     try:
         config = RunConfig.load(args.config)
-        if (args.out / EVENTS_FILE).exists():  # the log is appended to: two runs in one would mix
+        if has_log(args.out):  # the log is appended to: two runs in one would mix
             print(f"world: error: --out {args.out} already holds an event log ({EVENTS_FILE})", file=sys.stderr)
             return 2
         try:

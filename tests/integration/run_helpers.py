@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import pytest
 from proc_helpers import Child, wait_for
 
@@ -117,3 +118,15 @@ def assert_clean_exits(run: Run) -> None:
     for log in sorted((run.out / "logs").glob("*.log")):
         text = log.read_text(errors="replace")
         assert "Traceback" not in text, f"{log.name}:\n{text[-2000:]}"
+
+
+def assert_log_whole(path: Path) -> list[dict[str, Any]]:
+    """The log at ``path`` ends on a whole record (no torn tail: its writer closed it) and reads to its
+    end; returns its events."""
+    data = path.read_bytes()
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(data)
+    values = list(unpacker)
+    assert unpacker.tell() == len(data), f"{path}: {len(data) - unpacker.tell()} bytes of a torn last record"
+    assert values, f"{path} is empty"
+    return list(read_events(path))

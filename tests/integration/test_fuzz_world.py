@@ -19,7 +19,9 @@ from pathlib import Path
 import pytest
 from hostile_client import ATTACK_ID
 from proc_helpers import Child
-from run_helpers import Run, assert_nothing_left
+from run_helpers import Run, assert_log_whole, assert_nothing_left
+
+from gather3d.eventlog import EVENTS_FILE
 
 pytestmark = pytest.mark.integration
 
@@ -63,8 +65,6 @@ def test_ten_thousand_hostile_messages_change_nothing_and_every_one_is_answered(
     assert s["gathered"] is True
     assert s["crashed"] == 0
     assert s["invariant_violations"] == 0
-    # The log is whole: every line valid JSON (read_events parses each), ending with run_end.
-    lines = (out / "events.jsonl").read_bytes().splitlines()
-    assert all(json.loads(line) for line in lines)
-    assert json.loads(lines[-1])["kind"] == "run_end"
+    # The log is whole: every record an event, none torn, ending with run_end.
+    assert assert_log_whole(out / EVENTS_FILE)[-1]["kind"] == "run_end"
     assert_nothing_left(run)

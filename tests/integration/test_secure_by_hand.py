@@ -22,7 +22,7 @@ from proc_helpers import Child, ask, wait_for
 from gather3d import messages
 from gather3d.config import RunConfig
 from gather3d.errors import TransportError
-from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.eventlog import events_path, read_events
 from gather3d.keys import RunKeys
 from orchestrator.cli import main as gather3d
 from orchestrator.world_client import WorldClient
@@ -92,7 +92,7 @@ def test_a_run_started_by_hand_behind_a_secured_router_gathers(
         thief.close()
         own.close()
     assert world.proc.wait(timeout=20.0) == 0, world.output()
-    events = list(read_events(run_dir / EVENTS_FILE))
+    events = list(read_events(events_path(run_dir)))
     assert events[-1]["kind"] == "run_end"
     assert events[-1]["reason"] == "gathered"
     assert any(e["kind"] == "gathered" for e in events)

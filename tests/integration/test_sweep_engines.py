@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from proc_helpers import Child
 
-from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.eventlog import events_path, read_events
 from orchestrator.replay_cmd import replay_run
 
 pytestmark = pytest.mark.integration
@@ -49,7 +49,7 @@ def test_a_sweep_over_both_engines_gives_comparable_rows(spawn: Callable[..., Ch
     for r in rows:
         run_dir = Path(r["run_dir"])
         assert run_dir == out / "runs" / r["key"]  # inside the sweep's --out, nowhere else
-        events = list(read_events(run_dir / EVENTS_FILE))
+        events = list(read_events(events_path(run_dir)))
         kinds = fields.setdefault(r["engine"], {})
         for e in events:
             kinds.setdefault(e["kind"], set()).update(e)

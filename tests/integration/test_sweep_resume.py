@@ -75,7 +75,7 @@ def test_a_killed_sweep_resumes_without_redoing_finished_runs(spawn: Callable[..
     before = _lines(results)
     finished = [json.loads(line)["key"] for line in before if line.endswith("}")]
     assert 3 <= len(finished) < 12, "the kill should land half-way"
-    stamps = {k: (out / "runs" / k / "events.jsonl").stat().st_mtime_ns for k in finished}
+    stamps = {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
     assert not (out / "results.parquet").exists()
 
     second = spawn(["-m", "orchestrator", "sweep", str(sweep), "--out", str(out)], name="second")
@@ -85,6 +85,6 @@ def test_a_killed_sweep_resumes_without_redoing_finished_runs(spawn: Callable[..
     keys = [r["key"] for r in rows]
     assert len(keys) == len(set(keys)) == 12
     assert keys[: len(finished)] == finished  # kept, in order, not redone
-    assert stamps == {k: (out / "runs" / k / "events.jsonl").stat().st_mtime_ns for k in finished}
+    assert stamps == {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
     assert all(r["gathered"] for r in rows)
     assert (out / "results.parquet").exists()

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import zenoh
 from proc_helpers import Child, Router, ask, wait_for, wait_token, wait_token_gone
+from run_helpers import assert_log_whole
 
 from gather3d import messages
 from gather3d.config import CrashSpec, RunConfig
@@ -292,7 +293,7 @@ def test_a_signal_leaves_a_complete_log_ending_with_run_end(start_world: Callabl
     assert [e["seq"] for e in events] == list(range(len(events)))
     assert events[-1]["reason"] == "stopped"
     assert events[-1]["cycles"] == [0, 1, 0]
-    assert (world.run_dir / EVENTS_FILE).read_text().endswith("\n")
+    assert assert_log_whole(world.run_dir / EVENTS_FILE) == events
     wait_token_gone(world.session, world.keys.world_alive)
 
 

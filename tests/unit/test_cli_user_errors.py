@@ -163,7 +163,7 @@ def test_view_without_a_display_says_so_in_one_line(tmp_path: Path) -> None:
 
 def test_the_world_process_refuses_a_directory_that_already_holds_an_event_log(tmp_path: Path) -> None:
     assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
-    log = (tmp_path / "r" / "events.jsonl").read_bytes()
+    log = (tmp_path / "r" / "events.msgpack").read_bytes()
     (tmp_path / "afile").write_text("mine\n")
     for out, says in (("r", "already holds an event log"), ("afile", "--out afile: cannot create it")):
         result = subprocess.run(
@@ -175,7 +175,7 @@ def test_the_world_process_refuses_a_directory_that_already_holds_an_event_log(t
             check=False,
         )
         refused(result, says=says)
-    assert (tmp_path / "r" / "events.jsonl").read_bytes() == log
+    assert (tmp_path / "r" / "events.msgpack").read_bytes() == log
 
 
 def test_run_and_sweep_help_state_the_exit_statuses_and_every_truncation(tmp_path: Path) -> None:
@@ -197,13 +197,18 @@ def test_a_sweep_name_that_is_not_one_directory_is_refused(tmp_path: Path) -> No
 
 
 def test_a_rebuild_reports_its_progress_and_a_short_record_stays_quiet(tmp_path: Path) -> None:
-    from observer.rebuild import PROGRESS_EVERY, rebuild_recording
+    from gather3d.eventlog import PROGRESS_EVERY, events_path
+    from observer.rebuild import rebuild_recording
 
     assert gather3d("run", "--engine", "sim", "-n", "30", "--out", "r", "-q", cwd=tmp_path).returncode == 0
     calls: list[tuple[int, int]] = []
     stats = rebuild_recording(tmp_path / "r", out=tmp_path / "x.rrd", progress=lambda d, t: calls.append((d, t)))
     assert stats.events > PROGRESS_EVERY
-    assert calls == [(k, stats.events) for k in range(0, stats.events, PROGRESS_EVERY)]
+    size = events_path(tmp_path / "r").stat().st_size
+    assert len(calls) == stats.events // PROGRESS_EVERY
+    assert all(t == size for _, t in calls)
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls)
+    assert 0 < calls[-1][0] <= size
     record = gather3d("record", "r", cwd=tmp_path)
     assert record.returncode == 0, record.stderr
     assert record.stderr == ""
@@ -268,8 +273,8 @@ def test_the_observer_spawns_the_wheel_viewer_not_one_looked_up_on_path() -> Non
 
 def test_replay_of_an_empty_event_log_is_an_error_not_a_pass(tmp_path: Path) -> None:
     assert gather3d("run", "--engine", "sim", "-n", "3", "--out", "r", "-q", cwd=tmp_path).returncode == 0
-    (tmp_path / "r" / "events.jsonl").write_text("")
-    refused(gather3d("replay", "r", cwd=tmp_path), says="r/events.jsonl holds no events")
+    (tmp_path / "r" / "events.msgpack").write_text("")
+    refused(gather3d("replay", "r", cwd=tmp_path), says="r/events.msgpack holds no events")
 
 
 def test_sweep_report_of_a_sweep_whose_every_run_failed_says_so(tmp_path: Path) -> None:

@@ -1,19 +1,38 @@
-"""The event log's guarantees: every kind round-trips, NaN and infinity never reach it, a torn last line is skipped."""
+"""The event log's guarantees: every kind round-trips bit for bit, NaN and infinity never reach it,
+a torn last record is skipped, damage elsewhere is an error naming the record, reading streams,
+a robot cycle costs a few hundred bytes whatever n, and ``gather3d events`` prints it as JSON Lines."""
 
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import tracemalloc
 from pathlib import Path
 
+import msgpack
 import numpy as np
+import orjson
 import pytest
 from sim_fixtures import make_config
 
 from gather3d.config import CrashSpec
 from gather3d.errors import ConfigError
-from gather3d.eventlog import EVENT_KINDS, EVENTS_FILE, EventLogWriter, read_events
+from gather3d.eventlog import (
+    EVENT_KINDS,
+    EVENTS_FILE,
+    LEGACY_EVENTS_FILE,
+    EventLogWriter,
+    read_events,
+    scan_events,
+    to_json_line,
+)
+from gather3d.events import KINDS
 from sim.run import run_sim
+
+
+def _fields(event: dict) -> dict:
+    return {k: v for k, v in event.items() if k not in ("seq", "t_s", "kind")}
 
 
 def test_every_event_kind_the_world_writes_round_trips(tmp_path: Path) -> None:
@@ -24,40 +43,97 @@ def test_every_event_kind_the_world_writes_round_trips(tmp_path: Path) -> None:
     events = list(read_events(tmp_path / EVENTS_FILE))
     kinds = {e["kind"] for e in events}
     assert kinds == EVENT_KINDS, sorted(EVENT_KINDS - kinds)
-    # Read back, written again, read again: the same events, to the last bit.
-    copy = tmp_path / "copy.jsonl"
+    assert [e["seq"] for e in events] == list(range(len(events)))
+    for e in events:  # every event holds exactly its kind's fields
+        spec = next(k for k in KINDS if k.name == e["kind"])
+        assert set(_fields(e)) == set(spec.names), e["kind"]
+    # Read back, written again, read again: the same events, to the last bit; and the same bytes.
+    copy = tmp_path / "copy.msgpack"
     with EventLogWriter(copy) as writer:
         for e in events:
-            fields = {k: v for k, v in e.items() if k not in ("seq", "t_s", "kind")}
-            writer.write(e["kind"], t_s=e["t_s"], **fields)
-    assert list(read_events(copy)) == events
-    assert [e["seq"] for e in events] == list(range(len(events)))
+            writer.write(e["kind"], t_s=e["t_s"], **_fields(e))
+    again = list(read_events(copy))
+    assert orjson.dumps(again) == orjson.dumps(events)
+    assert copy.read_bytes() == (tmp_path / EVENTS_FILE).read_bytes()
+    # The same events through JSON Lines (the older format, and what `gather3d events` prints).
+    legacy = tmp_path / LEGACY_EVENTS_FILE
+    legacy.write_bytes(b"".join(to_json_line(e) for e in events))
+    assert list(read_events(legacy)) == events
+
+
+def test_a_decision_without_its_move_is_stored_alone(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    decision = {"robot_id": 0, "msg_id": 2, "look_msg_id": 1, "case": "x", "destination": [1.0, 2.0, 3.0]}
+    with EventLogWriter(path) as writer:
+        writer.write("decision", t_s=0.5, **decision, null_move=False)
+        writer.write("join", t_s=0.6, robot_id=1)
+        writer.write("decision", t_s=0.7, **decision, null_move=True)
+    kinds = [(e["kind"], e["seq"]) for e in read_events(path)]
+    assert kinds == [("decision", 0), ("join", 1), ("decision", 2)]
+    assert [e["destination"] for e in read_events(path) if e["kind"] == "decision"] == [[1.0, 2.0, 3.0]] * 2
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
-def test_a_non_finite_number_is_refused_and_the_log_keeps_only_whole_lines(tmp_path: Path, bad: float) -> None:
+def test_a_non_finite_number_is_refused_and_nothing_of_it_is_written(tmp_path: Path, bad: float) -> None:
     path = tmp_path / EVENTS_FILE
     with EventLogWriter(path) as writer:
         writer.write("join", t_s=0.0, robot_id=0)
-        with pytest.raises(ValueError, match=r"not JSON compliant|Out of range"):
-            writer.write("crash", t_s=1.0, robot_id=0, pos=[bad, 0.0, 0.0], cause="plan", mid_move=False)
+        with pytest.raises(ValueError, match="finite"):
+            writer.write("crash", t_s=1.0, robot_id=0, pos=[bad, 0.0, 0.0], cause="plan", mid_move=False,
+                         move_msg_id=None)  # fmt: skip
         with pytest.raises(ValueError, match="finite"):
             writer.write("join", t_s=bad, robot_id=1)
-        with pytest.raises(ValueError, match=r"not JSON compliant|Out of range"):
-            writer.write("look", t_s=2.0, robot_id=0, snapshot=np.array([[bad, 0.0, 0.0]]))
+        with pytest.raises(ValueError, match="finite"):
+            writer.write("look", t_s=2.0, robot_id=0, msg_id=1, pos=[0.0, 0.0, 0.0], tm=2.0,
+                         snapshot=np.array([[bad, 0.0, 0.0]]))  # fmt: skip
+        with pytest.raises(ValueError, match="without 'tm'"):
+            writer.write("look", t_s=2.0, robot_id=0, msg_id=1, pos=[0.0, 0.0, 0.0])
+        with pytest.raises(ValueError, match="unknown fields"):
+            writer.write("join", t_s=2.0, robot_id=0, teleport=True)
+        with pytest.raises(ValueError, match="unknown event kind"):
+            writer.write("teleport", t_s=2.0)
         writer.write("join", t_s=3.0, robot_id=2)
     events = list(read_events(path))
     assert [(e["seq"], e["robot_id"]) for e in events] == [(0, 0), (1, 2)]
-    assert b"NaN" not in path.read_bytes()
-    assert b"Infinity" not in path.read_bytes()
 
 
-def test_a_torn_last_line_is_skipped_and_a_bad_line_elsewhere_is_an_error(tmp_path: Path) -> None:
-    path = tmp_path / EVENTS_FILE
+def _joins(path: Path, count: int) -> bytes:
     with EventLogWriter(path) as writer:
-        for k in range(3):
+        for k in range(count):
             writer.write("join", t_s=0.0, robot_id=k)
-    whole = path.read_bytes()
+    return path.read_bytes()
+
+
+def test_a_torn_last_record_is_skipped_and_damage_elsewhere_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    whole = _joins(path, 3)
+    extra = msgpack.packb([1, 0.1, "r", {}, [[0.0, 0.0, 0.0]], 1e-9])
+    for cut in range(1, len(extra)):  # the writer was killed anywhere inside its last record
+        path.write_bytes(whole + extra[:cut])
+        assert [e["robot_id"] for e in read_events(path)] == [0, 1, 2]
+    path.write_bytes(whole + msgpack.packb([99, 0.0]) + msgpack.packb([2, 0.0, 3]))
+    with pytest.raises(ConfigError, match=r"events.msgpack: record 3: unknown kind code 99"):
+        list(read_events(path))
+    path.write_bytes(whole + msgpack.packb("hello") + msgpack.packb([2, 0.0, 3]))
+    with pytest.raises(ConfigError, match=r"record 3: not a gather3d event"):
+        list(read_events(path))
+    path.write_bytes(whole + b"\xc1" + msgpack.packb([2, 0.0, 3]))  # 0xc1: never valid msgpack
+    with pytest.raises(ConfigError, match=r"record 3: not a gather3d event"):
+        list(read_events(path))
+    # The tolerant scan (the observer's rebuild) keeps what it can and says where it stopped.
+    items = list(scan_events(path))
+    assert [type(i).__name__ for i in items] == ["dict"] * 3 + ["Unreadable"]
+    assert items[-1].fatal
+    path.write_bytes(b'{"seq": 0, "t_s": 0.0, "kind": "join", "robot_id": 0}\n')
+    with pytest.raises(ConfigError, match="not a gather3d event log"):
+        list(read_events(path))
+    with pytest.raises(ConfigError, match="no event log at"):
+        list(read_events(tmp_path / "missing.msgpack"))
+
+
+def test_an_older_json_lines_log_still_reads_with_its_own_guarantees(tmp_path: Path) -> None:
+    path = tmp_path / LEGACY_EVENTS_FILE
+    whole = b"".join(to_json_line({"seq": k, "t_s": 0.0, "kind": "join", "robot_id": k}) for k in range(3))
     path.write_bytes(whole + b'{"seq": 3, "t_s": 0.1, "kind": "jo')  # the writer was killed mid-line
     assert [e["robot_id"] for e in read_events(path)] == [0, 1, 2]
     path.write_bytes(whole.replace(b'"robot_id":1', b'"robot_id":1,,'))
@@ -68,20 +144,75 @@ def test_a_torn_last_line_is_skipped_and_a_bad_line_elsewhere_is_an_error(tmp_pa
         list(read_events(path))
 
 
+def test_appending_to_a_log_continues_its_numbering(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    _joins(path, 3)
+    with EventLogWriter(path) as writer:
+        assert writer.count == 3
+        writer.write("join", t_s=1.0, robot_id=7)
+    assert [(e["seq"], e["robot_id"]) for e in read_events(path)] == [(0, 0), (1, 1), (2, 2), (3, 7)]
+
+
 def test_reading_streams_in_memory_independent_of_the_logs_length(tmp_path: Path) -> None:
-    def peak_reading(lines: int) -> int:
-        path = tmp_path / f"{lines}.jsonl"
-        with EventLogWriter(path) as writer:
-            for k in range(lines):
+    def peak_reading(count: int) -> int:
+        path = tmp_path / f"{count}.msgpack"
+        with EventLogWriter(path, flush_each=False) as writer:
+            for k in range(count):
                 writer.write(
                     "rejected", t_s=float(k), robot_id=None, code="bad_message", reason="x" * 200, request="look"
                 )
         tracemalloc.start()
-        count = sum(1 for _ in read_events(path))
+        seen = sum(1 for _ in read_events(path))
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-        assert count == lines
+        assert seen == count
         return peak
 
-    small, large = peak_reading(1_000), peak_reading(50_000)  # 14 MB of log
+    small, large = peak_reading(1_000), peak_reading(50_000)  # 12 MB of log
     assert large < 2 * small + 200_000, (small, large)
+
+
+@pytest.mark.parametrize("n", [10, 100])
+def test_a_robot_cycle_costs_under_300_bytes_whatever_the_number_of_robots(tmp_path: Path, n: int) -> None:
+    config = make_config(n=n, scenario="ball", seed=3, truncation="min", delta=0.001)
+    result = run_sim(config, out_dir=tmp_path, max_cycles_per_robot=20, write_summary=False)
+    cycles = sum(1 for e in read_events(tmp_path / EVENTS_FILE) if e["kind"] == "move_end")
+    assert cycles >= 10 * n, result
+    size = (tmp_path / EVENTS_FILE).stat().st_size
+    assert size / cycles < 300, size / cycles
+
+
+def test_gather3d_events_prints_the_log_as_json_lines(tmp_path: Path) -> None:
+    config = make_config(n=4, scenario="ball", seed=5)
+    (tmp_path / "r").mkdir()
+    run_sim(config, out_dir=tmp_path / "r")
+    events = list(read_events(tmp_path / "r" / EVENTS_FILE))
+
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "orchestrator", "events", *args]
+        return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60, check=False)
+
+    printed = cli("r")
+    assert printed.returncode == 0, printed.stderr
+    assert [orjson.loads(line) for line in printed.stdout.splitlines()] == events
+    moves = cli("r", "--kind", "move_end", "--robot", "2")
+    want = [e for e in events if e["kind"] == "move_end" and e["robot_id"] == 2]
+    assert [orjson.loads(line) for line in moves.stdout.splitlines()] == want
+    assert want
+    assert len(cli("r/events.msgpack", "--limit", "5").stdout.splitlines()) == 5
+    bad = cli("r", "--kind", "teleport")
+    assert bad.returncode == 2
+    assert "not an event kind" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    missing = cli("nowhere")
+    assert missing.returncode == 2
+    assert "no event log" in missing.stderr
+    assert "Traceback" not in missing.stderr
+    # A reader that goes away (| head -1) ends it quietly.
+    head = subprocess.run(
+        f"{sys.executable} -m orchestrator events r | head -1", shell=True, cwd=tmp_path, capture_output=True,
+        text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert head.stdout.count("\n") == 1
+    assert "Traceback" not in head.stderr
+    assert "Broken" not in head.stderr

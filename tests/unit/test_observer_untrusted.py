@@ -35,7 +35,7 @@ from untrusted_inputs import (
 
 from gather3d import messages
 from gather3d.errors import ProtocolError
-from gather3d.eventlog import EVENT_KINDS, EVENTS_FILE
+from gather3d.eventlog import EVENT_KINDS, LEGACY_EVENTS_FILE, events_path, read_events, to_json_line
 from gather3d.rule import RULES
 from observer import untrusted
 from observer.live import EVENT, MAX_KEPT, TELEMETRY, Inbox, LiveObserver
@@ -299,7 +299,8 @@ def test_a_rebuild_skips_and_counts_bad_lines(run: ValidRun, tmp_path: Path, cap
     damaged = tmp_path / "damaged"
     damaged.mkdir()
     shutil.copy(run.run_dir / "config.json", damaged / "config.json")
-    lines = (run.run_dir / EVENTS_FILE).read_bytes().splitlines()
+    # A log of the older JSON Lines format, which the reader still takes line by line.
+    lines = [to_json_line(e).rstrip(b"\n") for e in read_events(events_path(run.run_dir))]
     bad = _bad_lines(run)
     mixed: list[bytes] = []
     for k, line in enumerate(lines):
@@ -308,7 +309,7 @@ def test_a_rebuild_skips_and_counts_bad_lines(run: ValidRun, tmp_path: Path, cap
             mixed.append(bad.pop())
     assert not bad, "the log is long enough to hold every bad line"
     # A torn last line (a killed writer) is skipped without being counted.
-    (damaged / EVENTS_FILE).write_bytes(b"\n".join(mixed) + b'\n{"seq": 99999, "t_s": 1.0, "ki')
+    (damaged / LEGACY_EVENTS_FILE).write_bytes(b"\n".join(mixed) + b'\n{"seq": 99999, "t_s": 1.0, "ki')
     caplog.set_level(logging.WARNING, logger="observer")
     stats = rebuild_recording(damaged, out=tmp_path / "damaged.rrd")
     assert (stats.malformed_events, stats.internal_errors) == (len(_bad_lines(run)), 0)

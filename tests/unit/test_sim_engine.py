@@ -43,7 +43,7 @@ def test_the_same_seed_gives_the_same_event_log_byte_for_byte(tmp_path: Path, sc
     _run(tmp_path, config, scheduler, "b")
     a = (tmp_path / "a" / EVENTS_FILE).read_bytes()
     assert a == (tmp_path / "b" / EVENTS_FILE).read_bytes()
-    assert len(a.splitlines()) > 50
+    assert sum(1 for _ in read_events(tmp_path / "a" / EVENTS_FILE)) > 50
     _run(tmp_path, _config(seed=4, truncation="random", crash="random:2"), scheduler, "c")
     assert a != (tmp_path / "c" / EVENTS_FILE).read_bytes()
 
@@ -178,7 +178,7 @@ def test_gather3d_run_engine_sim_writes_the_run_directory(tmp_path: Path, capsys
     args += ["--run-id", "cli-run"]
     assert main([*args, "--out", str(out)]) == 0
     assert "gathered (ssync, simulated)" in capsys.readouterr().out
-    assert {p.name for p in out.iterdir()} >= {"config.json", "events.jsonl", "summary.json"}
+    assert {p.name for p in out.iterdir()} >= {"config.json", EVENTS_FILE, "summary.json"}
     summary = json.loads((out / "summary.json").read_text())
     assert summary["gathered"]
     assert summary["scheduler"] == "ssync"
@@ -186,7 +186,7 @@ def test_gather3d_run_engine_sim_writes_the_run_directory(tmp_path: Path, capsys
     again = tmp_path / "again"
     assert main(["run", "--engine", "sim", "--scheduler", "ssync", "--config", str(out / "config.json"),
                  "--run-id", "cli-run", "--out", str(again), "-q"]) == 0  # fmt: skip
-    assert (again / "events.jsonl").read_bytes() == (out / "events.jsonl").read_bytes()
+    assert (again / EVENTS_FILE).read_bytes() == (out / EVENTS_FILE).read_bytes()
     assert main(["run", "--scheduler", "fsync", "--out", str(tmp_path / "no")]) == 2
     assert "needs --engine sim" in capsys.readouterr().err
 

@@ -23,7 +23,7 @@ from sim_fixtures import make_config, simulate
 from snapshot_check import assert_rebuilt_as_served
 
 from gather3d.config import CrashSpec
-from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.eventlog import LEGACY_EVENTS_FILE, read_events
 from gather3d.motion import positions_at
 from gather3d.replay import looks_with_snapshots
 from world.core import LOG_SNAPSHOTS_ENV
@@ -65,7 +65,7 @@ def test_an_old_log_with_snapshots_still_reads(tmp_path: Path) -> None:
         b'{"seq":1,"t_s":0.25,"kind":"look","robot_id":1,"msg_id":3,"pos":[1.0,0.0,0.0],'
         b'"snapshot":[[1.0,0.0,0.0],[0.5,0.0,0.0]]}'
     )
-    path = tmp_path / EVENTS_FILE
+    path = tmp_path / LEGACY_EVENTS_FILE
     path.write_bytes(orjson.dumps(run_start) + b"\n" + old_look + b"\n")
     [(look, snapshot)] = list(looks_with_snapshots(read_events(path)))
     assert look["msg_id"] == 3

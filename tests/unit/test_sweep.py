@@ -12,6 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from gather3d.errors import ConfigError
+from gather3d.eventlog import read_events
 from gather3d.rule import RULES, Decision, gathering3d
 from orchestrator.cli import main
 from orchestrator.sweep_cmd import RESULTS_JSONL, read_rows, run_sweep
@@ -96,11 +97,11 @@ def test_a_sweep_writes_one_row_per_run_and_resumes_without_redoing(tmp_path: Pa
     assert [r["key"] for r in table] == [r["key"] for r in rows] == [r["key"] for r in from_csv]
     assert [r["epochs"] for r in table] == [int(r["epochs"]) for r in from_csv]
     # Again: nothing is redone (no new lines, no run directory rewritten).
-    stamp = {r["key"]: (tmp_path / "runs" / r["key"] / "events.jsonl").stat().st_mtime_ns for r in rows}
+    stamp = {r["key"]: (tmp_path / "runs" / r["key"] / "events.msgpack").stat().st_mtime_ns for r in rows}
     again = run_sweep(spec, tmp_path, progress=False)
     assert len(read_rows(tmp_path / RESULTS_JSONL)) == len(rows)
     assert again == rows
-    assert stamp == {r["key"]: (tmp_path / "runs" / r["key"] / "events.jsonl").stat().st_mtime_ns for r in rows}
+    assert stamp == {r["key"]: (tmp_path / "runs" / r["key"] / "events.msgpack").stat().st_mtime_ns for r in rows}
 
 
 def test_a_torn_results_line_and_its_half_run_are_redone(tmp_path: Path) -> None:
@@ -110,11 +111,12 @@ def test_a_torn_results_line_and_its_half_run_are_redone(tmp_path: Path) -> None
     lost = json.loads(lines[-1])["key"]
     # As a kill would leave it: the last line half-written, its run's log cut short.
     (tmp_path / RESULTS_JSONL).write_text("\n".join(lines[:-1]) + "\n" + lines[-1][: len(lines[-1]) // 2])
-    (tmp_path / "runs" / lost / "events.jsonl").write_text('{"seq":0')
+    log = tmp_path / "runs" / lost / "events.msgpack"
+    log.write_bytes(log.read_bytes()[:100])
     rows = run_sweep(spec, tmp_path, progress=False)
     assert [r["key"] for r in rows] == [p.key for p in spec.runs]
     assert all(r["gathered"] for r in rows)
-    assert len((tmp_path / "runs" / lost / "events.jsonl").read_text().splitlines()) > 10
+    assert sum(1 for _ in read_events(log)) > 10
 
 
 def _frozen(points: np.ndarray, *, self_index: int) -> Decision:
