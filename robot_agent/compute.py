@@ -22,7 +22,7 @@ TELEMETRY_FRAME = "world_axes_at_robot"
 """Telemetry points are in world axes with the origin at the robot at its Look."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Plan:
     """What a robot decided from one snapshot."""
 
@@ -42,7 +42,7 @@ def self_index_of(points_rel: Array) -> int:
     The world serves the asker as exactly ``[0, 0, 0]``; when that point is
     missing (a malformed snapshot) the robot is inserted by the caller.
     """
-    at_origin = np.flatnonzero(np.all(points_rel == 0.0, axis=1))
+    at_origin = np.flatnonzero(~points_rel.any(axis=1))
     return int(at_origin[0]) if len(at_origin) else -1
 
 

@@ -17,7 +17,7 @@ from gather3d.messages import Refusal
 __all__ = ["Accepted", "LookReply", "MoveReply", "NoReply", "Refusal", "Snapshot", "WorldLink"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Snapshot:
     """A Look's reply: positions relative to the robot, in world axes (itself is the origin)."""
 
@@ -25,7 +25,7 @@ class Snapshot:
     points_rel: Array
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Accepted:
     """A Move request was accepted; a ``move_end`` will follow, about ``duration_s`` seconds later."""
 

@@ -71,23 +71,23 @@ class AgentStats:
     crashed: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Look:
     msg_id: int
     timeout_s: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Wait:
     duration_s: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WaitStart:
     timeout_s: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Move:
     """Ask to move by ``plan.displacement_in_world`` (world axes), answering Look ``look_msg_id``."""
 
@@ -97,7 +97,7 @@ class Move:
     timeout_s: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WaitMoveEnd:
     msg_id: int
     timeout_s: float

@@ -56,7 +56,7 @@ class SimClock:
         return self.t_s
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class MoveEnded:
     """The world said robot ``robot_id``'s move ``msg_id`` ended at ``t_s`` (``crashed``: it crashed in it)."""
 
@@ -106,7 +106,7 @@ class SimRobot:
         return self.last_msg_id
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Pending:
     """A Look's outcome waiting to be sent as a Move: the plan and the Look it came from."""
 

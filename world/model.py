@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,7 +57,7 @@ class Refused(ProtocolError):
         self.reason = reason
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(slots=True, kw_only=True)
 class Look:
     """What robot ``robot_id`` sees at ``t_s``: every robot's position, shuffled.
 
@@ -79,7 +79,7 @@ class Look:
         return rel
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(slots=True, kw_only=True)
 class MoveStart:
     """A move request accepted at ``t_s``; it ends at ``t_end_s`` at ``stop_at`` unless the robot crashes.
 
@@ -100,7 +100,7 @@ class MoveStart:
     t_end_s: float
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(slots=True, kw_only=True)
 class MoveEnd:
     """Robot ``robot_id``'s move ``msg_id`` ended at ``t_s`` at ``pos`` after ``distance``.
 
@@ -117,7 +117,7 @@ class MoveEnd:
     null_move: bool
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(slots=True, kw_only=True)
 class Crash:
     """Robot ``robot_id`` crashed at ``t_s`` at ``pos`` (``cause`` ``plan`` or ``killed``).
 
@@ -132,7 +132,7 @@ class Crash:
     move_msg_id: int | None
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(slots=True, kw_only=True)
 class Gathered:
     """The gathering judgement became true at ``t_s`` with every live robot at ``point``."""
 
@@ -146,6 +146,18 @@ Outcome = MoveEnd | Crash | Gathered
 def _check_msg_id(value: int, *, name: str) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value <= MAX_MSG_ID:
         raise Refused("bad_message", f"{name} must be an int in [0, {MAX_MSG_ID}], got {value!r}")
+
+
+def _three_finite(values: Any) -> Point:
+    """``values`` as 3 finite floats; ValueError otherwise."""
+    try:
+        x, y, z = values
+        p = (float(x), float(y), float(z))
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"displacement must be 3 finite numbers, got {values!r}"[:200]) from None
+    if not math.isfinite(p[0] + p[1] + p[2]) and not all(math.isfinite(v) for v in p):
+        raise ValueError(f"displacement must be 3 finite numbers, got {values!r}"[:200])
+    return p
 
 
 def _pt(a: Array) -> Point:
@@ -162,7 +174,7 @@ def contact_tolerance(initial_positions: Array) -> float:
     return REL_TOL * snapshot_scale(np.asarray(initial_positions, dtype=np.float64))
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(slots=True, kw_only=True)
 class _OpenLook:
     msg_id: int
     epoch: int
@@ -418,29 +430,32 @@ class WorldModel:
         if self._moving[robot_id]:
             raise Refused("moving", f"robot {robot_id} is still moving (move {int(self._move_msg[robot_id])})")
         self._check_advanced(t_s)
-        d = np.array(displacement, dtype=np.float64)
-        if d.shape != (3,) or not np.all(np.isfinite(d)):
-            raise ValueError(f"displacement must be 3 finite numbers, got {displacement!r}")
+        # Plain floats for one 3-vector: the same IEEE operations numpy would do, element by element,
+        # at a fraction of the cost (this runs once per robot cycle).
+        dx, dy, dz = _three_finite(displacement)
         look = self._open_look.get(robot_id)
         if look is None or look.msg_id != look_msg_id:
             latest = "none open" if look is None else f"the open one is {look.msg_id}"
             raise Refused("stale_look", f"move {msg_id} names Look {look_msg_id}; {latest}")
-        start = np.array(look.pos_in_world, dtype=np.float64)
-        full = math.hypot(*d.tolist())  # no underflow for tiny displacements (unlike a sum of squares)
-        null_move = not np.any(d)
-        if not math.isfinite(full) or np.any(~np.isfinite(start + d)):
+        sx, sy, sz = start = look.pos_in_world
+        full = math.hypot(dx, dy, dz)  # no underflow for tiny displacements (unlike a sum of squares)
+        null_move = dx == 0.0 and dy == 0.0 and dz == 0.0
+        to = (sx + dx, sy + dy, sz + dz)
+        if not (math.isfinite(full) and all(math.isfinite(v) for v in to)):
             raise ValueError(f"displacement {displacement!r} from {look.pos_in_world!r} leaves finite space")
         if full > self.max_move:
             raise Refused("too_far", f"a move of {full:.6g} (limit {self.max_move:.6g}: 1e10 x the swarm's scale)")
         # Checks done: from here on nothing raises, every change is committed.
         actual = self._truncated_length(full)
         truncated = actual < full
+        stop: Point
         if null_move:
-            stop = start.copy()
+            stop = start
         elif truncated:
-            stop = start + d * (actual / full)
+            f = actual / full
+            stop = (sx + dx * f, sy + dy * f, sz + dz * f)
         else:
-            stop = start + d
+            stop = to
         duration = actual / self.speed
         del self._open_look[robot_id]
         self._stop[robot_id] = stop
@@ -451,7 +466,7 @@ class WorldModel:
         self._move_msg[robot_id] = msg_id
         self._move_null[robot_id] = null_move
         self._move_look_epoch[robot_id] = look.epoch
-        if not np.array_equal(stop, start):
+        if stop != start:
             self._epoch += 1
         if truncated:
             self._truncated_moves += 1
@@ -459,9 +474,9 @@ class WorldModel:
             robot_id=robot_id,
             msg_id=msg_id,
             t_s=t_s,
-            from_=_pt(start),
-            to=_pt(start + d),
-            stop_at=_pt(stop),
+            from_=start,
+            to=to,
+            stop_at=stop,
             requested_distance=full,
             actual_distance=actual,
             truncated=truncated,
@@ -490,7 +505,7 @@ class WorldModel:
             if len(ending):
                 for k in ending:
                     out.append(self._end_move(int(k), t_s=due))
-                    out.extend(self._judge(due))
+                    out.extend(self._judge(due, ended=int(k)))
                 continue
             _, robot_id = self._armed.pop(0)
             self._due_cache = _STALE
@@ -526,23 +541,21 @@ class WorldModel:
         stop = self._stop[robot_id].copy()
         null_move = bool(self._move_null[robot_id])
         snapped = False
-        if not null_move:
-            static = ~self._moving
-            static[robot_id] = False
-            idx = np.nonzero(static)[0]
-            if len(idx):
-                dist = np.linalg.norm(self._pos[idx] - stop, axis=1)
-                best = int(np.argmin(dist))
-                if dist[best] <= self.contact_tol:
-                    stop = self._pos[idx[best]].copy()
-                    snapped = True
+        if not null_move and self.n_robots > 1:
+            # Distances to every robot, the moving ones (itself included) ruled out: the nearest static one.
+            dist = np.linalg.norm(self._pos - stop, axis=1)
+            dist[self._moving] = math.inf
+            best = int(np.argmin(dist))
+            if dist[best] <= self.contact_tol:
+                stop = self._pos[best].copy()
+                snapped = True
         self._pos[robot_id] = stop
         self._stop[robot_id] = stop
         self._moving[robot_id] = False
         self._due_cache = _STALE
         self._cycles[robot_id] += 1
         self._null_epoch[robot_id] = self._move_look_epoch[robot_id] if null_move else -1
-        if not np.array_equal(stop, start):
+        if not (stop[0] == start[0] and stop[1] == start[1] and stop[2] == start[2]):
             self._epoch += 1
         msg_id = int(self._move_msg[robot_id])
         self._move_msg[robot_id] = -1
@@ -579,7 +592,10 @@ class WorldModel:
             move_msg_id=move_msg_id,
         )
 
-    def _judge(self, t_s: float) -> list[Gathered]:
+    def _judge(self, t_s: float, *, ended: int | None = None) -> list[Gathered]:
+        """The gathering judgement after a change (``ended``: the robot whose move just ended)."""
+        if ended is not None and self._null_epoch[ended] != self._epoch:
+            return []  # its last cycle was no null move of the current configuration: not gathered
         point = self.gathering_point()
         if point is None or point in self._gathered_points:
             return []
