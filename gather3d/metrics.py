@@ -1,4 +1,4 @@
-"""Metrics of a run, as pure functions of its event list (see :mod:`gather3d.eventlog`).
+"""Metrics of a run, computed in one streaming pass over its events (see :mod:`gather3d.eventlog`).
 
 Both engines and the observer compute the same numbers from the same log:
 final positions and who crashed, whole cycles and epochs, distances, truncated
@@ -25,7 +25,7 @@ Definitions:
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,267 +54,355 @@ class Cycle:
     null_move: bool
 
 
-def _run_start(events: Sequence[Event]) -> Event:
-    for e in events:
-        if e["kind"] == "run_start":
-            return e
-    raise ValueError("the event log has no run_start event")
+class RunMetrics:
+    """Every figure of :func:`summarize`, computed in one pass over a run's events, in log order.
 
+    Memory grows with the number of robots (and the number of epochs), not with
+    the log's length: a 1 GB log is read once, streaming. Feed every event to
+    :meth:`add` (the world writes them in time order, which the epochs and the
+    Looks seeing motion rely on), then read :meth:`summary`.
+    """
 
-def initial_positions(events: Sequence[Event]) -> Array:
-    """Robot k's starting position is row k (world frame)."""
-    return np.array(_run_start(events)["positions"], dtype=np.float64).reshape(-1, 3)
+    def __init__(self) -> None:
+        self._started = False
+        self.n_robots = 0
+        self.events = 0
+        self.last_t_s = 0.0
+        self.run_id: Any = None
+        self.end_reason: Any = None
+        self.first_gathered_t: float | None = None
+        self.last_gathered_point: list[float] | None = None
+        self.looks = 0
+        self.moves = 0
+        self.null_moves = 0
+        self.truncated_moves = 0
+        self.total_distance = 0.0
+        self.looks_seeing_motion = 0
+        self.rejected: dict[str, int] = {}
+        self.crashes: list[dict[str, Any]] = []
+        self.violations: list[dict[str, Any]] = []
+        self.violation_count = 0
+        self.epoch_intervals: list[tuple[float, float]] = []
+        self.epochs_complete = 0
+        self._epochs_before_gathering = 0  # epochs that began before the first gathering judgement
+        self._unsure_epoch_start: float | None = None  # an epoch closed at the instant it began
+        self.completed: list[Cycle] | None = None
+        """With ``keep_cycles()``: every whole cycle, in order of completion (for tests and tools)."""
 
+    def keep_cycles(self) -> RunMetrics:
+        """Also keep every whole cycle (memory then grows with the log)."""
+        self.completed = []
+        return self
 
-def final_state(events: Sequence[Event]) -> tuple[Array, np.ndarray[Any, np.dtype[np.bool_]]]:
-    """Every robot's last known position (move ends and crashes replayed) and whether it is alive."""
-    pos = initial_positions(events).copy()
-    alive = np.ones(len(pos), dtype=bool)
-    for e in events:
+    # ------------------------------------------------------------ feeding
+
+    def add(self, e: Event) -> None:
+        """One event, in log order."""
         kind = e["kind"]
-        if kind == "move_end" or kind == "crash":
-            pos[e["robot_id"]] = e["pos"]
-            if kind == "crash":
-                alive[e["robot_id"]] = False
-    return pos, alive
-
-
-def cycles(events: Sequence[Event]) -> list[Cycle]:
-    """Every whole cycle in the log, in order of completion."""
-    look_t: dict[tuple[int, int], float] = {}
-    decided: dict[tuple[int, int], tuple[int, bool]] = {}
-    out: list[Cycle] = []
-    for e in events:
-        kind = e["kind"]
+        self.events += 1
+        self.last_t_s = float(e["t_s"])
+        if kind == "run_start":
+            self._start(e)
+            return
+        if not self._started:
+            if kind == "rejected":
+                self._count_rejected(e)
+            return  # joins and refusals before the start: no robot has a position yet
+        snap = self._replay.apply(e)
         if kind == "look":
-            look_t[(e["robot_id"], e["msg_id"])] = float(e["t_s"])
+            self._look(e, snap)
         elif kind == "decision":
-            decided[(e["robot_id"], e["msg_id"])] = (int(e["look_msg_id"]), bool(e.get("null_move", False)))
-        elif kind == "move_end":
-            r, m = int(e["robot_id"]), int(e["msg_id"])
-            got = decided.pop((r, m), None)
-            if got is None:
-                continue
-            look_msg_id, null_move = got
-            t_look = look_t.get((r, look_msg_id))
-            if t_look is not None:
-                out.append(Cycle(r, look_msg_id, m, t_look, float(e["t_s"]), null_move))
-    return out
-
-
-def cycles_per_robot(events: Sequence[Event]) -> list[int]:
-    counts = [0] * len(initial_positions(events))
-    for c in cycles(events):
-        counts[c.robot_id] += 1
-    return counts
-
-
-def epochs(events: Sequence[Event]) -> list[tuple[float, float]]:
-    """The successive epochs [start, end] (seconds) of the run (see module docstring)."""
-    n = len(initial_positions(events))
-    t0 = float(_run_start(events)["t_s"])
-    crash_t = np.full(n, math.inf)
-    for e in events:
-        if e["kind"] == "crash":
-            crash_t[e["robot_id"]] = min(crash_t[e["robot_id"]], float(e["t_s"]))
-    by_robot: list[list[Cycle]] = [[] for _ in range(n)]
-    for c in cycles(events):
-        by_robot[c.robot_id].append(c)
-    for lst in by_robot:
-        lst.sort(key=lambda c: (c.look_t_s, c.end_t_s))
-    cursor = [0] * n
-    out: list[tuple[float, float]] = []
-    start = t0
-    while True:
-        if not np.any(crash_t > start):
-            return out  # nobody is alive to complete anything
-        end = -math.inf
-        for r in range(n):
-            if crash_t[r] <= start:
-                continue
-            lst = by_robot[r]
-            i = cursor[r]
-            while i < len(lst) and lst[i].look_t_s < start:
-                i += 1
-            cursor[r] = i
-            # Earliest end among cycles starting inside the epoch (ends are
-            # sorted with looks, since a robot's cycles never overlap).
-            done = lst[i].end_t_s if i < len(lst) else math.inf
-            end = max(end, min(done, crash_t[r]))
-        if not math.isfinite(end):
-            return out
-        out.append((start, end))
-        if end <= start:  # every remaining robot crashed at the start: nothing more to wait for
-            return out
-        start = end
-
-
-def looks_seeing_motion(events: Sequence[Event]) -> int:
-    """How many Looks happened while some other robot was mid-move (a real, non-null move)."""
-    starts: dict[tuple[int, int], float] = {}
-    intervals: list[tuple[float, float, int]] = []
-    for e in events:
-        kind = e["kind"]
-        if kind == "move_start" and float(e.get("actual_distance", 0.0)) > 0.0:
-            starts[(e["robot_id"], e["msg_id"])] = float(e["t_s"])
-        elif kind == "move_end":
-            t = starts.pop((e["robot_id"], e["msg_id"]), None)
-            if t is not None:
-                intervals.append((t, float(e["t_s"]), int(e["robot_id"])))
-        elif kind == "crash":
-            for key in [k for k in starts if k[0] == e["robot_id"]]:
-                intervals.append((starts.pop(key), float(e["t_s"]), key[0]))
-    intervals = [(a, b, r) for a, b, r in intervals if b > a]
-    looks = [(float(e["t_s"]), int(e["robot_id"])) for e in events if e["kind"] == "look"]
-    if not intervals or not looks:
-        return 0
-    # Moves in progress at t: started before t and ending after it. Counted with
-    # sorted starts and ends (O((looks + moves) log moves)), for all robots and
-    # for the looking robot alone, whose own move does not count.
-    t_look = np.array([t for t, _ in looks])
-    who = np.array([r for _, r in looks])
-    starts_all = np.sort([a for a, _, _ in intervals])
-    ends_all = np.sort([b for _, b, _ in intervals])
-    active = np.searchsorted(starts_all, t_look, side="left") - np.searchsorted(ends_all, t_look, side="right")
-    own = np.zeros(len(looks), dtype=np.int64)
-    by_robot: dict[int, list[tuple[float, float]]] = {}
-    for a, b, r in intervals:
-        by_robot.setdefault(r, []).append((a, b))
-    for r, mine in by_robot.items():
-        sel = who == r
-        if not sel.any():
-            continue
-        a_r = np.sort([a for a, _ in mine])
-        b_r = np.sort([b for _, b in mine])
-        own[sel] = np.searchsorted(a_r, t_look[sel], side="left") - np.searchsorted(b_r, t_look[sel], side="right")
-    return int(np.count_nonzero(active - own > 0))
-
-
-def invariant_violations(events: Sequence[Event]) -> list[dict[str, Any]]:
-    """Breaches of the height invariants (see module docstring), in log order."""
-    init = initial_positions(events)
-    tol = INVARIANT_REL_TOL * max(snapshot_scale(init), 1e-300)
-    height = init[:, 2].copy()
-    pos = init.copy()
-    top = float(height.max())
-    top_seen = -math.inf
-    out: list[dict[str, Any]] = []
-    seen = SnapshotReplay(init)  # each Look's snapshot, rebuilt (only its heights matter here: no order)
-
-    def robot_at(e: Event, r: int, z: float, what: str) -> None:
-        if z < height[r] - tol:
-            out.append(
-                {
-                    "kind": "robot_height_decreased",
-                    "seq": e.get("seq"),
-                    "t_s": e["t_s"],
-                    "robot_id": r,
-                    "from_z": float(height[r]),
-                    "to_z": z,
-                    "at": what,
-                }
-            )
-        height[r] = max(height[r], z)
-
-    for e in events:
-        kind = e["kind"]
-        snap = seen.apply(e)
-        if kind == "look":
             r = int(e["robot_id"])
-            robot_at(e, r, float(e["pos"][2]), "look")
-            if snap is not None and len(snap):
-                z = float(snap[:, 2].max())
-                if z < top_seen - tol:
-                    out.append({"kind": "top_height_decreased", "seq": e.get("seq"), "t_s": e["t_s"],
-                                "from_z": top_seen, "to_z": z, "at": "snapshot"})  # fmt: skip
-                top_seen = max(top_seen, z)
+            look = self._last_look.get(r)
+            if look is not None and look[0] == int(e["look_msg_id"]):
+                self._decided[r] = (int(e["msg_id"]), look[0], look[1], bool(e.get("null_move", False)))
         elif kind == "move_start":
-            r = int(e["robot_id"])
-            robot_at(e, r, float(e["from"][2]), "move_start")
-            if float(e["to"][2]) < float(e["from"][2]) - tol:
-                out.append({"kind": "move_requested_downwards", "seq": e.get("seq"), "t_s": e["t_s"],
-                            "robot_id": r, "from_z": float(e["from"][2]), "to_z": float(e["to"][2]),
-                            "at": "move_start"})  # fmt: skip
-        elif kind in ("move_end", "crash"):
-            r = int(e["robot_id"])
-            robot_at(e, r, float(e["pos"][2]), kind)
-            pos[r] = e["pos"]
-            z = float(pos[:, 2].max())
-            if z < top - tol:
-                out.append({"kind": "top_height_decreased", "seq": e.get("seq"), "t_s": e["t_s"],
-                            "from_z": top, "to_z": z, "at": kind})  # fmt: skip
-            top = max(top, z)
-    return out
+            self._move_start(e)
+        elif kind == "move_end":
+            self._move_end(e)
+        elif kind == "crash":
+            self._crash(e)
+        elif kind == "rejected":
+            self._count_rejected(e)
+        elif kind == "gathered":
+            if self.first_gathered_t is None:
+                self.first_gathered_t = float(e["t_s"])
+            self.last_gathered_point = list(e["point"])
+        elif kind == "run_end":
+            self.end_reason = e.get("reason")
+
+    def _start(self, e: Event) -> None:
+        if self._started:
+            return
+        self._started = True
+        self.run_id = e.get("run_id")
+        init = np.array(e["positions"], dtype=np.float64).reshape(-1, 3)
+        n = len(init)
+        self.n_robots = n
+        self.initial = init
+        self.pos = init.copy()
+        self.alive = np.ones(n, dtype=bool)
+        self.cycles_per_robot = [0] * n
+        self._tol = INVARIANT_REL_TOL * max(snapshot_scale(init), 1e-300)
+        self._height = init[:, 2].copy()
+        self._top = float(self._height.max()) if n else 0.0
+        self._top_seen = -math.inf
+        self._replay = SnapshotReplay(init)  # each Look's snapshot, rebuilt (only its heights matter: no order)
+        self._last_look: dict[int, tuple[int, float]] = {}  # robot -> (msg id, t_s) of its latest Look
+        self._decided: dict[int, tuple[int, int, float, bool]] = {}  # robot -> (move, look msg, look t, null)
+        self._moving_since: dict[tuple[int, int], float] = {}  # real moves under way (robot, msg) -> start t_s
+        self._epoch_start = float(e["t_s"])
+        self._need = set(range(n))  # live robots still to complete a cycle inside the current epoch
+        self._epoch_end = -math.inf
+        self._epochs_over = n == 0
+        self._instant: tuple[float, list[tuple[int, float]]] = (math.nan, [])  # cycles ended at the latest t
+
+    def _look(self, e: Event, snap: Array | None) -> None:
+        r = int(e["robot_id"])
+        t = float(e["t_s"])
+        self.looks += 1
+        self._last_look[r] = (int(e["msg_id"]), t)
+        # Another robot mid-move (a real move started strictly before, not yet ended: the world
+        # completes every move due by t before it serves a Look at t).
+        if any(k[0] != r and t0 < t for k, t0 in self._moving_since.items()):
+            self.looks_seeing_motion += 1
+        self._robot_at(e, r, float(e["pos"][2]), "look")
+        if snap is not None and len(snap):
+            z = float(snap[:, 2].max())
+            if z < self._top_seen - self._tol:
+                self._violation({"kind": "top_height_decreased", "seq": e.get("seq"), "t_s": e["t_s"],
+                                 "from_z": self._top_seen, "to_z": z, "at": "snapshot"})  # fmt: skip
+            self._top_seen = max(self._top_seen, z)
+
+    def _move_start(self, e: Event) -> None:
+        r = int(e["robot_id"])
+        if float(e.get("requested_distance", 0.0)) > 0.0:
+            self.moves += 1
+        else:
+            self.null_moves += 1
+        if e.get("truncated"):
+            self.truncated_moves += 1
+        if float(e.get("actual_distance", 0.0)) > 0.0:
+            self._moving_since[(r, int(e["msg_id"]))] = float(e["t_s"])
+        from_z, to_z = float(e["from"][2]), float(e["to"][2])
+        self._robot_at(e, r, from_z, "move_start")
+        if to_z < from_z - self._tol:
+            self._violation({"kind": "move_requested_downwards", "seq": e.get("seq"), "t_s": e["t_s"],
+                             "robot_id": r, "from_z": from_z, "to_z": to_z, "at": "move_start"})  # fmt: skip
+
+    def _move_end(self, e: Event) -> None:
+        r, m = int(e["robot_id"]), int(e["msg_id"])
+        t = float(e["t_s"])
+        self.total_distance += float(e["distance"])
+        self._moving_since.pop((r, m), None)
+        self._placed(e, r, "move_end")
+        got = self._decided.get(r)
+        if got is not None and got[0] == m:
+            del self._decided[r]
+            _, look_msg_id, look_t, null_move = got
+            self.cycles_per_robot[r] += 1
+            if self.completed is not None:
+                self.completed.append(Cycle(r, look_msg_id, m, look_t, t, null_move))
+            if self._instant[0] != t:
+                self._instant = (t, [])
+            self._instant[1].append((r, look_t))
+            if look_t >= self._epoch_start:
+                self._done(r, t)
+
+    def _crash(self, e: Event) -> None:
+        r = int(e["robot_id"])
+        t = float(e["t_s"])
+        for key in [key for key in self._moving_since if key[0] == r]:
+            del self._moving_since[key]
+        self._placed(e, r, "crash")
+        if self.alive[r]:
+            self.crashes.append(
+                {"robot_id": r, "t_s": e["t_s"], "cause": e.get("cause"), "mid_move": e.get("mid_move")}
+            )
+        self.alive[r] = False
+        if t <= self._epoch_start:
+            self._need.discard(r)  # crashed by the epoch's start: not waited for, no contribution
+            self._maybe_close()
+        else:
+            self._done(r, t)  # crashed inside the epoch: not waited for beyond its crash
+
+    def _done(self, r: int, t: float) -> None:
+        if r in self._need:
+            self._need.discard(r)
+            self._epoch_end = max(self._epoch_end, t)
+            self._maybe_close()
+
+    def _maybe_close(self) -> None:
+        if self._need or self._epochs_over:
+            return
+        start, end = self._epoch_start, self._epoch_end
+        if not math.isfinite(end) or (end <= start and not self.alive.any()):
+            self._epochs_over = True  # nobody left to complete anything
+            return
+        self.epochs_complete += 1
+        if self.first_gathered_t is None:
+            # Events come in time order: no judgement yet means none before ``end``. An epoch of
+            # length zero ends where it began, so a judgement at that instant may still come.
+            if start < end:
+                self._epochs_before_gathering += 1
+            else:
+                self._unsure_epoch_start = start
+        elif start < self.first_gathered_t:
+            self._epochs_before_gathering += 1
+        if len(self.epoch_intervals) < MAX_LISTED:
+            self.epoch_intervals.append((start, end))
+        if end <= start:  # every remaining robot crashed at the start: nothing more to wait for
+            self._epochs_over = True
+            return
+        self._epoch_start = end
+        self._epoch_end = -math.inf
+        self._need = {int(k) for k in np.flatnonzero(self.alive)}
+        self._epochs_over = not self._need
+        # A cycle that both began and ended at this instant lies inside the new epoch too.
+        if self._instant[0] == end:
+            for r, look_t in list(self._instant[1]):
+                if look_t >= end:
+                    self._done(r, end)
+
+    def _placed(self, e: Event, r: int, what: str) -> None:
+        p = e["pos"]
+        self._robot_at(e, r, float(p[2]), what)
+        self.pos[r] = p
+        z = float(self.pos[:, 2].max())
+        if z < self._top - self._tol:
+            self._violation({"kind": "top_height_decreased", "seq": e.get("seq"), "t_s": e["t_s"],
+                             "from_z": self._top, "to_z": z, "at": what})  # fmt: skip
+        self._top = max(self._top, z)
+
+    def _robot_at(self, e: Event, r: int, z: float, what: str) -> None:
+        if z < self._height[r] - self._tol:
+            self._violation({"kind": "robot_height_decreased", "seq": e.get("seq"), "t_s": e["t_s"], "robot_id": r,
+                             "from_z": float(self._height[r]), "to_z": z, "at": what})  # fmt: skip
+        self._height[r] = max(self._height[r], z)
+
+    def _violation(self, v: dict[str, Any]) -> None:
+        self.violation_count += 1
+        if len(self.violations) < MAX_LISTED:
+            self.violations.append(v)
+
+    def _count_rejected(self, e: Event) -> None:
+        code = str(e.get("code"))
+        self.rejected[code] = self.rejected.get(code, 0) + 1
+
+    # ------------------------------------------------------------ results
+
+    def summary(self, *, wall_s: float | None = None) -> dict[str, Any]:
+        """The ``summary.json`` of the events fed so far (see :func:`summarize`)."""
+        if not self._started:
+            raise ValueError("the event log has no run_start event")
+        n, pos, alive = self.n_robots, self.pos, self.alive
+        point = None if self.last_gathered_point is None else np.array(self.last_gathered_point, dtype=np.float64)
+        gathered = bool(
+            point is not None and alive.any() and float(np.max(np.linalg.norm(pos[alive] - point, axis=1))) <= self._tol
+        )
+        gathered_t = self.first_gathered_t
+        epochs_complete = self.epochs_complete
+        epochs_to_gather = self._epochs_before_gathering
+        unsure = self._unsure_epoch_start
+        if unsure is not None and (gathered_t is None or unsure < gathered_t):
+            epochs_to_gather += 1
+        d0 = diameter(self.initial)
+        return {
+            "run_id": self.run_id,
+            "n_robots": n,
+            "gathered": gathered,
+            "gathering_point": None if point is None or not gathered else point.tolist(),
+            "gathered_t_s": gathered_t if gathered else None,
+            "end_reason": self.end_reason,
+            "wall_s": float(wall_s) if wall_s is not None else self.last_t_s,
+            "run_t_s": self.last_t_s,
+            "robots": [
+                {"robot_id": k, "pos": pos[k].tolist(), "alive": bool(alive[k]), "crashed": not bool(alive[k])}
+                for k in range(n)
+            ],
+            "alive": int(alive.sum()),
+            "crashed": n - int(alive.sum()),
+            "crashes": list(self.crashes),
+            "epochs": epochs_to_gather,
+            "epochs_complete": epochs_complete,
+            "epoch_intervals_s": [list(iv) for iv in self.epoch_intervals],
+            "cycles_per_robot": list(self.cycles_per_robot),
+            "looks": self.looks,
+            "looks_seeing_motion": self.looks_seeing_motion,
+            "moves": self.moves,
+            "null_moves": self.null_moves,
+            "truncated_moves": self.truncated_moves,
+            "initial_diameter": d0,
+            "final_diameter_alive": diameter(pos[alive]) if alive.any() else 0.0,
+            "total_distance": self.total_distance,
+            "distance_over_initial_diameter": self.total_distance / d0 if d0 > 0.0 else 0.0,
+            "rejected": dict(self.rejected),
+            "rejected_total": sum(self.rejected.values()),
+            # Requests whose handling raised (code "internal"): a bug of the world, never a refused input.
+            "internal_errors": self.rejected.get("internal", 0),
+            "invariant_violations": self.violation_count,
+            "invariant_violation_list": list(self.violations),
+        }
+
+
+def _fed(events: Iterable[Event], *, keep_cycles: bool = False) -> RunMetrics:
+    m = RunMetrics()
+    if keep_cycles:
+        m.keep_cycles()
+    for e in events:
+        m.add(e)
+    if not m._started:
+        raise ValueError("the event log has no run_start event")
+    return m
 
 
 def summarize(events: Iterable[Event], *, wall_s: float | None = None) -> dict[str, Any]:
-    """The ``summary.json`` of a run, from its event log alone (plus the measured wall time).
+    """The ``summary.json`` of a run, from its event log alone (plus the measured wall time), in one
+    streaming pass (:class:`RunMetrics`).
 
     ``gathered`` holds when the log judged the swarm gathered and every live
-    robot's final position is within tolerance of the last gathering point.
+    robot's final position is within tolerance of the last gathering point;
+    ``gathered_t_s`` (the first judgement's time) is given only then.
     """
-    ev = list(events)
-    init = initial_positions(ev)
-    n = len(init)
-    pos, alive = final_state(ev)
-    scale = snapshot_scale(init)
-    tol = INVARIANT_REL_TOL * max(scale, 1e-300)
-    gathered_events = [e for e in ev if e["kind"] == "gathered"]
-    point = np.array(gathered_events[-1]["point"], dtype=np.float64) if gathered_events else None
-    gathered = bool(
-        point is not None and alive.any() and float(np.max(np.linalg.norm(pos[alive] - point, axis=1))) <= tol
-    )
-    run_end = next((e for e in reversed(ev) if e["kind"] == "run_end"), None)
-    last_t = float(ev[-1]["t_s"]) if ev else 0.0
-    gathered_t = float(gathered_events[0]["t_s"]) if gathered_events else None
-    intervals = epochs(ev)
-    epochs_to_gather = sum(1 for a, _ in intervals if a < gathered_t) if gathered_t is not None else len(intervals)
-    distance = sum(float(e["distance"]) for e in ev if e["kind"] == "move_end")
-    d0 = diameter(init)
-    crashes = [e for e in ev if e["kind"] == "crash"]
-    rejected: dict[str, int] = {}
-    for e in ev:
-        if e["kind"] == "rejected":
-            rejected[str(e.get("code"))] = rejected.get(str(e.get("code")), 0) + 1
-    violations = invariant_violations(ev)
-    moves = [e for e in ev if e["kind"] == "move_start"]
-    real_moves = [e for e in moves if float(e.get("requested_distance", 0.0)) > 0.0]
-    return {
-        "run_id": _run_start(ev).get("run_id"),
-        "n_robots": n,
-        "gathered": gathered,
-        "gathering_point": None if point is None or not gathered else point.tolist(),
-        "gathered_t_s": gathered_t,
-        "end_reason": None if run_end is None else run_end.get("reason"),
-        "wall_s": float(wall_s) if wall_s is not None else last_t,
-        "run_t_s": last_t,
-        "robots": [
-            {"robot_id": k, "pos": pos[k].tolist(), "alive": bool(alive[k]), "crashed": not bool(alive[k])}
-            for k in range(n)
-        ],
-        "alive": int(alive.sum()),
-        "crashed": n - int(alive.sum()),
-        "crashes": [
-            {"robot_id": e["robot_id"], "t_s": e["t_s"], "cause": e.get("cause"), "mid_move": e.get("mid_move")}
-            for e in crashes
-        ],
-        "epochs": epochs_to_gather,
-        "epochs_complete": len(intervals),
-        "epoch_intervals_s": [list(iv) for iv in intervals[:MAX_LISTED]],
-        "cycles_per_robot": cycles_per_robot(ev),
-        "looks": sum(1 for e in ev if e["kind"] == "look"),
-        "looks_seeing_motion": looks_seeing_motion(ev),
-        "moves": len(real_moves),
-        "null_moves": len(moves) - len(real_moves),
-        "truncated_moves": sum(1 for e in moves if e.get("truncated")),
-        "initial_diameter": d0,
-        "final_diameter_alive": diameter(pos[alive]) if alive.any() else 0.0,
-        "total_distance": distance,
-        "distance_over_initial_diameter": distance / d0 if d0 > 0.0 else 0.0,
-        "rejected": rejected,
-        "rejected_total": sum(rejected.values()),
-        # Requests whose handling raised (code "internal"): a bug of the world, never a refused input.
-        "internal_errors": rejected.get("internal", 0),
-        "invariant_violations": len(violations),
-        "invariant_violation_list": violations[:MAX_LISTED],
-    }
+    return _fed(events).summary(wall_s=wall_s)
+
+
+def initial_positions(events: Iterable[Event]) -> Array:
+    """Robot k's starting position is row k (world frame)."""
+    for e in events:
+        if e["kind"] == "run_start":
+            return np.array(e["positions"], dtype=np.float64).reshape(-1, 3)
+    raise ValueError("the event log has no run_start event")
+
+
+def final_state(events: Iterable[Event]) -> tuple[Array, np.ndarray[Any, np.dtype[np.bool_]]]:
+    """Every robot's last known position (move ends and crashes replayed) and whether it is alive."""
+    m = _fed(events)
+    return m.pos.copy(), m.alive.copy()
+
+
+def cycles(events: Iterable[Event]) -> list[Cycle]:
+    """Every whole cycle in the log, in order of completion."""
+    completed = _fed(events, keep_cycles=True).completed
+    assert completed is not None
+    return completed
+
+
+def cycles_per_robot(events: Iterable[Event]) -> list[int]:
+    return _fed(events).cycles_per_robot
+
+
+def epochs(events: Iterable[Event]) -> list[tuple[float, float]]:
+    """The successive epochs [start, end] (seconds) of the run (see module docstring; the first
+    ``MAX_LISTED``)."""
+    return _fed(events).epoch_intervals
+
+
+def looks_seeing_motion(events: Iterable[Event]) -> int:
+    """How many Looks happened while some other robot was mid-move (a real, non-null move)."""
+    return _fed(events).looks_seeing_motion
+
+
+def invariant_violations(events: Iterable[Event]) -> list[dict[str, Any]]:
+    """Breaches of the height invariants (see module docstring), in log order (the first ``MAX_LISTED``)."""
+    return _fed(events).violations

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ import numpy as np
 
 from gather3d.config import SUMMARY_FILE
 from gather3d.errors import ConfigError
+from gather3d.eventlog import Progress as LogProgress
 from gather3d.eventlog import events_path, read_events
 from gather3d.events import Event
 from gather3d.geometry import Array
@@ -41,7 +43,9 @@ ALIVE_COLOUR = "#2f6fd6"
 CRASHED_COLOUR = "#d62f2f"
 GATHER_COLOUR = "#f2b600"
 MAX_SAMPLES = 4000
-"""At most this many points per time series (long runs are thinned evenly)."""
+"""About this many points per time series at most (long runs are sampled evenly in time)."""
+MAX_PATH_TOTAL = 200_000
+"""Path points kept over the whole swarm (see :func:`max_path_points`)."""
 
 
 @dataclass
@@ -60,36 +64,72 @@ class Replay:
     gathered_t_s: float | None = None
 
 
-def replay(events: list[Event]) -> Replay:
-    """Every robot's successive positions (start, each move's end, its crash) and the figures over time."""
-    start = next((e for e in events if e["kind"] == "run_start"), None)
-    if start is None:
-        raise ConfigError("the event log has no run_start event")
-    state = SwarmState.initial(start["positions"])
-    paths: list[list[Array]] = [[p.copy()] for p in state.positions]
-    out = Replay(paths=paths, alive=state.alive, gathering_point=None)
-    changes = [e for e in events if e["kind"] in ("run_start", "move_end", "crash")]
-    stride = max(1, math.ceil(len(changes) / MAX_SAMPLES))
-    sampled = 0
+def max_path_points(n_robots: int) -> int:
+    """The most points kept of one robot's path: 200,000 points over the swarm, at least 20 each."""
+    return max(20, MAX_PATH_TOTAL // max(n_robots, 1))
+
+
+def _thin(path: list[Array]) -> None:
+    """Drop every other interior point (the start and the latest kept): the path keeps its shape."""
+    path[1:-1] = path[2:-1:2]
+
+
+def replay(events: Iterable[Event], *, span_s: float | None = None) -> Replay:
+    """Every robot's successive positions (start, each move's end, its crash) and the figures over time.
+
+    One pass, streaming, in memory bounded by the number of robots: each path keeps at most
+    :func:`max_path_points` points (thinned evenly as it grows), and the time series at most
+    about :data:`MAX_SAMPLES` samples, one per ``span_s / MAX_SAMPLES`` seconds of the log
+    (``span_s``: the run's length, e.g. the summary's ``run_t_s``; None: every change).
+    """
+    state: SwarmState | None = None
+    paths: list[list[Array]] = []
+    out = Replay(paths=paths, alive=np.zeros(0, dtype=bool), gathering_point=None)
+    step_s = span_s / MAX_SAMPLES if span_s is not None and span_s > 0.0 else 0.0
+    next_sample_t = -math.inf
+    cap = 0
+    pending: float | None = None  # a change not yet sampled (the last one is always drawn)
+
+    def sample(t_s: float) -> None:
+        assert state is not None
+        m = state.metrics()
+        out.t_s.append(t_s)
+        out.diameter.append(m.diameter)
+        out.diameter_live.append(m.diameter_live)
+        out.top_plane.append(m.top_plane_positions)
+        out.top_height.append(m.top_height)
+
     for e in events:
+        kind = e["kind"]
+        if state is None:
+            if kind != "run_start":
+                continue
+            state = SwarmState.initial(e["positions"])
+            paths.extend([p.copy()] for p in state.positions)
+            cap = max_path_points(state.n_robots)
         change = state.apply(e)
         if change.segment is not None:
             robot_id, _, end = change.segment
-            paths[robot_id].append(end)
-        if e["kind"] == "crash":
+            path = paths[robot_id]
+            path.append(end)
+            if len(path) > cap:
+                _thin(path)
+        if kind == "crash":
             out.crash_t_s.append(float(e["t_s"]))
-        if e["kind"] == "gathered" and out.gathered_t_s is None:
+        if kind == "gathered" and out.gathered_t_s is None:
             out.gathered_t_s = float(e["t_s"])
-        if e["kind"] in ("run_start", "move_end", "crash"):
-            sampled += 1
-            if sampled % stride and e is not changes[-1]:
-                continue
-            m = state.metrics()
-            out.t_s.append(float(e["t_s"]))
-            out.diameter.append(m.diameter)
-            out.diameter_live.append(m.diameter_live)
-            out.top_plane.append(m.top_plane_positions)
-            out.top_height.append(m.top_height)
+        if kind in ("run_start", "move_end", "crash"):
+            t = float(e["t_s"])
+            if t >= next_sample_t:
+                sample(t)
+                next_sample_t = t + step_s
+                pending = None
+            else:
+                pending = t
+    if state is None:
+        raise ConfigError("the event log has no run_start event")
+    if pending is not None:
+        sample(pending)
     out.alive = state.alive.copy()
     out.gathering_point = state.gathering_point
     return out
@@ -219,13 +259,17 @@ class ReportFiles:
     metrics: Path
 
 
-def write_report(run_dir: Path) -> ReportFiles:
-    """Write ``report.md``, ``trajectories.png`` and ``metrics.png`` into ``run_dir``."""
+def write_report(run_dir: Path, *, progress: LogProgress | None = None) -> ReportFiles:
+    """Write ``report.md``, ``trajectories.png`` and ``metrics.png`` into ``run_dir``.
+
+    The log is read streaming (twice without ``summary.json``: the summary, then the paths), in
+    memory bounded by the number of robots; ``progress(bytes_read, bytes_total)`` follows each read.
+    """
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
-    events = list(read_events(events_path(run_dir)))
-    if not events:
-        raise ConfigError(f"{events_path(run_dir)} holds no events")
+    path = events_path(run_dir)
+    if not any(True for _ in read_events(path)):  # read_events: "no event log at ..." when there is none
+        raise ConfigError(f"{path} holds no events")
     summary_path = run_dir / SUMMARY_FILE
     if summary_path.exists():
         try:
@@ -234,10 +278,11 @@ def write_report(run_dir: Path) -> ReportFiles:
             raise ConfigError(f"{summary_path}: not JSON ({exc.msg})") from None
     else:
         try:
-            summary = summarize(events)
+            summary = summarize(read_events(path, progress=progress))
         except ValueError as exc:
             raise ConfigError(f"{run_dir}: {exc}") from None
-    r = replay(events)
+    span = summary.get("run_t_s")
+    r = replay(read_events(path, progress=progress), span_s=float(span) if isinstance(span, int | float) else None)
     verdict = "gathered" if summary.get("gathered") else "did not gather"
     title = f"run {summary.get('run_id')}: {summary.get('n_robots')} robots, {verdict}"
     files = ReportFiles(run_dir / REPORT_FILE, run_dir / TRAJECTORIES_PNG, run_dir / METRICS_PNG)

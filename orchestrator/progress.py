@@ -7,6 +7,7 @@ a full line is printed about once a second.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import IO, Any
 
 
@@ -75,3 +76,17 @@ class Progress:
             self._out.write("\n")
             self._out.flush()
             self._width = 0
+
+
+def log_progress(bar: Progress, doing: str, *, after_s: float = 1.0) -> Callable[[int, int], None]:
+    """A reader's progress through an event log (``progress(bytes_read, bytes_total)``) on ``bar``,
+    as ``gather3d: DOING: 12.0/96.5 MB of the event log (12 %)``, shown once it has lasted ``after_s``
+    (a short read stays silent)."""
+    t0 = time.perf_counter()
+
+    def show(done: int, total: int) -> None:
+        if time.perf_counter() - t0 >= after_s:
+            mb = f"{done / 1e6:.1f}/{total / 1e6:.1f} MB of the event log"
+            bar.show(f"gather3d: {doing}: {mb} ({100 * done // max(total, 1)} %)")
+
+    return show

@@ -10,12 +10,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from gather3d.errors import ConfigError
-from orchestrator.progress import Progress
+from orchestrator.progress import Progress, log_progress
 
 
 def add_parser(sub: Any) -> None:
@@ -24,23 +23,11 @@ def add_parser(sub: Any) -> None:
         help="rebuild a run's Rerun recording from its event log",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (holds events.jsonl)")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (holds an event log)")
     p.add_argument(
         "--out", type=Path, default=None, metavar="FILE", help="write this .rrd file instead of RUN_DIR/recording.rrd"
     )
     p.set_defaults(func=run)
-
-
-def rebuild_progress(bar: Progress, *, after_s: float = 1.0) -> Callable[[int, int], None]:
-    """A rebuild's progress on ``bar``, shown once it has lasted ``after_s`` (a short rebuild stays silent)."""
-    t0 = time.perf_counter()
-
-    def show(done: int, total: int) -> None:
-        if time.perf_counter() - t0 >= after_s:
-            mb = f"{done / 1e6:.1f}/{total / 1e6:.1f} MB of the event log"
-            bar.show(f"gather3d: rebuilding the recording: {mb} ({100 * done // max(total, 1)} %)")
-
-    return show
 
 
 def check_out(out: Path) -> None:
@@ -62,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     bar = Progress(sys.stderr, period_s=2.0)
     try:
-        stats = rebuild_recording(args.run_dir, out=args.out, progress=rebuild_progress(bar))
+        stats = rebuild_recording(args.run_dir, out=args.out, progress=log_progress(bar, "rebuilding the recording"))
     finally:
         bar.done()
     print(

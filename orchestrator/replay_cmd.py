@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -27,12 +29,14 @@ import numpy as np
 
 from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError
+from gather3d.eventlog import Progress as LogProgress
 from gather3d.eventlog import events_path, read_events
 from gather3d.events import Event
 from gather3d.frames import LocalFrame
 from gather3d.geometry import Array, snapshot_scale
 from gather3d.replay import SnapshotReplay
 from gather3d.rule import RULES
+from orchestrator.progress import Progress, log_progress
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.compute import plan_move
 
@@ -74,15 +78,18 @@ class ReplayReport:
 
 
 def replay_events(
-    events: list[Event], config: RunConfig, *, algorithm: str | None = None, tol: float = DEFAULT_TOL
+    events: Iterable[Event], config: RunConfig, *, algorithm: str | None = None, tol: float = DEFAULT_TOL
 ) -> ReplayReport:
-    """Replay every decided Look of ``events`` (a run of ``config``) through ``algorithm`` (default: the run's)."""
+    """Replay every decided Look of ``events`` (a run of ``config``) through ``algorithm`` (default: the run's).
+
+    One pass, streaming: memory grows with the number of robots, not with the log's length.
+    """
     name = algorithm or config.algorithm
     if name not in RULES:
         raise ConfigError(f"unknown algorithm {name!r} (known: {', '.join(sorted(RULES))})")
     rule = RULES[name]
     frames: dict[int, LocalFrame] = {}
-    looks: dict[tuple[int, int], tuple[Event, Array]] = {}
+    looks: dict[int, tuple[Event, Array]] = {}  # robot -> its latest Look not yet decided, with its snapshot
     mismatches: list[Mismatch] = []
     report = ReplayReport(algorithm=name, mismatches=mismatches)
     # Rows in the served order (the run's seed draws the world's shuffles again): the rule's floats depend on it.
@@ -90,15 +97,18 @@ def replay_events(
     for e in events:
         snap = seen.apply(e)
         if e["kind"] == "look" and snap is not None:
-            looks[(int(e["robot_id"]), int(e["msg_id"]))] = (e, snap)
+            if looks.pop(int(e["robot_id"]), None) is not None:
+                report.undecided += 1  # a Move answers only a robot's latest Look: that one never will
+            looks[int(e["robot_id"])] = (e, snap)
             report.looks += 1
             continue
         if e["kind"] != "decision":
             continue
         robot_id = int(e["robot_id"])
-        found = looks.pop((robot_id, int(e["look_msg_id"])), None)
-        if found is None:
+        found = looks.get(robot_id)
+        if found is None or int(found[0]["msg_id"]) != int(e["look_msg_id"]):
             continue  # a decision from a Look the log does not hold
+        del looks[robot_id]
         look, snapshot = found
         if robot_id not in frames:
             frames[robot_id] = robot_frame_and_clock(RobotSpec.for_robot(config, robot_id))[0]
@@ -125,19 +135,30 @@ def replay_events(
             )
         else:
             report.max_rel_error = max(report.max_rel_error, dist / scale)
-    report.undecided = len(looks)
+    report.undecided += len(looks)
     return report
 
 
-def replay_run(run_dir: Path, *, algorithm: str | None = None, tol: float = DEFAULT_TOL) -> ReplayReport:
-    """:func:`replay_events` on ``run_dir`` (its ``config.json`` and ``events.jsonl``)."""
+def replay_run(
+    run_dir: Path, *, algorithm: str | None = None, tol: float = DEFAULT_TOL, progress: LogProgress | None = None
+) -> ReplayReport:
+    """:func:`replay_events` on ``run_dir`` (its ``config.json`` and event log), streaming;
+    ``progress(bytes_read, bytes_total)`` as :func:`gather3d.eventlog.read_events` calls it."""
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
     config = RunConfig.load(run_dir / CONFIG_FILE)
-    events = list(read_events(events_path(run_dir)))
-    if not events:  # "0 of 0 differ" would read as a pass
+    count = 0
+
+    def counted() -> Iterator[Event]:
+        nonlocal count
+        for event in read_events(events_path(run_dir), progress=progress):
+            count += 1
+            yield event
+
+    report = replay_events(counted(), config, algorithm=algorithm, tol=tol)
+    if count == 0:  # "0 of 0 differ" would read as a pass
         raise ConfigError(f"{events_path(run_dir)} holds no events")
-    return replay_events(events, config, algorithm=algorithm, tol=tol)
+    return report
 
 
 def add_parser(sub: Any) -> None:
@@ -158,7 +179,13 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.tol) and args.tol >= 0.0):
         raise ConfigError(f"--tol must be a finite number >= 0, got {args.tol}")
-    report = replay_run(args.run_dir, algorithm=args.algorithm, tol=args.tol)
+    bar = Progress(sys.stderr, period_s=2.0)
+    try:
+        report = replay_run(
+            args.run_dir, algorithm=args.algorithm, tol=args.tol, progress=log_progress(bar, "replaying")
+        )
+    finally:
+        bar.done()
     mismatches = report.mismatches or []
     if args.json:
         print(json.dumps(report.to_dict(), indent=1))

@@ -9,8 +9,11 @@ time), all from the event log.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
+
+from orchestrator.progress import Progress, log_progress
 
 
 def add_parser(sub: Any) -> None:
@@ -19,13 +22,17 @@ def add_parser(sub: Any) -> None:
         help="write a run's report (report.md with PNG pictures)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (holds events.jsonl)")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (holds an event log)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from observer.report import write_report
 
-    files = write_report(args.run_dir)
+    bar = Progress(sys.stderr, period_s=2.0)
+    try:
+        files = write_report(args.run_dir, progress=log_progress(bar, "reading"))
+    finally:
+        bar.done()
     print(f"gather3d report: wrote {files.report}, {files.trajectories.name} and {files.metrics.name}")
     return 0

@@ -17,8 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from gather3d.errors import ConfigError
-from orchestrator.progress import Progress
-from orchestrator.record_cmd import rebuild_progress
+from orchestrator.progress import Progress, log_progress
 
 
 def add_parser(sub: Any) -> None:
@@ -55,7 +54,7 @@ def recording_of(target: Path) -> Path:
     if not path.exists():
         bar = Progress(sys.stderr, period_s=2.0)
         try:
-            stats = rebuild_recording(target, progress=rebuild_progress(bar))
+            stats = rebuild_recording(target, progress=log_progress(bar, "rebuilding the recording"))
         finally:
             bar.done()
         # On stderr: with --print-command, stdout holds only the command.

@@ -37,7 +37,7 @@ from gather3d.keys import RunKeys
 from gather3d.metrics import summarize
 from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
-from orchestrator.progress import Progress, status_line
+from orchestrator.progress import Progress, log_progress, status_line
 from orchestrator.world_client import WorldClient
 from transport.security import RunSecrets, router_security_settings
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
@@ -263,7 +263,10 @@ class RunDriver:
         events_path = self.out / EVENTS_FILE
         summary: dict[str, Any]
         try:
-            summary = summarize(read_events(events_path), wall_s=wall_s)
+            # One streaming pass (bounded memory); a long log shows its progress.
+            shown = log_progress(self.progress, "summarizing")
+            summary = summarize(read_events(events_path, progress=shown), wall_s=wall_s)
+            self.progress.done()
         except (ConfigError, ValueError) as exc:
             summary = {"gathered": False, "error": f"no usable event log: {exc}", "wall_s": wall_s}
         summary["orchestrator"] = {

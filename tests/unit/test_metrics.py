@@ -205,3 +205,59 @@ def test_looks_seeing_motion_matches_a_brute_force_count() -> None:
     brute = sum(any(a < t < b and rr != r for a, b, rr, _ in moves) for t, r in looks)
     assert metrics.looks_seeing_motion(log.events) == brute
     assert 0 < brute < len(looks)
+
+
+def test_the_gathering_time_is_given_only_when_the_run_ended_gathered() -> None:
+    log = gathered_log()
+    log.cycle(1, look_t=1.5, end_t=1.9, to=[0.0, 0.0, 2.0], msg_id=7)  # robot 1 leaves the point afterwards
+    s = metrics.summarize(log.events)
+    assert s["gathered"] is False
+    assert s["gathered_t_s"] is None
+    assert metrics.summarize(gathered_log().events)["gathered_t_s"] == 1.2
+
+
+def _long_log(cycles: int) -> Any:
+    """A run of 3 robots making ``cycles`` whole cycles, generated lazily (never held in memory)."""
+    yield {"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "r", "config": {}, "positions": START}
+    seq = 1
+    for c in range(cycles):
+        r, t = c % 3, 0.01 * c
+        pos = START[r]
+        for kind, fields in (
+            ("look", {"msg_id": 2 * c, "pos": pos, "snapshot": START}),
+            (
+                "decision",
+                {"msg_id": 2 * c + 1, "look_msg_id": 2 * c, "case": "x", "destination": pos, "null_move": True},
+            ),
+            (
+                "move_start",
+                {
+                    "msg_id": 2 * c + 1,
+                    "from": pos,
+                    "to": pos,
+                    "stop_at": pos,
+                    "requested_distance": 0.0,
+                    "actual_distance": 0.0,
+                    "truncated": False,
+                },
+            ),
+            ("move_end", {"msg_id": 2 * c + 1, "pos": pos, "distance": 0.0}),
+        ):
+            yield {"seq": seq, "t_s": t, "kind": kind, "robot_id": r, **fields}
+            seq += 1
+
+
+def test_the_summary_is_one_streaming_pass_in_memory_independent_of_the_logs_length() -> None:
+    import tracemalloc
+
+    def peak(cycles: int) -> int:
+        tracemalloc.start()
+        s = metrics.summarize(_long_log(cycles))
+        got = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert sum(s["cycles_per_robot"]) == cycles
+        assert s["looks"] == cycles
+        return got
+
+    small, large = peak(2_000), peak(40_000)
+    assert large < 1.5 * small + 100_000, (small, large)

@@ -56,3 +56,13 @@ def test_report_refuses_what_is_not_a_run(tmp_path: Path) -> None:
     (tmp_path / "events.jsonl").write_text('{"seq": 0, "t_s": 0.0, "kind": "join", "robot_id": 0}\n')
     with pytest.raises(ConfigError, match="run_start"):
         write_report(tmp_path)
+
+
+def test_paths_are_thinned_evenly_and_keep_their_ends() -> None:
+    from observer.report import _thin, max_path_points
+
+    path = [np.array([float(k), 0.0, 0.0]) for k in range(11)]
+    _thin(path)
+    assert [float(p[0]) for p in path] == [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]
+    assert max_path_points(10) == 20_000
+    assert max_path_points(100_000) == 20
