@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from gather3d.compiled import warm
 from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import Progress as LogProgress
@@ -35,7 +36,7 @@ from gather3d.events import Event
 from gather3d.frames import LocalFrame
 from gather3d.geometry import Array, snapshot_scale
 from gather3d.replay import SnapshotReplay
-from gather3d.rule import RULES
+from gather3d.rule import RULES, rule_for
 from orchestrator.progress import Progress, log_progress
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.compute import plan_move
@@ -87,7 +88,7 @@ def replay_events(
     name = algorithm or config.algorithm
     if name not in RULES:
         raise ConfigError(f"unknown algorithm {name!r} (known: {', '.join(sorted(RULES))})")
-    rule = RULES[name]
+    rule = rule_for(name, compiled=True)  # the kernel the sim engine runs (compiled; interpreted without numba)
     frames: dict[int, LocalFrame] = {}
     looks: dict[int, tuple[Event, Array]] = {}  # robot -> its latest Look not yet decided, with its snapshot
     mismatches: list[Mismatch] = []
@@ -179,6 +180,7 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.tol) and args.tol >= 0.0):
         raise ConfigError(f"--tol must be a finite number >= 0, got {args.tol}")
+    warm(lambda text: print(text, file=sys.stderr, flush=True))
     bar = Progress(sys.stderr, period_s=2.0)
     try:
         report = replay_run(
