@@ -16,8 +16,10 @@ Beside the swarm a prober process alternates a real Look and a bare query:
   when the run has credentials: holding robot 0's credentials is being robot
   0, and robot 0's own keys are the only Look key the access control lets a
   robot ask. It starts once the swarm has gathered (or half-way through the
-  window), since its Looks keep the world from judging robot 0's cycles; so
-  it measures Looks of N robots at one point.
+  window), and robot 0's own process is frozen (SIGSTOP, for at most 4 s,
+  inside the Zenoh lease) while it probes, so that the prober is robot 0
+  alone (otherwise, with 100 robots not yet gathered, most of its Looks were
+  refused ``moving``: robot 0's process was mid-move).
 - the bare query goes to an echo server process that answers at once with a
   payload of the size of an N-robot snapshot (two client hops, like a Look,
   but no world behind it), through a **second, plain router** that this bench
@@ -49,8 +51,10 @@ SIGTERM included).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import statistics
 import subprocess
 import tempfile
@@ -143,6 +147,7 @@ def bench_one(
     helpers: list[subprocess.Popen[bytes]] = []
     samples: list[tuple[float, float]] = []  # (wall, world cpu s)
     rss: list[tuple[float, float, float]] = []
+    frozen: int | None = None
     try:
         run = spawn(run_args, tmp / f"run-{n}.log")
         if not wait_event(out / EVENTS_FILE, run, 60.0 + 0.5 * n, "run_start"):
@@ -157,7 +162,13 @@ def bench_one(
         # The prober's Looks (as robot 0) would keep the world from judging robot 0's cycles:
         # it starts once the swarm has gathered (or half-way through the window).
         wait_event(out / EVENTS_FILE, run, window_s / 2.0, "gathered")
-        probe_s = max(1.0, window_s - (time.monotonic() - t_start) - 1.5)
+        # Robot 0's own process is frozen (SIGSTOP) while the prober is robot 0, so that the two do not
+        # take turns (a Look of one refused "moving" while the other's move runs); for at most 4 s,
+        # well inside the Zenoh lease after which a silent robot counts as crashed.
+        probe_s = min(4.0, max(1.0, window_s - (time.monotonic() - t_start) - 1.5))
+        robot_0 = pids["robot-0"]
+        os.kill(robot_0, signal.SIGSTOP)
+        frozen = robot_0
         probe_args = ["-c", PROBE, attach["connect"], credentials, bare_endpoint, ECHO_KEY, keys.look(0),
                       str(probe_s), "0.005", str(ROBOT_NICE)]  # fmt: skip
         probe = spawn(probe_args, tmp / f"probe-{n}.log")
@@ -172,9 +183,14 @@ def bench_one(
                 rss = [r for r in (proc_rss_mb(p) for p in robot_pids) if r is not None]
             time.sleep(0.25)
         probe.wait(timeout=30.0)
+        os.kill(frozen, signal.SIGCONT)
+        frozen = None
         probed = json.loads((tmp / f"probe-{n}.log").read_text().strip().splitlines()[-1])
         bare, probe_looks = probed["bare"], probed["looks"]
     finally:
+        if frozen is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(frozen, signal.SIGCONT)
         for h in helpers:
             stop(h)
         if run is not None:

@@ -51,7 +51,3 @@ class Tolerance:
         if not (rel_tol >= 0.0 and math.isfinite(rel_tol)):
             raise ValueError(f"rel_tol must be finite and >= 0, got {rel_tol!r}")
         return cls(scale=scale, eps=rel_tol * scale)
-
-    def same(self, length: float) -> bool:
-        """True when ``length`` (a distance or a deviation) is zero within tolerance."""
-        return abs(length) <= self.eps

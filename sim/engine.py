@@ -57,7 +57,7 @@ class SimClock:
 
 
 @dataclass(slots=True)
-class MoveEnded:
+class MoveEndNotice:
     """The world said robot ``robot_id``'s move ``msg_id`` ended at ``t_s`` (``crashed``: it crashed in it)."""
 
     robot_id: int
@@ -69,8 +69,8 @@ class MoveEnded:
 class _Inbox:
     """The world core's :class:`~world.core.Sink`: keeps ``move_end`` for the robots, drops the rest.
 
-    ``state`` and ``event`` publications are for observers, and there are none
-    in-process (``live`` False: the core does not even build them); ``control``
+    ``event`` publications are for observers, and there are none in-process
+    (``live`` False: the core does not even build them); ``control``
     (start, stop) is for robot processes, which the engine drives directly.
     """
 
@@ -78,10 +78,10 @@ class _Inbox:
 
     def __init__(self, clock: SimClock) -> None:
         self._clock = clock
-        self.ended: list[MoveEnded] = []
+        self.ended: list[MoveEndNotice] = []
 
     def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
-        self.ended.append(MoveEnded(robot_id, msg_id, self._clock.t_s, crashed))
+        self.ended.append(MoveEndNotice(robot_id, msg_id, self._clock.t_s, crashed))
 
     def control(self, command: str) -> None:
         pass
@@ -173,7 +173,7 @@ class SimEngine:
         """When the world next has something to do by itself (a move end, a planned crash)."""
         return self.model.next_due_s()
 
-    def advance_to(self, t_s: float) -> list[MoveEnded]:
+    def advance_to(self, t_s: float) -> list[MoveEndNotice]:
         """Move simulated time to ``t_s``: every move end and crash due by then happens at its own time.
 
         Returns the move ends the robots were told of, in order, each with its time.
@@ -191,7 +191,7 @@ class SimEngine:
         self.clock.t_s = t_s
         return self.take_ended()
 
-    def take_ended(self) -> list[MoveEnded]:
+    def take_ended(self) -> list[MoveEndNotice]:
         """Move ends the robots were told of since the last call (a null move ends within :meth:`move`)."""
         ended, self._inbox.ended = self._inbox.ended, []
         return ended

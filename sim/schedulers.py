@@ -57,7 +57,7 @@ from robot_agent.loop import (
     WaitStart,
     robot_loop,
 )
-from sim.engine import MoveEnded, Pending, SimEngine
+from sim.engine import MoveEndNotice, Pending, SimEngine
 
 SCHED_TAG = 0x53_43_48_44  # "SCHD": the schedulers' own stream of the run's seed
 
@@ -121,7 +121,7 @@ class AsyncScheduler:
             heapq.heappush(queue, (t_s + delay_s, order, k))
             order += 1
 
-        def ended(events: list[MoveEnded]) -> None:
+        def ended(events: list[MoveEndNotice]) -> None:
             for e in events:
                 if waiting.get(e.robot_id) == e.msg_id:
                     del waiting[e.robot_id]
@@ -236,7 +236,7 @@ class MidMoveScheduler:
             reason = _end_reason(engine, t_s=t_s, limit_s=limit)
             if reason is not None:
                 return reason
-            ended: list[MoveEnded] = engine.advance_to(t_s)
+            ended: list[MoveEndNotice] = engine.advance_to(t_s)
             for e in ended:
                 busy.discard(e.robot_id)
                 ends.pop(e.robot_id, None)
