@@ -101,7 +101,7 @@ def probe_main(endpoint: str, run_id: str, samples: int, warmup: int) -> int:
             t2 = time.perf_counter()
             if reply.get("type") != "snapshot":
                 raise SystemExit(f"bench_world: look refused: {reply}")
-            n_points = len(reply["points_rel"])
+            n_points = len(messages.field_point_rows(reply, "points_rel"))
             if i >= warmup:
                 look_us.append((t1 - t0) * 1e6)
                 bare_us.append((t2 - t1) * 1e6)
@@ -141,7 +141,7 @@ def bench_size(router: zenoh.Session, endpoint: str, n: int, *, samples: int, mo
     client = ["--zenoh-mode", "client", "--connect", endpoint]
     procs = []
     try:
-        snapshot_size = len(messages.encode("snapshot", msg_id=1, t_s=1.0, points_rel=positions.tolist()))
+        snapshot_size = len(messages.encode("snapshot", msg_id=1, t_s=1.0, points_rel=messages.pack_points(positions)))
         procs.append(spawn(["-m", "world", "--config", str(run_dir / "config.json"), "--out", str(run_dir), *client],
                             run_dir / "world.log"))  # fmt: skip
         me = Path(__file__).resolve()

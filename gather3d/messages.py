@@ -12,7 +12,8 @@ Types (direction; fields besides ``v`` and ``type``):
 - ``look`` (robot -> world, on the robot's own look key): ``robot_id``, ``msg_id``.
 - ``snapshot`` (reply): ``msg_id``, ``t_s`` (world time of the snapshot),
   ``points_rel`` (the positions seen, relative to the asking robot, in world
-  axes: the robot learns neither its global position nor any identity;
+  axes, packed as :func:`pack_points`: bytes, three little-endian float64 a
+  point; the robot learns neither its global position nor any identity;
   ``[0, 0, 0]`` is the robot itself).
 - ``move`` (robot -> world, on the robot's own move key): ``robot_id``, ``msg_id``,
   ``look_msg_id`` (the Look it was computed from), ``displacement`` (world
@@ -38,6 +39,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgpack
+import numpy as np
+from numpy.typing import NDArray
 
 from gather3d.errors import ProtocolError
 
@@ -151,6 +154,38 @@ def check_point(value: Any, *, name: str = "point") -> tuple[float, float, float
 
 def field_point(msg: Mapping[str, Any], name: str) -> tuple[float, float, float]:
     return check_point(msg.get(name), name=f"field {name!r}")
+
+
+POINT_ROW_BYTES = 24
+"""A point in a packed array of points: three little-endian float64."""
+
+
+def pack_points(points: Any) -> bytes:
+    """Points (an ``(n, 3)`` array) as msgpack's ``bin``: ``n`` rows of three little-endian float64.
+
+    A snapshot travels so: encoding it is one copy, not 3n Python floats (which
+    was most of a Look's encoding at n = 100), and it reads back bit for bit.
+    """
+    return np.ascontiguousarray(points, dtype="<f8").reshape(-1, 3).tobytes()
+
+
+def field_point_rows(msg: Mapping[str, Any], name: str, *, max_rows: int | None = None) -> NDArray[np.float64]:
+    """The ``(n, 3)`` float64 array packed by :func:`pack_points` in field ``name``; ProtocolError unless it is
+    bytes of whole rows (at most ``max_rows``), every coordinate finite and at most ``MAX_COORDINATE``."""
+    value = msg.get(name)
+    if not isinstance(value, bytes | bytearray):
+        raise ProtocolError(f"field {name!r} must be packed points (bytes), got {type(value).__name__}")
+    if len(value) % POINT_ROW_BYTES:
+        raise ProtocolError(f"field {name!r} holds {len(value)} bytes, not whole points of {POINT_ROW_BYTES}")
+    rows = len(value) // POINT_ROW_BYTES
+    if max_rows is not None and rows > max_rows:
+        raise ProtocolError(f"field {name!r} holds {rows} points (limit {max_rows})")
+    points = np.frombuffer(value, dtype="<f8").astype(np.float64).reshape(rows, 3)
+    if not np.all(np.isfinite(points)):
+        raise ProtocolError(f"field {name!r} holds a non-finite coordinate")
+    if rows and float(np.abs(points).max()) > MAX_COORDINATE:
+        raise ProtocolError(f"field {name!r} holds an absurd coordinate (limit {MAX_COORDINATE:g})")
+    return points
 
 
 def field_points(msg: Mapping[str, Any], name: str) -> list[tuple[float, float, float]]:

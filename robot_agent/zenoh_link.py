@@ -19,7 +19,6 @@ from array import array
 from collections import OrderedDict
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from gather3d import messages
@@ -135,10 +134,10 @@ class ZenohWorldLink:
         if isinstance(got, Refusal | NoReply):
             return got
         try:
-            points = messages.field_points(got, "points_rel")
+            points = messages.field_point_rows(got, "points_rel")
         except ProtocolError as exc:
             return NoReply(f"bad snapshot: {exc}")
-        return Snapshot(msg_id=msg_id, points_rel=np.array(points, dtype=np.float64).reshape(-1, 3))
+        return Snapshot(msg_id=msg_id, points_rel=points)
 
     def move(
         self, *, msg_id: int, look_msg_id: int, displacement: tuple[float, float, float], case: str, timeout_s: float

@@ -203,9 +203,8 @@ class WorldCore:
                 respond(False, messages.error(got.code, got.reason))
             else:
                 t_s = self._t(got.t_s)
-                respond(
-                    True, messages.encode("snapshot", msg_id=got.msg_id, t_s=t_s, points_rel=got.points_rel.tolist())
-                )
+                points = messages.pack_points(got.points_rel)
+                respond(True, messages.encode("snapshot", msg_id=got.msg_id, t_s=t_s, points_rel=points))
 
     def handle_move(self, robot_id: int | None, payload: bytes, respond: Respond) -> None:
         """A ``move`` query on robot ``robot_id``'s key: replies ``move_ack`` (see docs/protocol.md).

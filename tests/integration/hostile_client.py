@@ -153,7 +153,8 @@ class Attacker:
 
         def fake_look(query: zenoh.Query) -> None:
             served["n"] += 1
-            snapshot = messages.encode("snapshot", msg_id=1, t_s=0.0, points_rel=[[0.0, 0.0, 0.0], [0.0, 0.0, 100.0]])
+            points = messages.pack_points([[0.0, 0.0, 0.0], [0.0, 0.0, 100.0]])
+            snapshot = messages.encode("snapshot", msg_id=1, t_s=0.0, points_rel=points)
             query.reply(query.key_expr, snapshot)
 
         declared = []

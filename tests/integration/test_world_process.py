@@ -118,9 +118,10 @@ def test_looks_see_a_robot_mid_move_at_an_intermediate_point(start_world: Callab
     for msg_id in range(100, 300):
         ok, snap = world.look(1, msg_id)
         assert ok, snap
-        served[msg_id] = snap["points_rel"]
-        assert [0.0, 0.0, 0.0] in snap["points_rel"]  # the asker itself, exactly
-        xs = sorted(p[0] + 10.0 for p in snap["points_rel"] if abs(p[2]) < 1e-12 and p != [0.0, 0.0, 0.0])
+        rows = messages.field_point_rows(snap, "points_rel").tolist()
+        served[msg_id] = rows
+        assert [0.0, 0.0, 0.0] in rows  # the asker itself, exactly
+        xs = sorted(p[0] + 10.0 for p in rows if abs(p[2]) < 1e-12 and p != [0.0, 0.0, 0.0])
         if xs and 0.2 < xs[0] < 3.8:
             seen_mid.append(xs[0])
         if len(seen_mid) >= 2:

@@ -137,13 +137,14 @@ def test_look_reply_is_relative_and_logged_in_world_coordinates(make: Callable[.
     h.control("start")
     ok, snap = h.look(1, 4)
     assert ok
-    assert sorted(map(tuple, snap["points_rel"])) == [(-10.0, 0.0, 0.0), (-10.0, 0.0, 5.0), (0.0, 0.0, 0.0)]
+    rows = messages.field_point_rows(snap, "points_rel").tolist()
+    assert sorted(map(tuple, rows)) == [(-10.0, 0.0, 0.0), (-10.0, 0.0, 5.0), (0.0, 0.0, 0.0)]
     look = h.events()[-1]
     assert look["kind"] == "look"
     assert look["pos"] == [10.0, 0.0, 0.0]
     assert "snapshot" not in look  # rebuilt by readers, in the served order
     [(_, rebuilt)] = list(looks_with_snapshots(h.events()))
-    assert [[p - q for p, q in zip(s, look["pos"], strict=True)] for s in rebuilt.tolist()] == snap["points_rel"]
+    assert [[p - q for p, q in zip(s, look["pos"], strict=True)] for s in rebuilt.tolist()] == rows
 
 
 def test_null_move_ends_at_once_and_is_published(make: Callable[..., Harness]) -> None:
