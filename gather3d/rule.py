@@ -149,6 +149,16 @@ class Decision:
         value = state[name] = getattr(reasons, name)
         return value
 
+    def drop_reasons(self) -> None:
+        """Forget what the reasons not yet read are built from (the snapshot, n points).
+
+        For a holder that needs only the destination and the case: the sim engine
+        keeps every robot's pending decision at once, and n snapshots of n points
+        made its memory grow as n^2 (2 GB at n = 5,000). A reason read afterwards
+        raises AttributeError.
+        """
+        vars(self).pop("_kernel_pass", None)
+
     @property
     def on_top_plane(self) -> bool:
         """Whether the robot is on the top plane PL1 (CheckLevel3D returned 1)."""

@@ -15,6 +15,7 @@ from pathlib import Path
 from gather3d.compiled import warm
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
+from gather3d.geometry import diameter
 from sim.engine import SimEngine
 from sim.run import run_sim
 from sim.schedulers import SCHEDULERS
@@ -33,23 +34,38 @@ def check_engine(engine: str, scheduler: str) -> None:
 
 
 class _Progress:
-    """One stderr line at most every second of wall time: simulated time, cycles, who is alive and moving."""
+    """One stderr line at most every ``period_s`` of wall time: simulated time, cycles (and their rate),
+    who is alive and moving, and the live robots' diameter against the initial one (the way to gathering).
 
-    def __init__(self) -> None:
-        self._last = time.monotonic()
+    The diameter costs O(n^2 / block) arithmetic (0.1 s at n = 5,000): the period grows to keep it
+    under a tenth of the run's time.
+    """
+
+    def __init__(self, *, period_s: float = 1.0) -> None:
+        self._t0 = self._last = time.monotonic()
+        self._period_s = period_s
+        self._d0: float | None = None
 
     def __call__(self, engine: SimEngine) -> None:
         now = time.monotonic()
-        if now - self._last < 1.0:
+        if now - self._last < self._period_s:
             return
-        self._last = now
         m = engine.model
+        alive = m.alive
+        t = time.monotonic()
+        if self._d0 is None:
+            self._d0 = diameter(m.initial_positions)
+        d = diameter(m.positions_at(m.now_s)[alive]) if alive.any() else 0.0
+        self._period_s = max(self._period_s, 10.0 * (time.monotonic() - t))
+        cycles = int(m.cycles.sum())
+        rate = cycles / max(now - self._t0, 1e-9)
         print(
-            f"sim t {engine.now_s:.3f} s: {int(m.cycles.sum())} cycles, {int(m.alive.sum())}/{m.n_robots} alive, "
-            f"{int(m.moving.sum())} moving",
+            f"sim t {engine.now_s:.3f} s: {cycles} cycles ({rate:.0f}/s), {int(alive.sum())}/{m.n_robots} alive, "
+            f"{int(m.moving.sum())} moving, diameter {d:.4g} of {self._d0:.4g}",
             file=sys.stderr,
             flush=True,
         )
+        self._last = time.monotonic()
 
 
 def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False) -> int:

@@ -157,6 +157,9 @@ def robot_loop(
         stats.looks += 1
         yield Wait(clock.look_to_compute_s())
         plan = compute(seen.points_rel)
+        # Hold no snapshot while waiting: the sim engine keeps n loops alive at once, and n
+        # snapshots of n points each (2 GB at n = 5,000) would make its memory grow as n^2.
+        del seen
         yield Wait(clock.compute_to_move_s())
         next_id += 1
         move_msg_id = next_id
@@ -164,7 +167,9 @@ def robot_loop(
         if not isinstance(reply, Accepted):
             yield from refused(reply)
             continue
-        if plan.is_null_move:
+        null_move = plan.is_null_move
+        del plan  # its decision holds the local snapshot (see above)
+        if null_move:
             stats.null_moves += 1
         else:
             stats.moves += 1

@@ -225,6 +225,8 @@ class SimEngine:
         """Robot ``robot_id``'s Compute step on ``points_rel``; its CPU time is counted in ``stats.rule_cpu_s``."""
         t0 = time.process_time()  # CPU time: on a shared machine wall time measures the neighbours
         plan = plan_move(points_rel, frame=self.robots[robot_id].frame, rule=self.rule)
+        if self.telemetry is None:
+            plan.decision.drop_reasons()  # only telemetry reads them; n robots' snapshots would be held till Move
         self.stats.rule_cpu_s += time.process_time() - t0
         return plan
 

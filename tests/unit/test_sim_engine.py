@@ -22,7 +22,9 @@ from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.metrics import summarize
 from orchestrator.run_options import RunRequest, resolve
 from sim import SCHEDULERS, run_sim
+from sim.engine import SimEngine
 from sim.run import SimResult
+from sim.schedulers import make_scheduler
 
 
 def _config(scenario: str = "ball", n: int | None = 8, seed: int = 3, **kw: object) -> RunConfig:
@@ -214,3 +216,25 @@ def test_the_sim_engine_needs_no_zenoh(tmp_path: Path) -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
+
+
+def test_the_engines_memory_grows_as_n_not_n_squared(tmp_path: Path) -> None:
+    """Every robot's loop is alive at once in the sim: none may hold its snapshot (n points) while it
+    waits, or n of them make the memory grow as n^2 (2 GB at n = 5,000 before this was fixed)."""
+    import tracemalloc
+
+    def peak(n: int) -> int:
+        config = resolve(RunRequest(robots=n, scenario="ball", seed=1, run_id=f"mem{n}"))
+        engine = SimEngine(config, out_dir=tmp_path / str(n), max_cycles_per_robot=2)
+        engine.start()
+        tracemalloc.start()
+        make_scheduler("async", config).drive(engine)
+        got = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        engine.stop("stopped")
+        return got
+
+    for n in (300, 1200):
+        (tmp_path / str(n)).mkdir()
+    small, large = peak(300), peak(1200)
+    assert large < 8 * small, (small, large)  # n^2 would be 16x
