@@ -98,7 +98,7 @@ with open_session(as_robot_0) as run, open_session(SessionSpec(mode="client", co
     seen = threading.Event()
     sub = plain.liveliness().declare_subscriber(echo_key + "/alive", lambda s: seen.set(), history=True)
     seen.wait(20.0)
-    bare, looks, refused = [], [], 0
+    bare, looks, refused, reasons = [], [], 0, {}
     msg_id = 10**9
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
@@ -113,10 +113,13 @@ with open_session(as_robot_0) as run, open_session(SessionSpec(mode="client", co
         if [r for r in replies if r.ok is not None]:
             looks.append(time.perf_counter() - t0)
         else:
-            refused += 1  # "moving" (robot 0 mid-move), or no reply
+            refused += 1
+            err = [r.err for r in replies if r.err is not None]
+            why = messages.decode(bytes(err[0].payload)).get("code", "?") if err else "no reply"
+            reasons[why] = reasons.get(why, 0) + 1
         time.sleep(period_s)
     sub.undeclare()
-print(json.dumps({"bare": bare, "looks": looks, "refused": refused}))
+print(json.dumps({"bare": bare, "looks": looks, "refused": refused, "reasons": reasons}))
 """
 
 
@@ -176,6 +179,9 @@ def bench_one(
         world_pid = pids["world"]
         robot_pids = [pid for name, pid in pids.items() if name.startswith("robot-")]
         while run.poll() is None:
+            if frozen is not None and probe.poll() is not None:
+                os.kill(frozen, signal.SIGCONT)  # the prober is done: robot 0 is itself again
+                frozen = None
             cpu = cpu_s(world_pid)
             if cpu is not None:
                 samples.append((time.monotonic(), cpu))
@@ -183,8 +189,6 @@ def bench_one(
                 rss = [r for r in (proc_rss_mb(p) for p in robot_pids) if r is not None]
             time.sleep(0.25)
         probe.wait(timeout=30.0)
-        os.kill(frozen, signal.SIGCONT)
-        frozen = None
         probed = json.loads((tmp / f"probe-{n}.log").read_text().strip().splitlines()[-1])
         bare, probe_looks = probed["bare"], probed["looks"]
     finally:
@@ -217,6 +221,7 @@ def bench_one(
         "bare_queries": len(bare),
         "probe_looks": len(probe_looks),
         "probe_refused": probed["refused"],
+        "probe_refusal_codes": probed["reasons"],
         "probe_look_over_bare_p50": pct(probe_looks, 0.5) / pct(bare, 0.5) if bare else float("nan"),
         "cycles_per_s": cycles / run_t,
         "world_cpu_share": cpu_share,
