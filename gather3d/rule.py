@@ -249,6 +249,16 @@ def _check_snapshot(pts: Array, self_index: int) -> None:
         raise ValueError(f"self_index {self_index} out of range for {len(pts)} points")
 
 
+_TOO_FAR = "the points are too far apart for float arithmetic (their distances overflow near 1e308)"
+
+
+def _overflows(pts: NDArray[np.float64]) -> bool:
+    """Whether the points' extent overflows a float (coordinates of both signs near 1e308)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        extent = pts.max(axis=0) - pts.min(axis=0) if len(pts) else np.zeros(3)
+    return not bool(np.all(np.isfinite(extent)))
+
+
 def decide(
     points: NDArray[np.float64],
     *,
@@ -274,9 +284,16 @@ def decide(
     fast = compiled_decide() if compiled else None
     flat = pts.reshape(-1)
     # Compiled, the kernel takes the array; interpreted, a list (CPython indexes it far faster).
-    out = fast(flat, *args) if fast is not None else kernel.decide(flat.tolist(), *args)
+    try:
+        out = fast(flat, *args) if fast is not None else kernel.decide(flat.tolist(), *args)
+    except (ValueError, ArithmeticError):
+        if _overflows(pts):
+            raise ValueError(_TOO_FAR) from None
+        raise
     if out[0] == kernel.NOT_FINITE:
         raise ValueError("points must be finite")
+    if not (math.isfinite(out[1]) and math.isfinite(out[2]) and math.isfinite(out[3])):
+        raise ValueError(_TOO_FAR)  # finite points so far apart that the geometry overflows
     if not math.isfinite(out[5]):
         # Only for coordinates near the float limit; Tolerance.from_scale says why.
         Tolerance.from_scale(out[5], rel_tol=rel_tol)

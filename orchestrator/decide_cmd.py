@@ -138,12 +138,13 @@ def decide_stream(
             if not line.strip():
                 continue
             points, self_index = parse_snapshot(line)
-            decision = rule(points, self_index=self_index)
+            with np.errstate(all="ignore"):  # an overflow is reported as the line's error, not a warning
+                decision = rule(points, self_index=self_index)
         except UnicodeDecodeError as exc:
             bad += 1
             _report(stdout, stderr, lineno, f"not UTF-8 text (byte {exc.start})", explain_mode=explain_mode)
             continue
-        except BadLine as exc:
+        except (BadLine, ValueError) as exc:  # ValueError: the rule refused the points (e.g. overflow)
             bad += 1
             _report(stdout, stderr, lineno, str(exc), explain_mode=explain_mode)
             continue

@@ -32,6 +32,7 @@ import numpy as np
 from gather3d.config import ClockSpec, CrashSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.geometry import Array, diameter
+from gather3d.messages import MAX_COORDINATE
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 
@@ -211,6 +212,11 @@ def new_run_id(seed: int) -> str:
     return f"run-{seed}-{uuid.uuid4().hex[:8]}"
 
 
+MAX_START_COORDINATE = 1e9
+"""The largest starting coordinate (absolute) a run accepts: three orders of magnitude inside the
+protocol's coordinate limit (:data:`gather3d.messages.MAX_COORDINATE`), room for the rule's climbs."""
+
+
 def resolve(req: RunRequest) -> RunConfig:
     """The :class:`RunConfig` for ``req``: scenario, defaults and crash plan resolved from the seed."""
     if req.robots is not None and req.robots < 1:
@@ -236,6 +242,13 @@ def resolve(req: RunRequest) -> RunConfig:
         )
     n = len(positions)
     check_fleet_size(n, engine="sim")
+    widest = float(np.max(np.abs(np.asarray(positions, dtype=np.float64)))) if n else 0.0
+    if not widest <= MAX_START_COORDINATE:
+        raise ConfigError(
+            f"--scenario {req.scenario}: a starting coordinate of {widest:.3g}; keep them within "
+            f"+-{MAX_START_COORDINATE:.0e} (the protocol carries coordinates up to {MAX_COORDINATE:.0e}, "
+            "and the rule may send a robot far above the swarm): scale the positions down"
+        )
     with np.errstate(over="ignore", invalid="ignore"):  # an overflowing span is reported just below
         d0 = diameter(positions)
     if not math.isfinite(d0):

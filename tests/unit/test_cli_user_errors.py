@@ -141,10 +141,39 @@ def test_a_bad_delta_is_named_as_the_option(tmp_path: Path) -> None:
     assert not (tmp_path / "r").exists()
 
 
-def test_a_scenario_too_wide_for_a_float_is_named_not_blamed_on_speed(tmp_path: Path) -> None:
-    (tmp_path / "wide.toml").write_text("positions = [[1e308, 0, 0], [-1e308, 0, 0]]\n")
-    result = gather3d("run", "--engine", "sim", "--scenario", "wide.toml", "--out", "r", cwd=tmp_path)
-    refused(result, says="--scenario wide.toml: the starting positions are too far apart")
+def test_a_scenario_too_wide_for_the_protocol_is_refused_up_front_with_the_limit(tmp_path: Path) -> None:
+    # 1e12 used to be accepted and then end a sim run in a RuntimeError (a robot's move beyond the
+    # protocol's coordinate limit); 1e200 was called "too far apart for a float", which it is not.
+    for value in ("1e308", "1e200", "1e12", "2e9"):
+        (tmp_path / "wide.toml").write_text(f"positions = [[{value}, 0, 0], [-{value}, 0, 0], [0, 1, 0]]\n")
+        result = gather3d("run", "--engine", "sim", "--scenario", "wide.toml", "--out", "r", cwd=tmp_path)
+        refused(result, says="--scenario wide.toml: a starting coordinate of")
+        assert "keep them within +-1e+09" in result.stderr
+    assert not (tmp_path / "r").exists()
+    (tmp_path / "big.toml").write_text("positions = [[1e8, 0, 0], [-1e8, 0, 0], [0, 1e8, 0], [0, 0, 1e8]]\n")
+    result = gather3d("run", "--engine", "sim", "--scenario", "big.toml", "--out", "r", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("gathered")
+
+
+def test_decide_reports_points_too_far_apart_for_floats_as_that_lines_error_and_goes_on(tmp_path: Path) -> None:
+    lines = [
+        '{"points": [[-1e308, 0, 0], [1e308, 0, 0]], "self": 0}',
+        '{"points": [[0, 0, 0], [1, 0, 0]], "self": 0}',
+        '{"points": [[-1e308, 0, 1e308], [1e308, 5, 0], [3, 1e308, -1e308]], "self": 1}',
+    ]
+    result = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "decide"], input="\n".join(lines) + "\n", cwd=tmp_path,
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert result.returncode == 1
+    out = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [o.get("line") for o in out] == [1, None, 3]
+    assert "too far apart for float arithmetic" in out[0]["error"]
+    assert out[1]["case"] == "to_triangle_peak"
+    assert "Traceback" not in result.stderr
+    assert "Warning" not in result.stderr
+    assert "NaN" not in result.stdout
 
 
 def test_view_without_a_display_says_so_in_one_line(tmp_path: Path) -> None:
