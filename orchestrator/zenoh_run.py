@@ -225,6 +225,11 @@ class RunDriver:
             elapsed_s = time.monotonic() - t_start
             self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s))
             gathered = bool(status.get("gathered")) and not status.get("pending_crashes")
+            alive = status.get("alive")
+            if isinstance(alive, list) and alive and not any(alive) and not status.get("pending_crashes"):
+                self.outcome.reason = "no_live_robot"  # every robot crashed: nothing can happen any more
+                self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
+                return
             if gathered and not self.until_time_limit:
                 self.outcome.reason = "gathered"
                 self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
@@ -258,6 +263,30 @@ class RunDriver:
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
 
     # -- results ----------------------------------------------------------------------
+    def _rebuild_recording(self, returncode: int) -> None:
+        """The observer died (a signal) or failed (a status): its recording is missing or cut short,
+        so it is rebuilt from the event log now, as ``gather3d record`` would."""
+        how = f"was killed by signal {-returncode}" if returncode < 0 else f"failed (status {returncode})"
+        target = self.out / RECORDING_FILE
+        print(
+            f"gather3d run: warning: the observer {how} (see {self.out}/logs/observer.log); "
+            f"rebuilding {target} from the event log",
+            file=sys.stderr,
+        )
+        from observer.rebuild import rebuild_recording  # rerun's import costs a second: only when needed
+
+        try:
+            stats = rebuild_recording(self.out)
+        except (ConfigError, OSError, ValueError) as exc:
+            print(
+                f"gather3d run: warning: the observer failed (see {self.out}/logs/observer.log), so "
+                f"{target} is missing or incomplete, and rebuilding it failed too ({exc}): "
+                f"gather3d record {self.out} rebuilds it",
+                file=sys.stderr,
+            )
+            return
+        print(f"gather3d run: rebuilt {stats.path} from {stats.events} events", file=sys.stderr)
+
     def _report(self, wall_s: float) -> int:
         o = self.outcome
         events_path = self.out / EVENTS_FILE
@@ -281,12 +310,8 @@ class RunDriver:
         if o.error:
             print(f"gather3d run: error: {o.error}", file=sys.stderr)
         observer = self.observer.child if self.observer is not None else None
-        if observer is not None and (observer.popen.returncode or 0) > 0:
-            print(
-                f"gather3d run: warning: the observer failed (see {self.out}/logs/observer.log), so "
-                f"{self.out}/{RECORDING_FILE} is missing or incomplete: gather3d record {self.out} rebuilds it",
-                file=sys.stderr,
-            )
+        if observer is not None and observer.popen.returncode not in (None, 0):
+            self._rebuild_recording(observer.popen.returncode)
         gathered = bool(summary.get("gathered"))
         if gathered != bool(o.last_status.get("gathered")) and o.started and not o.error:
             print("gather3d run: warning: the event log and the world's status disagree on gathering", file=sys.stderr)

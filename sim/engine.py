@@ -278,6 +278,11 @@ class SimEngine:
             return False
         return m.pending_crashes == 0 and bool(m.gathered_points) and m.gathering_point() is not None
 
+    def no_live_robot(self) -> bool:
+        """Every robot has crashed and no planned crash is pending: nothing can happen any more."""
+        m = self.model
+        return m.live_count == 0 and m.pending_crashes == 0
+
     def exhausted(self) -> bool:
         """The Look budget is spent (a guard against rules that loop at one instant)."""
         return self.stats.looks >= self.max_looks

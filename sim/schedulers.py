@@ -78,6 +78,8 @@ def _end_reason(engine: SimEngine, *, t_s: float, limit_s: float) -> str | None:
     """Why a stepping scheduler stops before the step at ``t_s``, or None to go on."""
     if engine.settled():
         return "gathered"
+    if engine.no_live_robot():
+        return "no_live_robot"
     if engine.exhausted():
         return "stopped"
     if t_s > limit_s:
@@ -147,6 +149,8 @@ class AsyncScheduler:
         while True:
             if engine.settled():
                 return "gathered"
+            if engine.no_live_robot():
+                return "no_live_robot"
             if engine.exhausted():
                 return "stopped"
             world_due = engine.next_due_s()

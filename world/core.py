@@ -49,7 +49,9 @@ _T = TypeVar("_T")
 
 MAX_WAIT_S = 0.5
 """The scheduler re-checks at least this often, so a stop is never waited on for long."""
-STOP_REASONS = ("gathered", "time_limit", "stopped")
+STOP_REASONS = ("gathered", "time_limit", "stopped", "no_live_robot")
+"""Why a run ended (``run_end.reason``): ``no_live_robot`` when every robot has crashed and no planned
+crash is pending (nothing can happen any more: the run ends at once, not at its time limit)."""
 MAX_REQUEST_BYTES = 4096
 """Looks, Moves and control commands are a few dozen bytes: anything larger is refused unread."""
 MAX_CASE_CHARS = 64

@@ -237,6 +237,8 @@ class WorldModel:
         self._move_null = np.zeros(n, dtype=bool)
         self._move_look_epoch = np.full(n, -1, dtype=np.int64)
         self._alive = np.ones(n, dtype=bool)
+        self.live_count = n
+        """Robots not crashed (kept as a count: the sim asks it at every step)."""
         self._joined = np.zeros(n, dtype=bool)
         self._cycles = np.zeros(n, dtype=np.int64)
         self._truncated_moves = 0
@@ -583,6 +585,7 @@ class WorldModel:
             self._due_cache = _STALE
             self._move_msg[robot_id] = -1
         self._alive[robot_id] = False
+        self.live_count -= 1
         return Crash(
             robot_id=robot_id,
             t_s=t_s,

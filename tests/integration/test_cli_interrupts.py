@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import signal
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from proc_helpers import Child, wait_for
+from untrusted_inputs import robot_rows
 
+from gather3d.eventlog import EVENTS_FILE, read_events
 from orchestrator.sweep_cmd import read_rows
 
 
@@ -57,3 +62,47 @@ def test_a_run_whose_observer_failed_says_how_to_get_the_recording(spawn: Callab
     err = child.stderr.read_text()
     assert f"the observer failed (see {out}/logs/observer.log)" in err
     assert f"gather3d record {out} rebuilds it" in err
+
+
+def test_an_observer_killed_by_a_signal_is_a_warning_and_its_recording_is_rebuilt(
+    spawn: Callable[..., Child], tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    args = ["-m", "orchestrator", "run", "-n", "3", "--quiet", "--until", "time-limit", "--time-limit", "6",
+            "--out", str(out)]  # fmt: skip
+    child = spawn(args, name="run")
+    events = out / EVENTS_FILE
+    wait_for(lambda: events.exists() and any(e["kind"] == "run_start" for e in read_events(events)),
+             timeout_s=120.0, what="the run's start")  # fmt: skip
+    observer = json.loads((out / "processes.json").read_text())["observer"]
+    os.kill(observer, signal.SIGKILL)
+    assert child.proc.wait(timeout=120.0) == 0, child.output()
+    err = child.stderr.read_text()
+    assert "the observer was killed by signal 9" in err
+    assert f"gather3d run: rebuilt {out}/recording.rrd from" in err
+    assert "Traceback" not in child.output()
+    # The recording is the whole run's: what `gather3d record` makes of the log.
+    again = tmp_path / "again.rrd"
+    rebuilt = subprocess.run([sys.executable, "-m", "orchestrator", "record", str(out), "--out", str(again)],
+                             capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    assert rebuilt.returncode == 0, rebuilt.stderr
+    rows = robot_rows(out / "recording.rrd")
+    assert rows
+    assert rows == robot_rows(again)
+
+
+def test_a_run_whose_robots_all_crashed_ends_at_once_with_its_own_reason(
+    spawn: Callable[..., Child], tmp_path: Path
+) -> None:
+    # Every robot crashes early: the run used to idle to its 60 s time limit.
+    out = tmp_path / "run"
+    child = spawn(["-m", "orchestrator", "run", "-n", "3", "--crash", "random:3", "--quiet", "--no-observer",
+                   "--out", str(out)], name="run")  # fmt: skip
+    assert child.proc.wait(timeout=120.0) == 1, child.output()  # not gathered
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["end_reason"] == "no_live_robot"
+    assert summary["orchestrator"]["stop_reason"] == "no_live_robot"
+    assert summary["crashed"] == 3
+    assert summary["gathered_t_s"] is None
+    assert summary["run_t_s"] < summary["crashes"][-1]["t_s"] + 30.0
+    assert "not gathered (no_live_robot)" in child.stdout.read_text()

@@ -238,3 +238,15 @@ def test_the_engines_memory_grows_as_n_not_n_squared(tmp_path: Path) -> None:
         (tmp_path / str(n)).mkdir()
     small, large = peak(300), peak(1200)
     assert large < 8 * small, (small, large)  # n^2 would be 16x
+
+
+@pytest.mark.parametrize("scheduler", SCHEDULERS)
+def test_a_sim_run_whose_robots_all_crashed_ends_at_the_last_crash(tmp_path: Path, scheduler: str) -> None:
+    config = resolve(RunRequest(robots=4, scenario="ball", seed=5, crash="random:4", run_id="all-crash"))
+    result = run_sim(config, out_dir=tmp_path, scheduler=scheduler)
+    assert result.reason == "no_live_robot"
+    s = result.summary
+    assert (s["end_reason"], s["gathered"], s["gathered_t_s"], s["crashed"]) == ("no_live_robot", False, None, 4)
+    # At the scheduler's next step after the last crash (a round, or a robot's next action), not at the
+    # time limit of 60 s.
+    assert max(c["t_s"] for c in s["crashes"]) <= s["run_t_s"] < max(c["t_s"] for c in s["crashes"]) + 1.0
