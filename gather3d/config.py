@@ -114,9 +114,17 @@ class ClockSpec:
         _range("clock.idle_s", self.idle_s)
 
 
+ENGINES = ("zenoh", "sim")
+"""``zenoh``: a world and a process per robot over Zenoh, in wall time; ``sim``: the same world and
+loop in one process, in simulated time."""
+SCHEDULERS = ("async", "fsync", "ssync", "midmove")
+"""Who acts when on the sim engine (:mod:`sim.schedulers`); the zenoh engine is ``async`` by nature."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class RunConfig:
-    """One run, resolved: robot k starts at ``positions[k]``."""
+    """One run, resolved, the whole of it: robot k starts at ``positions[k]``; ``engine`` and
+    ``scheduler`` say how it runs, so that ``gather3d run --config`` reruns the same run."""
 
     run_id: str
     seed: int
@@ -130,6 +138,8 @@ class RunConfig:
     unit_range: tuple[float, float] = (0.1, 10.0)
     scenario: str = "custom"
     algorithm: str = "gathering3d"
+    engine: str = "zenoh"
+    scheduler: str = "async"
 
     def __post_init__(self) -> None:
         RunKeys(self.run_id)  # validates the id
@@ -146,6 +156,12 @@ class RunConfig:
         _positive("speed", self.speed)
         _positive("time_limit_s", self.time_limit_s)
         _range("unit_range", self.unit_range, allow_zero=False)
+        if self.engine not in ENGINES:
+            raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.scheduler not in SCHEDULERS:
+            raise ConfigError(f"scheduler must be one of {', '.join(SCHEDULERS)}, got {self.scheduler!r}")
+        if self.engine == "zenoh" and self.scheduler != "async":
+            raise ConfigError(f"scheduler {self.scheduler} needs the sim engine (the zenoh engine is async by nature)")
         for c in self.crashes:
             if c.robot_id >= len(self.positions):
                 raise ConfigError(f"crash robot_id {c.robot_id} is not a robot (there are {len(self.positions)})")

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gather3d.config import CONFIG_FILE, RunConfig
+from gather3d.config import CONFIG_FILE, ENGINES, SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.rule import RULES
@@ -29,7 +29,6 @@ from orchestrator.progress import Progress
 from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, resolve
 from orchestrator.view_cmd import has_display
 from orchestrator.zenoh_run import INSECURE_WARNING, RunDriver
-from sim.schedulers import SCHEDULERS
 
 log = logging.getLogger(__name__)
 
@@ -51,21 +50,21 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--scenario",
-        default="ball",
+        default=None,
         metavar="NAME|FILE",
         help=f"built-in ({', '.join(SCENARIOS)}) or a .toml/.json file with positions = [[x,y,z],...] "
-        "(default: %(default)s)",
+        f"(default: {DEFAULTS['scenario']})",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of everything random in the run (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None, help="seed of everything random in the run (default: 0)")
     p.add_argument(
         "--delta", type=float, default=None, help="truncation length delta (default: 0.1 x initial diameter)"
     )
     p.add_argument(
         "--truncation",
         choices=("rigid", "random", "min"),
-        default="rigid",
+        default=None,
         help="a move longer than delta goes all the way (rigid), stops uniformly in [delta, full] (random) "
-        "or at delta (min) (default: %(default)s)",
+        "or at delta (min) (default: rigid)",
     )
     p.add_argument(
         "--speed", type=float, default=None, help="world units per second (default: initial diameter / 0.5 s)"
@@ -80,24 +79,23 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--clock-scale",
         type=float,
-        default=1.0,
-        help="multiply the robots' random waits (0: no waits between Look, Compute, Move; default: %(default)s)",
+        default=None,
+        help="multiply the robots' random waits (0: no waits between Look, Compute, Move; default: 1)",
     )
     p.add_argument(
         "--time-limit",
         type=float,
-        default=60.0,
-        help="seconds before giving up (simulated on --engine sim; default: %(default)s)",
+        default=None,
+        help="seconds before giving up (simulated on --engine sim; default: 60)",
     )
-    p.add_argument(
-        "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
-    )
+    p.add_argument("--algorithm", choices=sorted(RULES), default=None, help="robot rule (default: gathering3d)")
     p.add_argument("--out", type=Path, default=None, help="results directory (default: runs/RUN_ID)")
     p.add_argument(
         "--config",
         type=Path,
         default=None,
-        help="rerun a resolved config.json, or a run directory's (other run options ignored)",
+        help="rerun a resolved config.json, or a run directory's: the same run, engine and scheduler included "
+        "(--engine and --scheduler override them, and say so; other run options are refused)",
     )
     p.add_argument("--run-id", default=None, help="run id (letters, digits, _ . -; default: run-SEED-RANDOM)")
     p.add_argument(
@@ -123,16 +121,43 @@ def add_parser(sub: Any) -> None:
         "--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns (--engine zenoh)"
     )
     p.add_argument(
-        "--engine", choices=sim_run.ENGINES, default="zenoh", help="zenoh: real processes; sim: simulated time"
+        "--engine", choices=ENGINES, default=None, help="zenoh: real processes; sim: simulated time (default: zenoh)"
     )
-    p.add_argument(
-        "--scheduler", choices=SCHEDULERS, default="async", help="who acts when (--engine sim; default: %(default)s)"
-    )
+    p.add_argument("--scheduler", choices=SCHEDULERS, default=None, help="who acts when (--engine sim; default: async)")
     p.set_defaults(func=run)
 
 
+DEFAULTS: dict[str, Any] = {
+    "scenario": "ball",
+    "seed": 0,
+    "truncation": "rigid",
+    "clock_scale": 1.0,
+    "time_limit": 60.0,
+    "algorithm": "gathering3d",
+    "engine": "zenoh",
+    "scheduler": "async",
+}
+"""What an option left out means (argparse's defaults are None, so that ``--config`` can tell an
+option given from one left out)."""
+RUN_OPTIONS = ("robots", "scenario", "seed", "delta", "truncation", "speed", "crash", "clock_scale", "time_limit",
+               "algorithm")  # fmt: skip
+"""The options that make a run's configuration: refused beside ``--config`` (which reruns one as it is)."""
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
 def config_from_args(args: argparse.Namespace) -> RunConfig:
+    """The run's configuration: from ``--config`` (``--engine``/``--scheduler`` may override its own,
+    printed; any other run option is refused), else resolved from the options (defaults: :data:`DEFAULTS`)."""
     if args.config is not None:
+        given = [_flag(name) for name in RUN_OPTIONS if getattr(args, name) is not None]
+        if given:
+            raise ConfigError(
+                f"--config reruns a configuration as it is: {', '.join(given)} cannot change it "
+                "(edit the config.json, or leave --config out)"
+            )
         path: Path = args.config
         if path.is_dir():  # a run directory: rerun the configuration it holds
             path = path / CONFIG_FILE
@@ -144,7 +169,21 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             raise ConfigError(str(exc) if str(path) in str(exc) else f"--config {path}: {exc}") from None
         # A rerun is a new run: same configuration, its own id (runs may share a router).
         run_id = args.run_id or new_run_id(config.seed)
-        return RunConfig.from_dict({**config.to_dict(), "run_id": run_id})
+        data = {**config.to_dict(), "run_id": run_id}
+        for name in ("engine", "scheduler"):
+            wanted = getattr(args, name)
+            if wanted is not None and wanted != data[name]:
+                print(f"gather3d run: {_flag(name)} {wanted} overrides the configuration's {name} {data[name]}",
+                      file=sys.stderr)  # fmt: skip
+                data[name] = wanted
+        if data["engine"] == "zenoh" and data["scheduler"] != "async" and args.scheduler is None:
+            print(f"gather3d run: the zenoh engine is async by nature: scheduler {data['scheduler']} -> async",
+                  file=sys.stderr)  # fmt: skip
+            data["scheduler"] = "async"
+        return RunConfig.from_dict(data)
+    for name, value in DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     if not (args.time_limit > 0.0):
         raise ConfigError(f"--time-limit must be > 0, got {args.time_limit}")
     return resolve(
@@ -160,6 +199,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             algorithm=args.algorithm,
             run_id=args.run_id,
             clock_scale=args.clock_scale,
+            engine=args.engine,
+            scheduler=args.scheduler,
         )
     )
 
@@ -174,24 +215,27 @@ def prepare_out(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.config is None and args.engine in (None, "zenoh") and args.scheduler not in (None, "async"):
+        raise ConfigError(f"--scheduler {args.scheduler} needs --engine sim (the zenoh engine is async by nature)")
     config = config_from_args(args)
+    engine, scheduler = config.engine, config.scheduler
     out: Path = args.out if args.out is not None else Path("runs") / config.run_id
-    sim_run.check_engine(args.engine, args.scheduler)
-    check_fleet_size(config.n_robots, engine=args.engine)
+    sim_run.check_engine(engine, scheduler)
+    check_fleet_size(config.n_robots, engine=engine)
     if args.viewer and not has_display():
         raise ConfigError("--viewer: no display (DISPLAY and WAYLAND_DISPLAY unset); gather3d view RUN_DIR later")
-    if args.engine == "sim":
+    if engine == "sim":
         zenoh_only = [("--until time-limit", args.until == "time-limit"), ("--robot-stats", args.robot_stats)]
         zenoh_only.append(("--viewer", args.viewer))
         wanted = [flag for flag, given in zenoh_only if given]
         if wanted:
             raise ConfigError(f"{', '.join(wanted)}: zenoh engine only (drop --engine sim)")
-    if args.engine == "sim" and args.insecure:
+    if engine == "sim" and args.insecure:
         raise ConfigError("--insecure: zenoh engine only (the sim engine has no network)")
     prepare_out(out)
     config.save(out / CONFIG_FILE)
-    if args.engine == "sim":
-        return sim_run.execute(config, out, scheduler=args.scheduler, quiet=args.quiet)
+    if engine == "sim":
+        return sim_run.execute(config, out, scheduler=scheduler, quiet=args.quiet)
     if args.insecure:
         print(INSECURE_WARNING, file=sys.stderr)
     progress = Progress(sys.stderr, enabled=not args.quiet)

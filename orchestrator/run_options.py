@@ -66,6 +66,8 @@ class RunRequest:
     run_id: str | None = None
     clock_scale: float = 1.0
     """Multiplies every wait range of the default clock (0: robots never wait between phases)."""
+    engine: str = "zenoh"
+    scheduler: str = "async"
 
 
 def _float(text: str, what: str) -> float:
@@ -279,6 +281,8 @@ def resolve(req: RunRequest) -> RunConfig:
             clock=scaled_clock(req.clock_scale),
             scenario=name,
             algorithm=req.algorithm,
+            engine=req.engine,
+            scheduler=req.scheduler,
         )
     except ValueError as exc:  # RunKeys rejects a bad run id with ValueError
         raise ConfigError(f"--run-id: {exc}") from None

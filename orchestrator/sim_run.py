@@ -13,14 +13,11 @@ import time
 from pathlib import Path
 
 from gather3d.compiled import warm
-from gather3d.config import RunConfig
+from gather3d.config import ENGINES, SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.geometry import diameter
 from sim.engine import SimEngine
 from sim.run import run_sim
-from sim.schedulers import SCHEDULERS
-
-ENGINES = ("zenoh", "sim")
 
 
 def check_engine(engine: str, scheduler: str) -> None:

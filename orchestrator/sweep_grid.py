@@ -46,14 +46,13 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import RunConfig
+from gather3d.config import SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.geometry import diameter, snapshot_scale, top_plane
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
 from gather3d.tolerance import REL_TOL
 from orchestrator.run_options import MAX_ROBOTS, MAX_ZENOH_ROBOTS, RunRequest, parse_crash_plan, resolve
-from sim.schedulers import SCHEDULERS
 
 GRID_KEYS = ("engine", "algorithm", "n", "f", "crash", "delta", "truncation", "scheduler", "scenario", "seeds")
 TOP_KEYS = ("name", "workers", "zenoh_workers", "time_limit_s", "expect", "grid", "description")
@@ -298,6 +297,8 @@ def resolve_run(p: RunParams) -> RunConfig:
             time_limit_s=p.time_limit_s,
             algorithm=p.algorithm,
             run_id=p.key,
+            engine=p.engine,
+            scheduler=p.scheduler,
         )
     )
     positions = np.array(base.positions, dtype=np.float64)

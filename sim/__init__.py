@@ -8,8 +8,8 @@ event log, ``summary.json`` and everything downstream are those of the zenoh
 engine; only who decides *when* robots act differs: :mod:`sim.schedulers`.
 """
 
+from gather3d.config import SCHEDULERS
 from sim.engine import SimEngine
 from sim.run import SimResult, run_sim
-from sim.schedulers import SCHEDULERS
 
 __all__ = ["SCHEDULERS", "SimEngine", "SimResult", "run_sim"]

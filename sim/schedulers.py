@@ -42,7 +42,7 @@ from typing import Protocol
 
 import numpy as np
 
-from gather3d.config import RunConfig
+from gather3d.config import SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from robot_agent.link import Accepted, Snapshot
 from robot_agent.loop import (
@@ -273,9 +273,6 @@ class MidMoveScheduler:
                 t_s = min(ends.values())  # no new mover: let the first move in flight end (no Zeno)
             else:
                 t_s += idle_step_s  # nobody moving: let time (and planned crashes) go on
-
-
-SCHEDULERS = ("async", "fsync", "ssync", "midmove")
 
 
 def make_scheduler(name: str, config: RunConfig) -> Scheduler:

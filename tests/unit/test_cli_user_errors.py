@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from gather3d.config import RunConfig
+
 GATHER3D = str(Path(sys.executable).parent / "gather3d")
 
 
@@ -312,3 +314,30 @@ def test_sweep_report_of_a_sweep_whose_every_run_failed_says_so(tmp_path: Path) 
     row = "sw-1,zenoh,gathering3d,3,0,random,0.1,rigid,async,ball,0,5.0,error,RuntimeError: no summary"
     (tmp_path / "results.csv").write_text(f"{head}\n{row}\n")
     refused(gather3d("sweep-report", "results.csv", cwd=tmp_path), says="every one of the 1 run(s) failed")
+
+
+def test_config_json_is_the_whole_run_and_config_reruns_it_bit_for_bit(tmp_path: Path) -> None:
+    # A midmove run that gathered at t 8.4 s "reran" on the zenoh engine (or on async) when config.json
+    # did not hold the engine and the scheduler.
+    args = ["run", "--engine", "sim", "--scheduler", "midmove", "-n", "6", "--seed", "3", "--run-id", "mm", "-q"]
+    assert gather3d(*args, "--out", "a", cwd=tmp_path).returncode == 0
+    config = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert (config["engine"], config["scheduler"], config["algorithm"]) == ("sim", "midmove", "gathering3d")
+    again = gather3d("run", "--config", "a", "--run-id", "mm", "--out", "b", "-q", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "(midmove, simulated)" in again.stdout
+    assert (tmp_path / "b" / "events.msgpack").read_bytes() == (tmp_path / "a" / "events.msgpack").read_bytes()
+    # Run options beside --config are refused, all named; nothing is written.
+    refused(gather3d("run", "--config", "a", "--robots", "50", "--seed", "99", "--out", "c", cwd=tmp_path),
+            says="--config reruns a configuration as it is: --robots, --seed cannot change it")  # fmt: skip
+    assert not (tmp_path / "c").exists()
+    # --engine and --scheduler override, and say so.
+    other = gather3d("run", "--config", "a", "--scheduler", "fsync", "--out", "d", "-q", cwd=tmp_path)
+    assert other.returncode == 0, other.stderr
+    assert "--scheduler fsync overrides the configuration's scheduler midmove" in other.stderr
+    assert json.loads((tmp_path / "d" / "config.json").read_text())["scheduler"] == "fsync"
+    # A config.json written before engine and scheduler were recorded reads as zenoh / async.
+    old = {k: v for k, v in config.items() if k not in ("engine", "scheduler")}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    loaded = RunConfig.load(tmp_path / "old.json")
+    assert (loaded.engine, loaded.scheduler) == ("zenoh", "async")

@@ -133,13 +133,13 @@ def test_the_cli_prints_one_line_and_exits_2_on_bad_options(tmp_path: Path, caps
 
 
 def test_rerunning_a_config_json_keeps_everything_but_the_id(tmp_path: Path) -> None:
-    import argparse
-
+    from orchestrator.cli import build_parser
     from orchestrator.run_cmd import config_from_args
 
     config = resolve(RunRequest(robots=4, scenario="two-top", seed=2, crash="1@0.1"))
     config.save(tmp_path / "config.json")
-    again = config_from_args(argparse.Namespace(config=tmp_path / "config.json", run_id="again"))
+    args = build_parser().parse_args(["run", "--config", str(tmp_path / "config.json"), "--run-id", "again"])
+    again = config_from_args(args)
     assert again.to_dict() == {**config.to_dict(), "run_id": "again"}
     assert RunConfig.load(tmp_path / "config.json") == config
 
