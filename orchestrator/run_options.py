@@ -183,13 +183,13 @@ def _file_crashes(raw: Any, *, path: str, n_robots: int, seed: int, horizon_s: f
 
 def check_fleet_size(n_robots: int, *, engine: str) -> None:
     """Refuse a swarm too large for ``engine`` before anything is resolved or started."""
-    if n_robots > MAX_ROBOTS:
-        raise ConfigError(f"--robots {n_robots}: at most {MAX_ROBOTS} robots")
     if engine == "zenoh" and n_robots > MAX_ZENOH_ROBOTS:
         raise ConfigError(
             f"--robots {n_robots}: the zenoh engine runs at most {MAX_ZENOH_ROBOTS} robots "
             "(one ~20 MB process each); use --engine sim for more"
         )
+    if n_robots > MAX_ROBOTS:
+        raise ConfigError(f"--robots {n_robots}: the sim engine runs at most {MAX_ROBOTS} robots")
 
 
 def scaled_clock(scale: float) -> ClockSpec:
@@ -224,7 +224,7 @@ def resolve(req: RunRequest) -> RunConfig:
     if req.robots is not None and req.robots < 1:
         raise ConfigError(f"--robots must be >= 1, got {req.robots}")
     if req.robots is not None:
-        check_fleet_size(req.robots, engine="sim")
+        check_fleet_size(req.robots, engine=req.engine)
     if req.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {req.seed}")
     if req.algorithm not in RULES:
@@ -243,7 +243,7 @@ def resolve(req: RunRequest) -> RunConfig:
             f"--scenario {req.scenario!r} is neither a built-in ({', '.join(SCENARIOS)}) nor a .toml/.json file"
         )
     n = len(positions)
-    check_fleet_size(n, engine="sim")
+    check_fleet_size(n, engine=req.engine)
     widest = float(np.max(np.abs(np.asarray(positions, dtype=np.float64)))) if n else 0.0
     if not widest <= MAX_START_COORDINATE:
         raise ConfigError(

@@ -16,8 +16,12 @@ from gather3d.compiled import warm
 from gather3d.config import ENGINES, SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.geometry import diameter
+from orchestrator.progress import point_text
 from sim.engine import SimEngine
 from sim.run import run_sim
+
+NO_RECORDING = " (no recording: gather3d record {out} makes one)"
+"""The sim engine runs no observer; its outcome line says so, and how to get the recording."""
 
 
 def check_engine(engine: str, scheduler: str) -> None:
@@ -84,13 +88,14 @@ def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False
         p = s["gathering_point"]
         print(
             f"gathered ({scheduler}, simulated): {s['alive']} live robot(s) of {s['n_robots']} at "
-            f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) at t {s['gathered_t_s']:.3f} s, {s['epochs']} epoch(s), "
-            f"{cycles} cycles in {result.wall_s:.2f} s wall ({rate}); results in {out}"
+            f"{point_text(p, scale=s['initial_diameter'] or 1.0)} at t {s['gathered_t_s']:.3f} s, "
+            f"{s['epochs']} epoch(s), {cycles} cycles in {result.wall_s:.2f} s wall ({rate}); results in {out}"
+            f"{NO_RECORDING.format(out=out)}"
         )
         return 0
     print(
         f"not gathered ({scheduler}, simulated: {result.reason} at t {s['run_t_s']:.3f} s, {cycles} cycles); "
-        f"results in {out}",
+        f"results in {out}{NO_RECORDING.format(out=out)}",
         file=sys.stdout,
     )
     return 1

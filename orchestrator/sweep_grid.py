@@ -152,7 +152,9 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     unknown = sorted(set(data) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(f"sweep file: unknown field(s) {', '.join(unknown)} (known: {', '.join(TOP_KEYS)})")
-    grid = data.get("grid", {})
+    if "grid" not in data:
+        raise ConfigError("sweep file: no [grid] table, so nothing to sweep (give at least one key, e.g. n = [5, 10])")
+    grid = data["grid"]
     if not isinstance(grid, dict):
         raise ConfigError("sweep file: [grid] must be a table")
     bad = sorted(set(grid) - set(GRID_KEYS))

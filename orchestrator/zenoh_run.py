@@ -37,7 +37,7 @@ from gather3d.keys import RunKeys
 from gather3d.metrics import summarize
 from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
-from orchestrator.progress import Progress, log_progress, status_line
+from orchestrator.progress import Progress, log_progress, point_text, status_line
 from orchestrator.world_client import WorldClient
 from transport.security import RunSecrets, router_security_settings
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
@@ -319,7 +319,7 @@ class RunDriver:
             p = summary["gathering_point"]
             print(
                 f"gathered: {summary['alive']} live robot(s) of {summary['n_robots']} at "
-                f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) at t {summary['gathered_t_s']:.2f} s, "
+                f"{point_text(p, scale=summary['initial_diameter'] or 1.0)} at t {summary['gathered_t_s']:.2f} s, "
                 f"{summary['epochs']} epoch(s), "
                 f"{sum(summary['cycles_per_robot'])} cycles; results in {self.out}"
             )

@@ -470,7 +470,7 @@ class WorldCore:
             "cycles": m.cycles.tolist(),
             "gathered": point is not None,
             "gathering_point": None if point is None else _lst(point),
-            "diameter": diameter(positions),
+            "diameter": diameter(positions[m.alive]) if m.live_count else 0.0,  # of the live robots
             "top_count": top_count,
             "pending_crashes": m.pending_crashes,
             "truncated_moves": m.truncated_moves,

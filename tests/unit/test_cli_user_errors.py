@@ -34,14 +34,31 @@ def refused(result: subprocess.CompletedProcess[str], *, says: str) -> None:
 
 def test_a_huge_swarm_is_refused_at_once_not_resolved_for_minutes(tmp_path: Path) -> None:
     result = gather3d("run", "--engine", "sim", "-n", "100000", "--out", "r", "-q", cwd=tmp_path)
-    refused(result, says="--robots 100000: at most 10000 robots")
+    refused(result, says="--robots 100000: the sim engine runs at most 10000 robots")
     assert not (tmp_path / "r").exists()
 
 
 def test_the_zenoh_engine_refuses_more_robot_processes_than_it_can_host(tmp_path: Path) -> None:
-    result = gather3d("run", "-n", "501", "--out", "r", "-q", cwd=tmp_path)
-    refused(result, says="use --engine sim")
+    # Its own limit, whatever the number asked (100,000 used to be told the sim engine's 10,000).
+    for n in ("501", "100000"):
+        result = gather3d("run", "-n", n, "--out", "r", "-q", cwd=tmp_path)
+        refused(result, says=f"--robots {n}: the zenoh engine runs at most 500 robots")
+        assert "use --engine sim" in result.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_a_sweep_file_without_a_grid_is_refused_not_run_as_one_default_row(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text('name = "x"\nworkers = 0\n')
+    refused(gather3d("sweep", "s.toml", "--out", "sw", "-q", cwd=tmp_path), says="no [grid] table, so nothing to sweep")
+    assert not (tmp_path / "sw").exists()
+
+
+def test_printed_points_show_rounding_noise_as_zero_and_sim_runs_say_they_have_no_recording() -> None:
+    from orchestrator.progress import point_text
+
+    assert point_text([1.11022e-16, -2.5, 3.0], scale=4.0) == "(0, -2.5, 3)"
+    assert point_text([1e-9, 0.0, -0.0], scale=4.0) == "(1e-09, 0, 0)"  # real, not noise, at this scale
+    assert point_text([1e-9, 0.0, 0.0], scale=1e6) == "(0, 0, 0)"
 
 
 def test_config_takes_a_run_directory_and_names_a_directory_without_one(tmp_path: Path) -> None:
@@ -134,6 +151,7 @@ def test_a_quiet_sim_run_still_says_how_it_ended_and_where_the_results_are(tmp_p
     assert result.stderr == ""
     assert result.stdout.startswith("gathered")
     assert "results in r" in result.stdout
+    assert "(no recording: gather3d record r makes one)" in result.stdout
 
 
 def test_a_bad_delta_is_named_as_the_option(tmp_path: Path) -> None:

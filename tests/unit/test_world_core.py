@@ -391,3 +391,15 @@ def test_a_teleport_is_refused_as_too_far_and_the_look_stays_open(make: Callable
     assert (ok, err["code"]) == (False, "too_far")
     assert not h.core.model.moving[0]
     assert h.move(0, 3, [1.0, 0.0, 0.0], look_msg_id=1)[0]
+
+
+def test_the_status_diameter_is_the_live_robots_one(make: Callable[..., Harness]) -> None:
+    # The progress line shows it as the way to gathering: a crashed robot far away is not on that way.
+    h = make(crashes=(CrashSpec(robot_id=1, at_s=1.0),))
+    h.control("start")
+    assert h.control("status")[1]["diameter"] == pytest.approx(abs(complex(10.0, 5.0)))
+    h.clock.t += 2.0
+    ok, status = h.control("status")
+    assert ok
+    assert status["alive"] == [True, False, True]
+    assert status["diameter"] == pytest.approx(5.0)
