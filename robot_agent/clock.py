@@ -15,18 +15,35 @@ from gather3d.config import ClockSpec, RobotSpec
 from gather3d.frames import LocalFrame
 
 
+DRAW_BATCH = 256
+"""Uniform doubles the clock takes from its generator at a time (see :class:`RobotClock`)."""
+
+
 class RobotClock:
-    """Durations of one robot's waits (seconds), drawn from ``rng`` as they are asked for."""
+    """Durations of one robot's waits (seconds), drawn from ``rng`` in the order they are asked for.
+
+    The doubles are taken from the generator :data:`DRAW_BATCH` at a time: ``lo + (hi - lo) * u``
+    on the same doubles is exactly what ``rng.uniform(lo, hi)`` returns one call at a time (numpy
+    computes it so), and nothing else draws from ``rng`` after the clock is made, so the waits are
+    the same, at a tenth of the cost (a scalar ``uniform`` call costs microseconds, three a cycle).
+    """
 
     def __init__(self, rng: np.random.Generator, spec: ClockSpec) -> None:
         self._rng = rng
         self._spec = spec
         lo, hi = spec.drift
         self.drift = float(rng.uniform(lo, hi))
+        self._doubles: list[float] = []
+        self._next = 0
 
     def _draw(self, span: tuple[float, float]) -> float:
+        if self._next == len(self._doubles):
+            self._doubles = self._rng.random(DRAW_BATCH).tolist()
+            self._next = 0
+        u = self._doubles[self._next]
+        self._next += 1
         lo, hi = span
-        return self.drift * float(self._rng.uniform(lo, hi))
+        return self.drift * (lo + (hi - lo) * u)
 
     def look_to_compute_s(self) -> float:
         return self._draw(self._spec.look_to_compute_s)

@@ -263,3 +263,18 @@ def test_a_robot_spec_holds_nothing_but_the_robots_own_share() -> None:
     assert set(data) == {"run_id", "robot_id", "rng_seed", "algorithm", "unit_range", "clock"}
     assert data["rng_seed"] == [5, 1]
     assert RobotSpec.from_dict(data) == RobotSpec.for_robot(config, 1)
+
+
+def test_the_clock_draws_in_batches_exactly_the_waits_it_drew_one_at_a_time() -> None:
+    from gather3d.config import ClockSpec
+    from robot_agent.clock import DRAW_BATCH, RobotClock
+
+    spec = ClockSpec()
+    clock = RobotClock(np.random.default_rng([7, 3]), spec)
+    rng = np.random.default_rng([7, 3])
+    drift = float(rng.uniform(*spec.drift))
+    assert clock.drift == drift
+    asks = [clock.look_to_compute_s, clock.compute_to_move_s, clock.idle_s]
+    spans = [spec.look_to_compute_s, spec.compute_to_move_s, spec.idle_s]
+    for k in range(3 * DRAW_BATCH + 5):  # across refills
+        assert asks[k % 3]() == drift * float(rng.uniform(*spans[k % 3])), k
