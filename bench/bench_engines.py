@@ -52,7 +52,9 @@ def bare_rule_us(n: int) -> float:
 
 
 def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
-    config = resolve(RunRequest(robots=n, scenario="ball", seed=1, truncation="min", delta=0.001, run_id="bench"))
+    config = resolve(
+        RunRequest(robots=n, scenario="ball", seed=1, truncation="min", delta=0.001, run_id="bench", engine="sim")
+    )
     out = Path(tempfile.mkdtemp(prefix="bench-sim-"))
     try:
         engine = SimEngine(config, out_dir=out, max_cycles_per_robot=max(1, cycles // n))

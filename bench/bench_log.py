@@ -42,7 +42,16 @@ READERS = {
 def make_log(run_dir: Path, *, robots: int, mb: float) -> dict[str, float]:
     """A sim run into ``run_dir`` whose log is about ``mb`` MB; its figures."""
     config = resolve(
-        RunRequest(robots=robots, scenario="ball", seed=1, truncation="min", delta=1e-6, time_limit_s=1e9, run_id="log")
+        RunRequest(
+            robots=robots,
+            scenario="ball",
+            seed=1,
+            truncation="min",
+            delta=1e-6,
+            time_limit_s=1e9,
+            run_id="log",
+            engine="sim",
+        )
     )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(config.to_dict()))

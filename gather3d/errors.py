@@ -4,6 +4,7 @@ Gather3dError
  +-- ConfigError      bad configuration, scenario, option or input file
  +-- ProtocolError    a message that cannot be decoded or is not allowed
  +-- TransportError   Zenoh could not be opened, reached or answered in time
+ +-- LogError         the event log could not be written: the run's record is incomplete
 """
 
 from __future__ import annotations
@@ -23,3 +24,7 @@ class ProtocolError(Gather3dError):
 
 class TransportError(Gather3dError):
     """The transport failed: a session did not open, a peer did not answer in time."""
+
+
+class LogError(Gather3dError):
+    """The event log could not be written (a full disk, a bad event): the run's record has a hole."""

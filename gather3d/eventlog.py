@@ -201,9 +201,17 @@ class EventLogWriter:
         self._file.flush()
 
     def close(self) -> None:
-        if not self._file.closed:
+        """Flush and close; the file is closed even when the flush fails (which is raised: OSError)."""
+        if self._file.closed:
+            return
+        try:
             self.flush()
-            self._file.close()
+        finally:
+            try:
+                self._file.close()
+            except OSError:
+                self._file.raw.close()  # type: ignore[attr-defined]  # the buffer could not be written out
+                raise
 
     def __enter__(self) -> EventLogWriter:
         return self

@@ -8,13 +8,15 @@ Times in the log are simulated seconds; ``wall_s`` is what the run cost.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import sys
 import time
 from pathlib import Path
 
 from gather3d.compiled import warm
-from gather3d.config import ENGINES, SCHEDULERS, RunConfig
-from gather3d.errors import ConfigError
+from gather3d.config import ENGINES, SCHEDULERS, SUMMARY_FILE, RunConfig
+from gather3d.errors import ConfigError, LogError
 from gather3d.geometry import diameter
 from orchestrator.progress import point_text
 from sim.engine import SimEngine
@@ -77,6 +79,13 @@ def execute(config: RunConfig, out: Path, *, scheduler: str, quiet: bool = False
     warm(lambda text: None if quiet else print(text, file=sys.stderr, flush=True))
     try:
         result = run_sim(config, out_dir=out, scheduler=scheduler, progress=None if quiet else _Progress())
+    except LogError as exc:  # the record has a hole: no result may be read from it
+        summary = {"gathered": False, "error": f"the event log could not be written: {exc}", "engine": "sim"}
+        with contextlib.suppress(OSError):  # the disk that refused the log may refuse this too
+            (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+        print(f"gather3d run: error: the event log could not be written: {exc}; results in {out} are incomplete",
+              file=sys.stderr)  # fmt: skip
+        return 1
     except KeyboardInterrupt:  # run_sim has written the summary of the run so far
         print(f"not gathered (interrupted); results in {out}")
         return 130

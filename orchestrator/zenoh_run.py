@@ -222,6 +222,8 @@ class RunDriver:
                     raise
                 continue
             self.outcome.last_status = status
+            if status.get("log_failed"):
+                raise TransportError(f"the world could not write its event log: {status['log_failed']}")
             elapsed_s = time.monotonic() - t_start
             self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s))
             gathered = bool(status.get("gathered")) and not status.get("pending_crashes")

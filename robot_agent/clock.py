@@ -14,7 +14,6 @@ import numpy as np
 from gather3d.config import ClockSpec, RobotSpec
 from gather3d.frames import LocalFrame
 
-
 DRAW_BATCH = 256
 """Uniform doubles the clock takes from its generator at a time (see :class:`RobotClock`)."""
 

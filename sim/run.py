@@ -6,6 +6,7 @@ import the engine, this module imports both.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -89,7 +90,8 @@ def run_sim(
         finish(interrupted=True)  # Ctrl-C: the results so far stay readable, as the zenoh engine's
         raise
     except BaseException:
-        engine.stop("stopped")
+        with contextlib.suppress(Exception):  # the log may be what failed: the first error is the one to report
+            engine.stop("stopped")
         raise
     engine.stop(reason)
     summary = finish()

@@ -36,7 +36,7 @@ from typing import Any, Protocol, TypeVar
 
 from gather3d import messages
 from gather3d.config import RunConfig
-from gather3d.errors import ProtocolError
+from gather3d.errors import LogError, ProtocolError
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.geometry import diameter, distinct_and_top
 from gather3d.messages import Refusal
@@ -293,6 +293,11 @@ class WorldCore:
             wait = min(wait, due - now)
         return max(wait, 0.0)
 
+    @property
+    def log_failure(self) -> str | None:
+        """Why the event log stopped being whole (the first failed write), or None."""
+        return self._log.failure
+
     def flush_log(self) -> None:
         """Wait until every event so far is written to the log (it is written by its own thread)."""
         self._log.flush()
@@ -309,6 +314,8 @@ class WorldCore:
         """``act()`` (lock held), with a refusal it raises, or an unexpected exception, answered as a Refusal."""
         try:
             return act()
+        except LogError:
+            raise  # the record has a hole (the sim writes in this thread): the run fails, loudly
         except ProtocolError as exc:
             return self._refuse(exc, robot_id, request=request)
         except Exception as exc:  # a bug: answered and counted, the world goes on
@@ -477,4 +484,5 @@ class WorldCore:
             "rejected": self.rejected,
             "internal_errors": self.internal_errors,
             "contact_tol": m.contact_tol,
+            "log_failed": self._log.failure,
         }

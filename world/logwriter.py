@@ -25,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gather3d.errors import LogError
 from gather3d.eventlog import EventLogWriter
 from gather3d.events import Event
 
@@ -47,6 +48,8 @@ class AsyncEventLog:
         self._kick = threading.Event()
         self._closing = False
         self._closed = False
+        self.failure: str | None = None
+        """The first write that failed (the log has a hole from there on): the run must fail loudly."""
         self._thread: threading.Thread | None = None
         if threaded:
             self._thread = threading.Thread(target=self._run, name="world-eventlog", daemon=True)
@@ -65,7 +68,10 @@ class AsyncEventLog:
     def flush(self) -> None:
         """Wait until every event queued so far is written and flushed."""
         if self._thread is None:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self._failed(f"could not flush the event log: {exc}")
             return
         target = self._queued
         with self._done:
@@ -80,8 +86,11 @@ class AsyncEventLog:
         if self._thread is not None:
             self._kick.set()
             self._thread.join()
-        self._writer.close()
         self._closed = True
+        try:
+            self._writer.close()
+        except OSError as exc:
+            self._failed(f"could not close the event log: {exc}")
 
     def _thread_alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
@@ -92,13 +101,21 @@ class AsyncEventLog:
                 self._writer.append(kind, t_s, fields)
                 return
             event = self._writer.write(kind, t_s=t_s, **fields)
-        except (OSError, ValueError, TypeError):
-            log.exception("could not write a %s event", kind)
+        except (OSError, ValueError, TypeError) as exc:
+            self._failed(f"could not write a {kind} event: {exc}")
             return
         try:
             self._publish(event)
         except Exception:  # a failed live publication must not stop the record
             log.exception("could not publish a %s event", kind)
+
+    def _failed(self, reason: str) -> None:
+        """A write failed: remembered (the first), logged; in the caller's thread (the sim), raised."""
+        if self.failure is None:
+            self.failure = reason
+            log.error("%s: the event log has a hole from here on", reason)
+        if self._thread is None:
+            raise LogError(reason)
 
     def _drain(self) -> None:
         wrote = 0
@@ -108,8 +125,8 @@ class AsyncEventLog:
         if wrote:
             try:
                 self._writer.flush()
-            except OSError:
-                log.exception("could not flush the event log")
+            except OSError as exc:
+                self._failed(f"could not flush the event log: {exc}")
         with self._done:
             self._written += wrote
             self._done.notify_all()

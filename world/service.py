@@ -195,4 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             core.shutdown(reason="stopped")
     finally:
         session.close()
+    if core.log_failure is not None:
+        print(f"world: error: the event log is incomplete: {core.log_failure}", file=sys.stderr)
+        return 1
     return 0

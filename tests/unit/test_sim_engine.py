@@ -28,7 +28,7 @@ from sim.schedulers import make_scheduler
 
 
 def _config(scenario: str = "ball", n: int | None = 8, seed: int = 3, **kw: object) -> RunConfig:
-    return resolve(RunRequest(robots=n, scenario=scenario, seed=seed, run_id="sim-test", **kw))  # type: ignore[arg-type]
+    return resolve(RunRequest(robots=n, scenario=scenario, seed=seed, run_id="sim-test", engine="sim", **kw))  # type: ignore[arg-type]
 
 
 def _run(tmp_path: Path, config: RunConfig, scheduler: str, name: str = "run") -> tuple[SimResult, list[dict]]:
@@ -224,7 +224,7 @@ def test_the_engines_memory_grows_as_n_not_n_squared(tmp_path: Path) -> None:
     import tracemalloc
 
     def peak(n: int) -> int:
-        config = resolve(RunRequest(robots=n, scenario="ball", seed=1, run_id=f"mem{n}"))
+        config = resolve(RunRequest(robots=n, scenario="ball", seed=1, run_id=f"mem{n}", engine="sim"))
         engine = SimEngine(config, out_dir=tmp_path / str(n), max_cycles_per_robot=2)
         engine.start()
         tracemalloc.start()

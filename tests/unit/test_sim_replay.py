@@ -13,7 +13,9 @@ from sim import run_sim
 
 
 def _sim_run(tmp_path: Path, scenario: str, n: int, scheduler: str) -> Path:
-    config = resolve(RunRequest(robots=n, scenario=scenario, seed=2, truncation="min", run_id="replay-test"))
+    config = resolve(
+        RunRequest(robots=n, scenario=scenario, seed=2, truncation="min", run_id="replay-test", engine="sim")
+    )
     out = tmp_path / "run"
     out.mkdir()
     config.save(out / "config.json")
