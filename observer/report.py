@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import SUMMARY_FILE
+from gather3d.config import CONFIG_FILE, SUMMARY_FILE, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import Progress as LogProgress
 from gather3d.eventlog import events_path, read_events
@@ -143,10 +144,12 @@ def _draw_paths(ax: Any, r: Replay, dims: tuple[int, ...]) -> None:
         ax.plot(*coords, color=colour, linewidth=1.0, alpha=0.7)
         ax.scatter(*[c[:1] for c in coords], facecolors="none", edgecolors=colour, s=28, linewidths=1.0)
         marker = "o" if r.alive[k] else "X"
-        ax.scatter(*[c[-1:] for c in coords], color=colour, s=30 if r.alive[k] else 60, marker=marker)
+        ax.scatter(*[c[-1:] for c in coords], color=colour, s=30 if r.alive[k] else 60, marker=marker, zorder=6)
     if r.gathering_point is not None:
+        # Hollow, under the end markers: the robots that ended there stay visible inside it.
         g = r.gathering_point
-        ax.scatter(*[g[d : d + 1] for d in dims], color=GATHER_COLOUR, s=260, marker="*", edgecolors="black", zorder=5)
+        ax.scatter(*[g[d : d + 1] for d in dims], facecolors="none", edgecolors=GATHER_COLOUR, s=420, marker="*",
+                   linewidths=2.0, zorder=5)  # fmt: skip
 
 
 def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
@@ -156,17 +159,20 @@ def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
-    fig = plt.figure(figsize=(15, 5.2), dpi=110)
-    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    fig = plt.figure(figsize=(19, 5.6), dpi=110)
+    ax3 = fig.add_subplot(1, 4, 1, projection="3d")
     _draw_paths(ax3, r, (0, 1, 2))
     ax3.set_xlabel("x")
     ax3.set_ylabel("y")
     ax3.set_zlabel("z (up)")
     ax3.set_title("3D paths")
-    for i, (dims, name, labels) in enumerate(
-        [((0, 1), "seen from above", ("x", "y")), ((0, 2), "seen from the side", ("x", "z (up)"))], start=2
-    ):
-        ax = fig.add_subplot(1, 3, i)
+    views = [
+        ((0, 1), "seen from above (x-y)", ("x", "y")),
+        ((0, 2), "seen from the side (x-z)", ("x", "z (up)")),
+        ((1, 2), "seen from the front (y-z)", ("y", "z (up)")),
+    ]
+    for i, (dims, name, labels) in enumerate(views, start=2):
+        ax = fig.add_subplot(1, 4, i)
         _draw_paths(ax, r, dims)
         ax.set_xlabel(labels[0])
         ax.set_ylabel(labels[1])
@@ -183,7 +189,7 @@ def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
         handles.append(Line2D([], [], marker="X", color=CRASHED_COLOUR, linestyle="", label="crashed here"))
     if r.gathering_point is not None:
         handles.append(
-            Line2D([], [], marker="*", color=GATHER_COLOUR, markeredgecolor="black", markersize=14, linestyle="")
+            Line2D([], [], marker="*", color=GATHER_COLOUR, markerfacecolor="none", markersize=16, linestyle="")
         )
         handles[-1].set_label("gathering point")
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False)
@@ -193,7 +199,7 @@ def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
     plt.close(fig)
 
 
-def draw_metrics(r: Replay, path: Path, *, title: str) -> None:
+def draw_metrics(r: Replay, path: Path, *, title: str, simulated: bool = False) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -212,22 +218,57 @@ def draw_metrics(r: Replay, path: Path, *, title: str) -> None:
     axes[1].set_ylim(bottom=0)
     axes[2].plot(t, r.top_height, color="#1f8a5b", drawstyle="steps-post")
     axes[2].set_ylabel("top height (z)")
-    axes[2].set_xlabel("time since the start (s)")
+    axes[2].set_xlabel(
+        "simulated time since the start (s, the sim engine's clock)" if simulated else "wall time since the start (s)"
+    )
     for ax in axes:
         ax.grid(alpha=0.3)
         for k, tc in enumerate(r.crash_t_s):
             ax.axvline(tc, color=CRASHED_COLOUR, linestyle="--", linewidth=1, label="crash" if k == 0 else None)
         if r.gathered_t_s is not None:
             ax.axvline(r.gathered_t_s, color=GATHER_COLOUR, linewidth=2, label="gathered")
-    axes[0].legend(loc="upper right")
+    # Above the panels, not over the curves (the "all robots" line ran under it).
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.91), ncol=max(1, len(labels)),
+               frameon=False)  # fmt: skip
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.88))
     fig.savefig(path)
     plt.close(fig)
 
 
 def _fmt_point(p: Any) -> str:
     return "—" if p is None else "(" + ", ".join(f"{float(v):.4g}" for v in p) + ")"
+
+
+def _run_config(run_dir: Path, path: Path) -> RunConfig | None:
+    """The run's configuration (``config.json``, else the log's ``run_start``), or None when neither is one."""
+    try:
+        return RunConfig.load(run_dir / CONFIG_FILE)
+    except ConfigError:
+        pass
+    for event in read_events(path):
+        if event["kind"] == "run_start":
+            try:
+                return RunConfig.from_dict(event["config"])
+            except (ConfigError, TypeError):
+                return None
+    return None
+
+
+def run_parameters(config: RunConfig | None, summary: dict[str, Any]) -> str:
+    """What was run, in one line for a figure's title: scenario, seed, delta, truncation, speed,
+    algorithm, engine and scheduler, and the crash plan (what a reader needs to judge the figure)."""
+    if config is None:
+        return "configuration unknown (no config.json and no readable run_start)"
+    d0 = summary.get("initial_diameter")
+    share = f" = {config.delta / d0:.3g} x d0" if isinstance(d0, int | float) and d0 > 0 else ""
+    engine = "sim engine, " + config.scheduler + " scheduler" if config.engine == "sim" else "zenoh engine (processes)"
+    crashes = f"{len(config.crashes)} crash(es) planned" if config.crashes else "no crash planned"
+    return (
+        f"scenario {config.scenario}, seed {config.seed}, delta {config.delta:.3g}{share}, "
+        f"{config.truncation} truncation, speed {config.speed:.3g}/s, {config.algorithm}, {engine}, {crashes}"
+    )
 
 
 def summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
@@ -284,11 +325,14 @@ def write_report(run_dir: Path, *, progress: LogProgress | None = None) -> Repor
     span = summary.get("run_t_s")
     r = replay(read_events(path, progress=progress), span_s=float(span) if isinstance(span, int | float) else None)
     verdict = "gathered" if summary.get("gathered") else "did not gather"
+    config = _run_config(run_dir, path)
+    params = run_parameters(config, summary)
     title = f"run {summary.get('run_id')}: {summary.get('n_robots')} robots, {verdict}"
     files = ReportFiles(run_dir / REPORT_FILE, run_dir / TRAJECTORIES_PNG, run_dir / METRICS_PNG)
-    draw_trajectories(r, files.trajectories, title=title)
-    draw_metrics(r, files.metrics, title=title)
-    lines = [f"# {title}", "", "| | |", "| --- | --- |"]
+    simulated = (config is not None and config.engine == "sim") or summary.get("engine") == "sim"
+    draw_trajectories(r, files.trajectories, title="\n".join([title, *textwrap.wrap(params, 190)]))
+    draw_metrics(r, files.metrics, title="\n".join([title, *textwrap.wrap(params, 95)]), simulated=simulated)
+    lines = [f"# {title}", "", f"*{params}*", "", "| | |", "| --- | --- |"]
     lines += [f"| {k} | {v} |" for k, v in summary_rows(summary)]
     lines += [
         "",

@@ -66,3 +66,21 @@ def test_paths_are_thinned_evenly_and_keep_their_ends() -> None:
     assert [float(p[0]) for p in path] == [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]
     assert max_path_points(10) == 20_000
     assert max_path_points(100_000) == 20
+
+
+def test_the_report_says_what_was_run(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from observer.report import run_parameters
+
+    config = replace(make_config(scenario="two-top", n=6, seed=4, crashes=(CrashSpec(robot_id=2, at_s=0.05),)),
+                     engine="sim", scheduler="midmove")  # fmt: skip
+    simulate(tmp_path / "run", config)
+    write_report(tmp_path / "run")
+    text = (tmp_path / "run" / "report.md").read_text()
+    params = text.splitlines()[2]
+    for part in ("scenario two-top", "seed 4", "delta 0.05", "rigid truncation", "speed 4/s", "gathering3d",
+                 "sim engine, midmove scheduler", "1 crash(es) planned"):  # fmt: skip
+        assert part in params, (part, params)
+    zenoh = replace(config, engine="zenoh", scheduler="async", crashes=())
+    assert "zenoh engine (processes), no crash planned" in run_parameters(zenoh, {"initial_diameter": 2.0})
