@@ -2,7 +2,8 @@
 
 :class:`SwarmRecorder` turns events (and decision geometry) into Rerun data on
 two timelines: ``time`` (the event's ``t_s``, seconds since the run started)
-and ``seq`` (the event's ``seq`` in the event log). Entities, all in the world
+and ``seq`` (the event's ``seq`` in the event log); the figures under ``metrics/``
+are on ``time`` alone, so their plots are against seconds whatever the active timeline. Entities, all in the world
 frame with Z up:
 
     world/robots             every robot, one batched Points3D (alive, moving, crashed), labelled
@@ -147,6 +148,7 @@ class SwarmRecorder:
         self._last_metrics: dict[str, float] = {}
         self._figures_stale = False
         self._figures_t_s = -math.inf
+        self._seq = 0
         self._log_static()
 
     def _log_static(self) -> None:
@@ -161,6 +163,7 @@ class SwarmRecorder:
             rec.log(path, rr.SeriesLines(names=name, widths=2.0, interpolation_mode="StepAfter"), static=True)
 
     def _set_time(self, *, seq: int, t_s: float) -> None:
+        self._seq = seq
         self.rec.set_time("seq", sequence=seq)
         self.rec.set_time("time", duration=t_s)
 
@@ -235,6 +238,12 @@ class SwarmRecorder:
         if change.counts:
             cycles, live = self.state.counts()
             values |= {"metrics/cycles_done": cycles, "metrics/live_robots": live}
+        if not values and not (now and self.state.ended is not None):
+            return
+        # The figures are plotted against seconds only: on the ``seq`` timeline too, a plot shown
+        # while ``seq`` is the active timeline ran against event numbers.
+        seq = self._seq
+        self.rec.disable_timeline("seq")
         for path, value in values.items():
             if self._last_metrics.get(path) != value:
                 self._last_metrics[path] = value
@@ -242,6 +251,7 @@ class SwarmRecorder:
         if now and self.state.ended is not None:
             for path, value in self._last_metrics.items():
                 self.rec.log(path, rr.Scalars(float(value)))
+        self.rec.set_time("seq", sequence=seq)
 
     def log_decision(self, geometry: DecisionGeometry, *, seq: int, t_s: float) -> None:
         """Log one decision's geometry at the time of its ``decision`` event.

@@ -81,9 +81,10 @@ def simulate(
     return SimRun(run_dir, config, list(read_events(run_dir / EVENTS_FILE)), result.telemetry)
 
 
-def rrd_rows(path: Path, entity: str, component: str) -> list[tuple[int, Any]]:
-    """Every temporal row of ``entity`` holding ``component``, as ``(seq, value)`` sorted by seq,
-    read back with Rerun's own reader."""
+def rrd_rows(path: Path, entity: str, component: str, *, timeline: str = "seq") -> list[tuple[Any, Any]]:
+    """Every temporal row of ``entity`` holding ``component``, as ``(time, value)`` sorted by the
+    ``timeline``'s time (``seq``, or ``time`` for the figures, which are on it alone), read back
+    with Rerun's own reader."""
     from rerun.chunk import RrdReader
 
     out: list[tuple[int, Any]] = []
@@ -93,7 +94,9 @@ def rrd_rows(path: Path, entity: str, component: str) -> list[tuple[int, Any]]:
         batch = chunk.to_record_batch()
         if component not in batch.schema.names:
             continue
-        seqs = batch.column("seq").to_pylist()
+        column = batch.column(timeline)
+        # Durations as integer nanoseconds (pyarrow refuses timedelta for sub-microsecond values).
+        seqs = column.cast("int64").to_pylist() if timeline == "time" else column.to_pylist()
         values = batch.column(component).to_pylist()
         out += [(s, v) for s, v in zip(seqs, values, strict=True) if v is not None]
     out.sort(key=lambda row: row[0])

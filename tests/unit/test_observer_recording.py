@@ -89,12 +89,12 @@ def test_trails_add_one_segment_per_move(run: SimRun) -> None:
 
 def test_metrics_and_decisions_follow_the_log(run: SimRun) -> None:
     path = run.run_dir / "recording.rrd"
-    live = rrd_rows(path, "/metrics/live_robots", "Scalars:scalars")
+    live = rrd_rows(path, "/metrics/live_robots", "Scalars:scalars", timeline="time")
     assert live[0][1] == [run.config.n_robots]
     assert live[-1][1] == [run.config.n_robots - 1]
-    diam = rrd_rows(path, "/metrics/diameter/all", "Scalars:scalars")
+    diam = rrd_rows(path, "/metrics/diameter/all", "Scalars:scalars", timeline="time")
     assert diam[0][1][0] == pytest.approx(diameter(np.array(run.config.positions)))
-    cycles = [v[0] for _, v in rrd_rows(path, "/metrics/cycles_done", "Scalars:scalars")]
+    cycles = [v[0] for _, v in rrd_rows(path, "/metrics/cycles_done", "Scalars:scalars", timeline="time")]
     assert cycles == sorted(cycles)
     assert cycles[-1] == sum(e["kind"] == "move_end" for e in run.events)
     decisions = [e for e in run.events if e["kind"] == "decision"]
@@ -114,3 +114,18 @@ def test_rebuild_refuses_a_directory_without_a_log(tmp_path: Path) -> None:
         rebuild_recording(tmp_path)
     with pytest.raises(ConfigError, match="not a run directory"):
         rebuild_recording(tmp_path / "missing")
+
+
+def test_the_figures_are_plotted_against_seconds_not_event_numbers(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    sim = simulate(tmp_path / "run", make_config(n=6, scenario="ball", seed=2))
+    rebuild_recording(sim.run_dir)
+    timelines: dict[str, set[str]] = {}
+    for chunk in RrdReader(sim.run_dir / "recording.rrd").stream().to_chunks():
+        names = set(chunk.to_record_batch().schema.names)
+        timelines.setdefault(chunk.entity_path, set()).update(n for n in ("seq", "time") if n in names)
+    metrics = {path: tl for path, tl in timelines.items() if path.startswith("/metrics/")}
+    assert metrics, sorted(timelines)
+    assert all(tl == {"time"} for tl in metrics.values() if tl), metrics
+    assert timelines["/world/robots"] >= {"seq", "time"}
