@@ -130,6 +130,10 @@ def open_recording(path: Path, *, run_id: str, initial_positions: np.ndarray | N
     return rec
 
 
+MAX_SHOWN_IDS = 20
+"""Robots' ids are drawn beside them up to this many robots (beyond, in the hover text only)."""
+
+
 class SwarmRecorder:
     """Logs one run into ``rec`` as its events are replayed (see module docstring).
 
@@ -193,6 +197,9 @@ class SwarmRecorder:
                     labels=["gathering point"],
                 ),
             )
+            # The last decision's parts (robot, top plane, target) sit on the gathering point too:
+            # cleared, so that one label is left there, not several written over each other.
+            self.rec.log("world/decision", rr.Clear(recursive=True))
         if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
             text = _describe(event)
             if len(text) > MAX_TEXT_CHARS:  # a rejection's reason quotes what was refused
@@ -206,7 +213,11 @@ class SwarmRecorder:
         if self.frames == 0:
             # Labels and radii never change: logged once, found by latest-at afterwards.
             points = rr.Points3D(
-                s.positions, class_ids=classes, labels=self._labels, show_labels=False, radii=self.robot_radius
+                s.positions,
+                class_ids=classes,
+                labels=self._labels,
+                show_labels=s.n_robots <= MAX_SHOWN_IDS,  # ids on screen while they stay readable
+                radii=self.robot_radius,
             )
         else:
             points = rr.Points3D.from_fields(positions=s.positions, class_ids=classes)

@@ -129,3 +129,16 @@ def test_the_figures_are_plotted_against_seconds_not_event_numbers(tmp_path: Pat
     assert metrics, sorted(timelines)
     assert all(tl == {"time"} for tl in metrics.values() if tl), metrics
     assert timelines["/world/robots"] >= {"seq", "time"}
+
+
+def test_at_the_gathering_the_last_decision_is_cleared_so_one_label_is_left_there(tmp_path: Path) -> None:
+    from observer.recording import MAX_SHOWN_IDS
+
+    sim = simulate(tmp_path / "run", make_config(n=6, scenario="ball", seed=2))
+    rebuild_recording(sim.run_dir)
+    clears = rrd_rows(sim.run_dir / "recording.rrd", "/world/decision", "Clear:is_recursive")
+    assert clears == [(e["seq"], [True]) for e in sim.events if e["kind"] == "gathered"]
+    # The robots' ids are drawn beside them in a swarm this small (set once, with the first frame).
+    assert sim.config.n_robots <= MAX_SHOWN_IDS
+    shown = rrd_rows(sim.run_dir / "recording.rrd", "/world/robots", "Points3D:show_labels")
+    assert [v for _, v in shown] == [[True]]
