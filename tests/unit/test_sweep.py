@@ -165,12 +165,45 @@ def test_sweep_report_draws_the_plots(tmp_path: Path, capsys: pytest.CaptureFixt
     spec = parse_sweep({**SMALL, "grid": {**SMALL["grid"], "scenario": ["ball"]}})
     run_sweep(spec, tmp_path, progress=False)
     assert main(["sweep-report", str(tmp_path)]) == 0
-    for name in ("sweep_by_n.png", "sweep_by_f.png"):
+    for name in ("sweep_by_n.png", "sweep_by_f.png", "sweep_by_f_share.png"):
         data = (tmp_path / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n"
         assert len(data) > 20_000
     out = capsys.readouterr().out
-    assert "gathering3d-mec / midmove" in out
+    assert "algorithm gathering3d-mec, scheduler midmove" in out
+    assert "fixed parameters: seed 0, engine sim, truncation min, scenario ball" in out
     assert main(["sweep-report", str(tmp_path / "results.csv"), "--out", str(tmp_path / "csv")]) == 0
     assert (tmp_path / "csv" / "sweep_by_n.png").exists()
     assert main(["sweep-report", str(tmp_path / "nothing")]) == 2
+
+
+def test_sweep_report_never_pools_what_differs_against_f() -> None:
+    """A made-up crashes-random grid, f up to n - 1: success falls with n, not with f. Pooled over n (as
+    the report once did), f = 4 would hold n = 5 alone and show a dip that is an n effect."""
+    from orchestrator.sweep_report_cmd import fixed_parameters, group_series, wilson
+
+    rows = []
+    for n, rate in ((5, 0.5), (10, 1.0)):
+        for f in range(n):
+            for seed in range(4):
+                rows.append({"n": n, "f": f, "seed": seed, "gathered": seed < 4 * rate, "epochs": 3,
+                             "distance_over_initial_diameter": 1.0, "engine": "sim", "algorithm": "gathering3d",
+                             "scheduler": "async", "truncation": "min", "scenario": "ball", "crash": "random",
+                             "delta": 0.1, "status": "ok"})  # fmt: skip
+    by_f = group_series(rows, "f")
+    assert sorted(by_f) == ["n 10", "n 5"]  # one line per n: never a mix
+    assert {p[0] for p in by_f["n 5"]["success"]} == {0.0, 1.0, 2.0, 3.0, 4.0}
+    assert all(p[1] == 0.5 for p in by_f["n 5"]["success"])
+    assert all(p[1] == 1.0 for p in by_f["n 10"]["success"])  # flat in f: no f effect shown
+    by_share = group_series(rows, "f_share")
+    assert max(p[0] for p in by_share["n 5"]["success"]) == 0.8
+    by_n = group_series(rows, "n")
+    assert len(by_n) == 10  # one line per f (f = 5..9 exist only at n = 10)
+    assert fixed_parameters(rows)["scenario"] == "ball"
+    assert "n" not in fixed_parameters(rows)
+    # The Wilson interval: sound at 0 and at 1, inside [0, 1], and the textbook value at 8 of 10.
+    assert wilson(0, 10)[0] == 0.0 < wilson(0, 10)[1] < 0.31
+    assert 0.69 < wilson(10, 10)[0] < wilson(10, 10)[1] == 1.0
+    low, high = wilson(8, 10)
+    assert abs(low - 0.4902) < 1e-3
+    assert abs(high - 0.9433) < 1e-3
