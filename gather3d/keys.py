@@ -8,6 +8,9 @@ robot k its own keys and nothing else (``transport/security.py``):
     gather3d/run/<run_id>/world/alive           liveliness token of the world
     gather3d/run/<run_id>/world/control         queryable (world): start, status, stop (orchestrator asks)
     gather3d/run/<run_id>/world/events          publication (world): every event-log line, live
+    gather3d/run/<run_id>/world/config          queryable (world): the run's configuration (observer, orchestrator)
+    gather3d/run/<run_id>/world/log             queryable (world): the event log, read by offset (orchestrator)
+    gather3d/run/<run_id>/world/claim           queryable (world): a robot id for a robot host (claimant asks)
     gather3d/run/<run_id>/control               publication (world -> robots): start, stop
     gather3d/run/<run_id>/observer/alive        liveliness token of the observer (subscribed, recording open)
     gather3d/run/<run_id>/robot/<id>/look       queryable (world): robot <id>'s Look
@@ -66,6 +69,23 @@ class RunKeys:
     @property
     def world_events(self) -> str:
         return f"{self.prefix}/world/events"
+
+    @property
+    def world_config(self) -> str:
+        return f"{self.prefix}/world/config"
+
+    @property
+    def world_log(self) -> str:
+        return f"{self.prefix}/world/log"
+
+    @property
+    def claim(self) -> str:
+        return f"{self.prefix}/world/claim"
+
+    @property
+    def everything(self) -> str:
+        """Every key of the run (what a router linking two routers of the run may carry)."""
+        return f"{self.prefix}/**"
 
     @property
     def world_alive(self) -> str:

@@ -55,8 +55,31 @@ from gather3d.keys import RunKeys, parse_robot_id
 WORLD = "world"
 OBSERVER = "observer"
 ORCHESTRATOR = "orchestrator"
+CLAIMANT = "claimant"
+"""A robot host before it knows its robots' ids: may only ask the world for a robot id (and its credentials)."""
+ROUTER = "router"
+"""A router of the run linking to another: may carry every key of the run, both ways."""
 SECRETS_DIR = "secrets"
 ROUTER_USERS_FILE = "router-users.txt"
+ROUTER_IDS_FILE = "router-ids.txt"
+ROUTER_SLOTS = 8
+"""Zenoh ids made for a run's routers (``gather3d router --router-index 0..7``).
+
+A router that *opens* a link to another cannot authenticate it by user (usrpwd
+authenticates the opening side only), so its access control recognises the
+other router by its Zenoh id: every router of the run takes one of these
+random ids as its own, and trusts them all. They are kept with the passwords:
+a process that knew one and held the credentials of any user of the run
+could pass for a router."""
+_ROUTER_MESSAGES = (
+    "put",
+    "query",
+    "reply",
+    "declare_subscriber",
+    "declare_queryable",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+)
 _MAX_FILE_BYTES = 64 * 1024
 
 
@@ -68,8 +91,9 @@ def robot_user(robot_id: int) -> str:
 
 
 def principals(n_robots: int) -> tuple[str, ...]:
-    """Every Zenoh user of a run of ``n_robots`` robots: world, observer, orchestrator, robot-0..robot-(n-1)."""
-    return (WORLD, OBSERVER, ORCHESTRATOR, *(robot_user(k) for k in range(_check_n(n_robots))))
+    """Every Zenoh user of a run of ``n_robots`` robots: world, observer, orchestrator, claimant, router,
+    robot-0..robot-(n-1)."""
+    return (WORLD, OBSERVER, ORCHESTRATOR, CLAIMANT, ROUTER, *(robot_user(k) for k in range(_check_n(n_robots))))
 
 
 @dataclass(frozen=True)
@@ -178,6 +202,7 @@ class RunSecrets:
             write_credentials(run_secrets.path_for(user), creds)
             lines.append(f"{creds.user}:{creds.password}\n")
         _write_private(run_secrets.dictionary_file, "".join(lines))
+        _write_private(run_secrets.router_ids_file, "".join(f"{_router_id()}\n" for _ in range(ROUTER_SLOTS)))
         return run_secrets
 
     @property
@@ -190,10 +215,28 @@ class RunSecrets:
         """The router's ``user:password`` file (``transport/auth/usrpwd/dictionary_file``)."""
         return self.directory / ROUTER_USERS_FILE
 
+    @property
+    def router_ids_file(self) -> Path:
+        """The Zenoh ids of the run's routers, one a line (see :data:`ROUTER_SLOTS`)."""
+        return self.directory / ROUTER_IDS_FILE
+
+    def router_ids(self) -> tuple[str, ...]:
+        """The run's router ids (empty for secrets made before routers had them); ConfigError if malformed."""
+        path = self.router_ids_file
+        if not path.exists():
+            return ()
+        try:
+            lines = path.read_text(encoding="ascii").split()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: cannot read it ({exc})") from None
+        if not all(len(z) == 32 and z[0] != "0" and all(c in "0123456789abcdef" for c in z) for z in lines):
+            raise ConfigError(f"{path}: expected one 32-digit lowercase hex Zenoh id a line (not starting with 0)")
+        return tuple(lines)
+
     def path_for(self, user: str) -> Path:
         """The credentials file of ``user`` (e.g. ``"robot-3"``); ValueError if ``user`` is no principal of the run."""
         robot = user.removeprefix("robot-")
-        if user not in (WORLD, OBSERVER, ORCHESTRATOR) and (
+        if user not in (WORLD, OBSERVER, ORCHESTRATOR, CLAIMANT, ROUTER) and (
             robot == user or parse_robot_id(robot, n_robots=self.n_robots) is None
         ):
             raise ValueError(f"{user!r} is not a principal of a run of {self.n_robots} robots")
@@ -204,7 +247,7 @@ class RunSecrets:
         return load_credentials(self.path_for(user))
 
 
-def acl_settings(keys: RunKeys, n_robots: int) -> dict[str, Any]:
+def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()) -> dict[str, Any]:
     """The router's ``access_control`` section for a run: default deny, each principal its row and nothing more.
 
     - world: serves queries on ``world/control`` and every robot's look and
@@ -215,8 +258,14 @@ def acl_settings(keys: RunKeys, n_robots: int) -> dict[str, Any]:
       telemetry; its own token; watches ``world/alive``.
     - observer: subscribes to ``world/events``, ``world/state`` and every
       robot's telemetry; its token ``observer/alive``; watches ``world/alive``.
-    - orchestrator: queries ``world/control``; watches the world's, the
-      robots' and the observer's tokens.
+    - orchestrator: queries ``world/control``, ``world/config`` and
+      ``world/log``; watches the world's, the robots' and the observer's tokens.
+    - observer: also queries ``world/config``.
+    - claimant (a robot host): queries ``world/claim``; watches ``world/alive``.
+    - router (another router of the run, logged in as ``router`` or known by
+      one of ``router_ids``): every message of a router link, both ways, on
+      every key of the run. The routers of a run each enforce this same table
+      for their own clients, so a link forwards only what some row allowed.
 
     Every rule allows one flow, so no rule grants more than its row (a rule
     allows all its messages x flows x keys). The world, observer and
@@ -228,7 +277,7 @@ def acl_settings(keys: RunKeys, n_robots: int) -> dict[str, Any]:
     """
     n = _check_n(n_robots)
     robots = [robot_user(k) for k in range(n)]
-    served = [keys.world_control, keys.look_pattern, keys.move_pattern]
+    served = [keys.world_control, keys.look_pattern, keys.move_pattern, keys.world_config, keys.world_log, keys.claim]
     world_puts = [keys.world_events, keys.control, *(keys.move_end(k) for k in range(n))]
     observed = [keys.world_events, keys.telemetry_pattern]
     acl = _Acl()
@@ -241,10 +290,17 @@ def acl_settings(keys: RunKeys, n_robots: int) -> dict[str, Any]:
     acl.allow([OBSERVER], "observer/subscribe", ["declare_subscriber"], "ingress", observed)
     acl.allow([OBSERVER], "observer/receive", ["put"], "egress", observed)
     acl.allow([OBSERVER], "observer/token", ["liveliness_token"], "ingress", [keys.observer_alive])
-    acl.allow([ORCHESTRATOR], "orchestrator/ask", ["query"], "ingress", [keys.world_control])
-    acl.allow([ORCHESTRATOR], "orchestrator/answers", ["reply"], "egress", [keys.world_control])
+    asked = [keys.world_control, keys.world_config, keys.world_log]
+    acl.allow([ORCHESTRATOR], "orchestrator/ask", ["query"], "ingress", asked)
+    acl.allow([ORCHESTRATOR], "orchestrator/answers", ["reply"], "egress", asked)
+    acl.allow([OBSERVER], "observer/ask", ["query"], "ingress", [keys.world_config])
+    acl.allow([OBSERVER], "observer/answers", ["reply"], "egress", [keys.world_config])
+    acl.allow([CLAIMANT], "claimant/ask", ["query"], "ingress", [keys.claim])
+    acl.allow([CLAIMANT], "claimant/answers", ["reply"], "egress", [keys.claim])
+    acl.allow([ROUTER], "router/in", _ROUTER_MESSAGES, "ingress", [keys.everything])
+    acl.allow([ROUTER], "router/out", _ROUTER_MESSAGES, "egress", [keys.everything])
     acl.watch([ORCHESTRATOR], "orchestrator/watch", [keys.world_alive, keys.robot_alive_pattern, keys.observer_alive])
-    acl.watch([OBSERVER, *robots], "watch-world", [keys.world_alive])
+    acl.watch([OBSERVER, CLAIMANT, *robots], "watch-world", [keys.world_alive])
     acl.allow(robots, "robots/subscribers", ["declare_subscriber"], "egress", [keys.telemetry_pattern])
     for k, user in enumerate(robots):
         own = [keys.look(k), keys.move(k)]
@@ -255,7 +311,7 @@ def acl_settings(keys: RunKeys, n_robots: int) -> dict[str, Any]:
         acl.allow([user], f"{user}/receive", ["put"], "egress", listens)
         acl.allow([user], f"{user}/publish", ["put"], "ingress", [keys.telemetry(k)])
         acl.allow([user], f"{user}/token", ["liveliness_token"], "ingress", [keys.robot_alive(k)])
-    return acl.settings(principals(n))
+    return acl.settings(principals(n), extra_subjects={ROUTER: [{"zids": list(router_ids)}] if router_ids else []})
 
 
 def router_security_settings(secrets: RunSecrets, keys: RunKeys, n_robots: int) -> dict[str, Any]:
@@ -264,7 +320,7 @@ def router_security_settings(secrets: RunSecrets, keys: RunKeys, n_robots: int) 
         raise ValueError(f"the secrets are for {secrets.n_robots} robots, the ACL asked for {n_robots}")
     return {
         "transport/auth/usrpwd/dictionary_file": str(secrets.dictionary_file),
-        "access_control": acl_settings(keys, n_robots),
+        "access_control": acl_settings(keys, n_robots, router_ids=secrets.router_ids()),
     }
 
 
@@ -301,15 +357,36 @@ class _Acl:
         self.allow(users, f"{rule_id}/subscribe", ["declare_liveliness_subscriber"], "ingress", key_exprs)
         self.allow(users, f"{rule_id}/tokens", ["liveliness_token"], "egress", key_exprs)
 
-    def settings(self, users: Sequence[str]) -> dict[str, Any]:
-        """The ``access_control`` section: default deny, one subject and one policy per user."""
+    def settings(
+        self, users: Sequence[str], *, extra_subjects: dict[str, list[dict[str, Any]]] | None = None
+    ) -> dict[str, Any]:
+        """The ``access_control`` section: default deny, one subject and one policy per user.
+
+        ``extra_subjects`` gives a user more ways to be recognised than its
+        user name (``{"zids": [...]}``): subjects ``<user>#1``, ... under the same policy.
+        """
+        extra = extra_subjects or {}
+        subjects: list[dict[str, Any]] = []
+        policies: list[dict[str, Any]] = []
+        for user in users:
+            ids = [user]
+            subjects.append({"id": user, "usernames": [user]})
+            for i, more in enumerate(extra.get(user, []), start=1):
+                ids.append(f"{user}#{i}")
+                subjects.append({"id": ids[-1], **more})
+            policies.append({"id": user, "rules": self.rule_ids_of[user], "subjects": ids})
         return {
             "enabled": True,
             "default_permission": "deny",
             "rules": self.rules,
-            "subjects": [{"id": user, "usernames": [user]} for user in users],
-            "policies": [{"id": user, "rules": self.rule_ids_of[user], "subjects": [user]} for user in users],
+            "subjects": subjects,
+            "policies": policies,
         }
+
+
+def _router_id() -> str:
+    """A random Zenoh id: 32 hex digits, the first not 0 (Zenoh refuses a "leading 0")."""
+    return f"{_random.choice('123456789abcdef')}{_random.token_hex(16)[1:]}"
 
 
 def _check_n(n_robots: int) -> int:

@@ -382,10 +382,15 @@ def test_run_secrets_are_owner_only_even_with_an_open_umask(tmp_path: Path) -> N
     assert _mode(secrets.directory) == 0o700
     assert secrets.path_for("robot-3") == secrets.directory / "robot-3.json"
     users = principals(N_ROBOTS)
-    assert users == ("world", "observer", "orchestrator", "robot-0", "robot-1", "robot-2", "robot-3")
+    assert users == (
+        "world", "observer", "orchestrator", "claimant", "router", "robot-0", "robot-1", "robot-2", "robot-3"
+    )  # fmt: skip
     assert sorted(p.name for p in secrets.directory.iterdir()) == sorted(
-        [f"{u}.json" for u in users] + ["router-users.txt"]
+        [f"{u}.json" for u in users] + ["router-users.txt", "router-ids.txt"]
     )
+    router_ids = secrets.router_ids()
+    assert len(router_ids) == len(set(router_ids)) == 8
+    assert all(len(z) == 32 and z[0] != "0" for z in router_ids)
     for path in secrets.directory.iterdir():
         assert _mode(path) == 0o600, path
     creds = [secrets.credentials(u) for u in users]
@@ -407,7 +412,16 @@ def test_a_new_run_in_the_same_directory_tightens_it_and_replaces_every_password
     again = RunSecrets.create(tmp_path, n_robots=1)
     assert again.credentials("robot-0").password != before.password
     assert sorted(p.name for p in again.directory.iterdir()) == sorted(
-        ["world.json", "observer.json", "orchestrator.json", "robot-0.json", "router-users.txt"]
+        [
+            "world.json",
+            "observer.json",
+            "orchestrator.json",
+            "claimant.json",
+            "router.json",
+            "robot-0.json",
+            "router-users.txt",
+            "router-ids.txt",
+        ]
     )
 
 
@@ -469,7 +483,12 @@ def test_settings_name_the_dictionary_and_the_login(tmp_path: Path) -> None:
     secrets = RunSecrets.create(tmp_path, n_robots=2)
     settings = router_security_settings(secrets, KEYS, n_robots=2)
     assert settings["transport/auth/usrpwd/dictionary_file"] == str(secrets.dictionary_file)
-    assert settings["access_control"] == acl_settings(KEYS, 2)
+    assert settings["access_control"] == acl_settings(KEYS, 2, router_ids=secrets.router_ids())
+    router_subjects = [s for s in settings["access_control"]["subjects"] if s["id"].startswith("router")]
+    assert router_subjects == [
+        {"id": "router", "usernames": ["router"]},
+        {"id": "router#1", "zids": list(secrets.router_ids())},
+    ]
     assert client_auth_settings(Credentials(user="world", password="pw")) == {
         "transport/auth/usrpwd/user": "world",
         "transport/auth/usrpwd/password": "pw",
