@@ -27,6 +27,15 @@ Types (direction; fields besides ``v`` and ``type``):
   ``status``, ``stop``) and, in replies, whatever the command reports.
 - ``event`` (world -> observers, published): ``event`` (one event-log line, see
   :mod:`gather3d.eventlog`).
+- ``claim`` (robot host -> world, on ``world/claim``): optionally ``robot_id`` (that one, or
+  refused if taken); without it the lowest free id.
+- ``claimed`` (reply): ``robot_id``, ``spec`` (the robot's :class:`~gather3d.config.RobotSpec`
+  as a map), ``credentials`` (``{user, password}`` of that robot, or nil on an open run).
+- ``run_config`` (reply to any query on ``world/config``): ``config`` (the run's
+  :class:`~gather3d.config.RunConfig` as a map).
+- ``log_read`` (orchestrator -> world, on ``world/log``): ``offset`` (bytes into the event log).
+- ``log_chunk`` (reply): ``offset``, ``data`` (bytes of the log from there, possibly empty),
+  ``complete`` (the run has ended and ``data`` reaches the log's end).
 - ``error`` (reply to anything refused): ``code``, ``reason``.
 """
 
@@ -45,7 +54,24 @@ SCHEMA_VERSION = 1
 MAX_COORDINATE = 1e12
 """Coordinates (world units) larger than this are refused as absurd."""
 
-TYPES = frozenset({"look", "snapshot", "move", "move_ack", "move_end", "decision", "control", "event", "error"})
+TYPES = frozenset(
+    {
+        "look",
+        "snapshot",
+        "move",
+        "move_ack",
+        "move_end",
+        "decision",
+        "control",
+        "event",
+        "claim",
+        "claimed",
+        "run_config",
+        "log_read",
+        "log_chunk",
+        "error",
+    }
+)
 
 Message = dict[str, Any]
 

@@ -44,7 +44,7 @@ from observer.matching import DecisionMatcher
 from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
 from observer.untrusted import Faults
-from transport.lifecycle import stop_event
+from transport.lifecycle import add_lifetime_arg, stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("observer")
@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--queue", type=int, default=20000, help="inbox capacity before the oldest is dropped")
     p.add_argument("--nice", type=int, default=0, metavar="INCREMENT", help="lower this process's CPU priority")
     p.add_argument("-v", "--verbose", action="count", default=0)
+    add_lifetime_arg(p)
     add_session_args(p)
     return p
 
@@ -186,7 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.nice > 0:
         os.nice(args.nice)
-    stop = stop_event()
+    stop = stop_event(watch_parent=args.lifetime == "parent")
     try:
         return run(args, stop)
     except Gather3dError as exc:

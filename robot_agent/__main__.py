@@ -22,7 +22,7 @@ from gather3d.rule import RULES
 from robot_agent.agent import AgentStats, RobotAgent
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.zenoh_link import ZenohWorldLink
-from transport.lifecycle import stop_event
+from transport.lifecycle import add_lifetime_arg, stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("robot_agent")
@@ -49,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
         "outnumber the cores they must not starve them)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0)
+    add_lifetime_arg(p)
     add_session_args(p)
     return p
 
@@ -80,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         format=f"%(asctime)s robot {spec.robot_id} %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    stop = stop_event()
+    stop = stop_event(watch_parent=args.lifetime == "parent")
     if args.nice > 0:
         os.nice(args.nice)
     try:

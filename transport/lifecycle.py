@@ -10,6 +10,7 @@ no one left to stop them. A parent's death shows as a change of
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
@@ -20,6 +21,20 @@ log = logging.getLogger(__name__)
 
 PARENT_POLL_S = 0.5
 """How often the parent is checked: an orphan stops within about this long."""
+
+
+LIFETIMES = ("parent", "own")
+
+
+def add_lifetime_arg(parser: argparse.ArgumentParser) -> None:
+    """``--lifetime parent|own``: stop when the parent dies (a child of ``gather3d run``, the default),
+    or live on its own (started by hand, from a login shell, in a container)."""
+    parser.add_argument(
+        "--lifetime",
+        choices=LIFETIMES,
+        default="parent",
+        help="parent: stop when the parent process dies (default, for gather3d run's children); own: independent of it",
+    )
 
 
 def stop_event(*, watch_parent: bool = True) -> threading.Event:

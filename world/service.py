@@ -11,6 +11,18 @@ ready. With access control on (``transport/security.py``) only the world may
 declare these queryables and publish on these keys, and robot k may ask
 only on its own keys.
 
+For processes started elsewhere (``gather3d world``, docs in
+``deploy/README.md``) it also serves ``keys.world_config`` (the run's
+configuration: other hosts need no copy of ``config.json``), ``keys.claim``
+(robot ids for robot hosts, :class:`world.claims.ClaimDesk`; with
+``--secrets`` the reply carries the robot's credentials) and
+``keys.world_log`` (the event log by offset). After the run ends it goes on
+serving the log for up to ``--linger`` seconds (until it has been read to its
+end), robots already gone: ``gather3d drive`` reads it from another host.
+``--lifetime own`` makes the process independent of its parent (started from a
+login shell, a container); ``parent`` (the default, for ``gather3d run``'s
+children) stops it when its parent dies.
+
 Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on
 :attr:`WorldCore.wake` until the next move end, planned crash or state tick;
 the main thread only waits for a stop (a ``stop`` command, SIGINT, SIGTERM).
@@ -21,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import logging
 import sys
 import threading
@@ -36,9 +49,13 @@ from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.keys import RunKeys
-from transport.lifecycle import stop_event
+from transport.lifecycle import add_lifetime_arg, stop_event
+from transport.security import RunSecrets
 from transport.session import add_session_args, open_session, spec_from_args
+from world.claims import ClaimDesk, config_reply, log_chunk
 from world.core import Respond, WorldCore
+
+CLAIMS_FILE = "claims.json"
 
 log = logging.getLogger("world")
 
@@ -126,24 +143,74 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m world", description="The world process of a gather3d run.")
     p.add_argument("--config", type=Path, required=True, help="the run's config.json (RunConfig)")
     p.add_argument("--out", type=Path, required=True, help="the run directory: events.jsonl is written there")
+    p.add_argument(
+        "--secrets",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the run's secrets directory (gather3d credentials): a claimed robot gets its credentials from it",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="after the run ends, keep serving the event log this long, or until it is read to its end (default: 0)",
+    )
     p.add_argument("-v", "--verbose", action="count", default=0)
+    add_lifetime_arg(p)
     add_session_args(p)
     return p
 
 
-def run(core: WorldCore, session: zenoh.Session, keys: RunKeys, stop: threading.Event) -> None:
-    """Declare everything on ``session``, announce readiness, serve until ``stop`` or the run's end."""
+def _serve_fixed(answer: Callable[[bytes], tuple[bool, bytes]]) -> Callable[[bytes, Respond], None]:
+    """A handler for :func:`_serve` from a function of the payload to (ok, reply)."""
+
+    def handler(payload: bytes, respond: Respond) -> None:
+        respond(*answer(payload))
+
+    return handler
+
+
+def run(
+    core: WorldCore,
+    session: zenoh.Session,
+    keys: RunKeys,
+    stop: threading.Event,
+    *,
+    desk: ClaimDesk,
+    events_path: Path,
+    linger_s: float = 0.0,
+) -> None:
+    """Declare everything on ``session``, announce readiness, serve until ``stop`` or the run's end,
+    then serve the event log for up to ``linger_s`` more seconds (until it is read to its end)."""
+    log_read_to_end = threading.Event()
 
     def on_token(sample: zenoh.Sample) -> None:
         robot_id = keys.robot_id_of(str(sample.key_expr), n_robots=core.model.n_robots)
-        core.on_robot_token(robot_id, present=sample.kind != zenoh.SampleKind.DELETE)
+        present = sample.kind != zenoh.SampleKind.DELETE
+        if present and robot_id is not None:
+            desk.joined(robot_id)
+        core.on_robot_token(robot_id, present=present)
 
+    def serve_log(payload: bytes) -> tuple[bool, bytes]:
+        ok, reply = log_chunk(events_path, payload, complete=core.closed)
+        if ok and messages.decode(reply)["complete"]:
+            log_read_to_end.set()
+        return ok, reply
+
+    config = config_reply(core.config)
     n = core.model.n_robots
-    declared: list[Any] = [
+    robot_facing: list[Any] = [
         session.declare_queryable(keys.look_pattern, _serve_robot(keys, n, core.handle_look)),
         session.declare_queryable(keys.move_pattern, _serve_robot(keys, n, core.handle_move)),
-        session.declare_queryable(keys.world_control, _serve(core.handle_control)),
+        session.declare_queryable(keys.claim, _serve(_serve_fixed(desk.handle))),
         session.liveliness().declare_subscriber(keys.robot_alive_pattern, on_token, history=True),
+    ]
+    for_everyone: list[Any] = [
+        session.declare_queryable(keys.world_control, _serve(core.handle_control)),
+        session.declare_queryable(keys.world_config, _serve(_serve_fixed(lambda payload: (True, config)))),
+        session.declare_queryable(keys.world_log, _serve(_serve_fixed(serve_log))),
     ]
     scheduler = threading.Thread(target=_scheduler, args=(core,), name="world-scheduler", daemon=True)
     scheduler.start()
@@ -155,8 +222,15 @@ def run(core: WorldCore, session: zenoh.Session, keys: RunKeys, stop: threading.
     finally:
         core.shutdown(reason="stopped")  # no-op when a stop command already ended the run
         scheduler.join(timeout=5.0)
-        token.undeclare()
-        for d in declared:
+        token.undeclare()  # the robots still running see the world go
+        for d in robot_facing:
+            d.undeclare()
+        if linger_s > 0.0 and not stop.is_set():
+            log.info("run ended: serving the event log for up to %.0f s", linger_s)
+            deadline = time.monotonic() + linger_s
+            while not (log_read_to_end.is_set() or stop.is_set()) and time.monotonic() < deadline:
+                log_read_to_end.wait(0.2)
+        for d in for_everyone:
             d.undeclare()
 
 
@@ -167,9 +241,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s world %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    stop = stop_event()
+    stop = stop_event(watch_parent=args.lifetime == "parent")
+    if not (args.linger >= 0.0):
+        print(f"world: error: --linger must be >= 0, got {args.linger}", file=sys.stderr)
+        return 2
     try:
         config = RunConfig.load(args.config)
+        secrets = None if args.secrets is None else RunSecrets(directory=args.secrets, n_robots=config.n_robots)
+        desk = ClaimDesk(config, secrets=secrets)
         if (args.out / EVENTS_FILE).exists():  # the log is appended to: two runs in one would mix
             print(f"world: error: --out {args.out} already holds an event log ({EVENTS_FILE})", file=sys.stderr)
             return 2
@@ -190,9 +269,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"world: error: {exc}", file=sys.stderr)
             return 2
         try:
-            run(core, session, keys, stop)
+            run(core, session, keys, stop, desk=desk, events_path=args.out / EVENTS_FILE, linger_s=args.linger)
         finally:
             core.shutdown(reason="stopped")
+            (args.out / CLAIMS_FILE).write_text(json.dumps(desk.stats()) + "\n", encoding="utf-8")
     finally:
         session.close()
     return 0
