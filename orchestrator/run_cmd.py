@@ -30,6 +30,7 @@ from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, r
 from orchestrator.view_cmd import has_display
 from orchestrator.zenoh_run import INSECURE_WARNING, RunDriver
 from sim.schedulers import SCHEDULERS
+from transport.session import SessionSpec
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,58 @@ def add_parser(sub: Any) -> None:
         "(--engine sim: the same rules in simulated time, in this process). Results go to --out.",
         epilog="exit status: 0 gathered, 1 not gathered (time limit, a process failed), 2 bad options, 130 interrupted",
     )
+    add_run_options(p)
+    p.add_argument("--out", type=Path, default=None, help="results directory (default: runs/RUN_ID)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="rerun a resolved config.json, or a run directory's (other run options ignored)",
+    )
+    p.add_argument(
+        "--until",
+        choices=("gathered", "time-limit"),
+        default="gathered",
+        help="stop when gathered (default), or keep the swarm cycling until --time-limit (for measurements; "
+        "--engine zenoh)",
+    )
+    p.add_argument(
+        "--robot-stats",
+        action="store_true",
+        help="robots write OUT/stats/robot-K.json (query round trips; --engine zenoh)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no Zenoh authentication and no access control (for debugging with ad-hoc clients; --engine zenoh)",
+    )
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress lines (the outcome line is still printed)")
+    p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
+    p.add_argument(
+        "--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns (--engine zenoh)"
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="use this Zenoh router instead of an embedded one; OUT must hold the run's credentials "
+        "(gather3d credentials --out OUT, the router started with --run-dir OUT) unless --insecure",
+    )
+    p.add_argument(
+        "--zenoh-config", type=Path, default=None, metavar="FILE", help="with --connect: a JSON5 client config"
+    )
+    p.add_argument(
+        "--engine", choices=sim_run.ENGINES, default="zenoh", help="zenoh: real processes; sim: simulated time"
+    )
+    p.add_argument(
+        "--scheduler", choices=SCHEDULERS, default="async", help="who acts when (--engine sim; default: %(default)s)"
+    )
+    p.set_defaults(func=run)
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options that resolve a run (``gather3d run`` and ``gather3d world``): see :func:`config_from_args`."""
     p.add_argument(
         "--robots",
         "-n",
@@ -92,56 +145,27 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--algorithm", choices=sorted(RULES), default="gathering3d", help="robot rule (default: %(default)s)"
     )
-    p.add_argument("--out", type=Path, default=None, help="results directory (default: runs/RUN_ID)")
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="rerun a resolved config.json, or a run directory's (other run options ignored)",
-    )
     p.add_argument("--run-id", default=None, help="run id (letters, digits, _ . -; default: run-SEED-RANDOM)")
-    p.add_argument(
-        "--until",
-        choices=("gathered", "time-limit"),
-        default="gathered",
-        help="stop when gathered (default), or keep the swarm cycling until --time-limit (for measurements; "
-        "--engine zenoh)",
-    )
-    p.add_argument(
-        "--robot-stats",
-        action="store_true",
-        help="robots write OUT/stats/robot-K.json (query round trips; --engine zenoh)",
-    )
-    p.add_argument(
-        "--insecure",
-        action="store_true",
-        help="no Zenoh authentication and no access control (for debugging with ad-hoc clients; --engine zenoh)",
-    )
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress lines (the outcome line is still printed)")
-    p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
-    p.add_argument(
-        "--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns (--engine zenoh)"
-    )
-    p.add_argument(
-        "--engine", choices=sim_run.ENGINES, default="zenoh", help="zenoh: real processes; sim: simulated time"
-    )
-    p.add_argument(
-        "--scheduler", choices=SCHEDULERS, default="async", help="who acts when (--engine sim; default: %(default)s)"
-    )
-    p.set_defaults(func=run)
 
 
-def config_from_args(args: argparse.Namespace) -> RunConfig:
+def load_config(path: Path, *, flag: str = "--config") -> RunConfig:
+    """The :class:`RunConfig` in ``path`` (a ``config.json`` or a run directory); one-line ConfigError naming it."""
+    if path.is_dir():  # a run directory: the configuration it holds
+        path = path / CONFIG_FILE
+    try:
+        return RunConfig.load(path)
+    except OSError as exc:
+        raise ConfigError(f"{flag} {path}: cannot read it ({exc.strerror})") from None
+    except ConfigError as exc:  # name the file when the message does not (a bad field)
+        raise ConfigError(str(exc) if str(path) in str(exc) else f"{flag} {path}: {exc}") from None
+
+
+def config_from_args(args: argparse.Namespace, *, rerun: bool = True) -> RunConfig:
+    """The run the options describe: ``--config`` (a new run id when ``rerun``, unless ``--run-id``), or resolved."""
     if args.config is not None:
-        path: Path = args.config
-        if path.is_dir():  # a run directory: rerun the configuration it holds
-            path = path / CONFIG_FILE
-        try:
-            config = RunConfig.load(path)
-        except OSError as exc:
-            raise ConfigError(f"--config {path}: cannot read it ({exc.strerror})") from None
-        except ConfigError as exc:  # name the file when the message does not (a bad field)
-            raise ConfigError(str(exc) if str(path) in str(exc) else f"--config {path}: {exc}") from None
+        config = load_config(args.config)
+        if not rerun and args.run_id is None:
+            return config
         # A rerun is a new run: same configuration, its own id (runs may share a router).
         run_id = args.run_id or new_run_id(config.seed)
         return RunConfig.from_dict({**config.to_dict(), "run_id": run_id})
@@ -174,7 +198,27 @@ def prepare_out(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = config_from_args(args)
+    router: SessionSpec | None = None
+    if args.zenoh_config is not None and not args.connect:
+        raise ConfigError("--zenoh-config: only with --connect ROUTER")
+    if args.connect:
+        if args.engine == "sim":
+            raise ConfigError("--connect: zenoh engine only (drop --engine sim)")
+        router = SessionSpec(mode="client", connect=tuple(args.connect), config_file=args.zenoh_config)
+    if router is not None and not args.insecure:
+        # The router enforces the access control of one run: this one must be it, id included.
+        if args.out is None:
+            raise ConfigError(
+                "--connect: give --out OUT, where gather3d credentials wrote the run the router serves (or --insecure)"
+            )
+        if not (args.out / CONFIG_FILE).exists():
+            raise ConfigError(
+                f"--connect: {args.out} holds no run: gather3d credentials --config FILE --out {args.out} first, "
+                f"and the router started with --run-dir {args.out} (or --insecure)"
+            )
+        config = load_config(args.out / CONFIG_FILE, flag="--connect: the run in --out")
+    else:
+        config = config_from_args(args)
     out: Path = args.out if args.out is not None else Path("runs") / config.run_id
     sim_run.check_engine(args.engine, args.scheduler)
     check_fleet_size(config.n_robots, engine=args.engine)
@@ -204,5 +248,6 @@ def run(args: argparse.Namespace) -> int:
         observer=not args.no_observer,
         viewer=args.viewer,
         insecure=args.insecure,
+        router=router,
     )
     return driver.execute()

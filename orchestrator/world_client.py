@@ -18,13 +18,82 @@ from typing import Any
 import zenoh
 
 from gather3d import messages
-from gather3d.errors import ProtocolError, TransportError
+from gather3d.config import RunConfig
+from gather3d.errors import ConfigError, ProtocolError, TransportError
 from gather3d.keys import RunKeys
 
 log = logging.getLogger(__name__)
 
 ZENOH_TIMEOUT = b"Timeout"
 """The payload of the error reply Zenoh itself gives when no queryable answered in time."""
+MAX_CONFIG_BYTES = 8 * 1024 * 1024
+MAX_LOG_CHUNK_BYTES = 2 * 1024 * 1024
+ASK_PERIOD_S = 0.5
+
+
+def ask(session: zenoh.Session, key: str, payload: bytes, *, expect: str, timeout_s: float) -> messages.Message | None:
+    """One query on ``key``: the decoded ``expect`` reply; None when nothing answered (no queryable yet).
+
+    A refusal or an undecodable reply raises TransportError: every reply is untrusted.
+    """
+    for reply in session.get(key, payload=payload, timeout=timeout_s):
+        answer = reply.ok if reply.ok is not None else reply.err
+        if answer is None:
+            continue
+        data = answer.payload.to_bytes()
+        if reply.ok is None and data == ZENOH_TIMEOUT:
+            return None
+        limit = MAX_CONFIG_BYTES if expect == "run_config" else MAX_LOG_CHUNK_BYTES
+        try:
+            msg = messages.decode(data, expect=(expect, "error"), max_bytes=limit)
+        except ProtocolError as exc:
+            raise TransportError(f"{key}: undecodable reply: {exc}") from None
+        if msg["type"] == "error":
+            raise TransportError(f"{key}: refused: {msg.get('code')}: {str(msg.get('reason'))[:200]}")
+        return msg
+    return None
+
+
+def fetch_config(session: zenoh.Session, keys: RunKeys, *, timeout_s: float, abort: threading.Event) -> RunConfig:
+    """The run's configuration as the world serves it (``keys.world_config``), asked until the world
+    answers or ``timeout_s`` passes; TransportError on a timeout, an abort or a bad reply."""
+    deadline = time.monotonic() + timeout_s
+    while not abort.is_set():
+        msg = ask(session, keys.world_config, b"", expect="run_config", timeout_s=2.0)
+        if msg is not None:
+            try:
+                config = RunConfig.from_dict(msg.get("config"))  # type: ignore[arg-type]
+            except (ConfigError, TypeError, ValueError) as exc:
+                raise TransportError(f"the world served a bad run configuration: {str(exc)[:200]}") from None
+            if config.run_id != keys.run_id:
+                raise TransportError(f"the world of run {keys.run_id} served the configuration of {config.run_id!r}")
+            return config
+        if time.monotonic() >= deadline:
+            break
+        abort.wait(ASK_PERIOD_S)
+    raise TransportError(f"no world of run {keys.run_id} answered within {timeout_s:.0f} s")
+
+
+def fetch_log(session: zenoh.Session, keys: RunKeys, *, timeout_s: float) -> bytes:
+    """The whole event log from the world (``keys.world_log``), once the run has ended; TransportError
+    if the world does not serve it to its end within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    data = bytearray()
+    while time.monotonic() < deadline:
+        msg = ask(session, keys.world_log, messages.encode("log_read", offset=len(data)), expect="log_chunk",
+                  timeout_s=5.0)  # fmt: skip
+        if msg is None:
+            time.sleep(ASK_PERIOD_S)
+            continue
+        chunk = msg.get("data")
+        if not isinstance(chunk, bytes) or msg.get("offset") != len(data) or not isinstance(msg.get("complete"), bool):
+            raise TransportError("the world served a malformed piece of the event log")
+        data += chunk
+        if msg["complete"]:
+            return bytes(data)
+        if not chunk:  # the run has not ended yet: its last lines are on their way
+            time.sleep(ASK_PERIOD_S)
+    raise TransportError(f"the world did not serve its whole event log within {timeout_s:.0f} s ({len(data)} bytes)")
 
 
 class WorldClient:
@@ -43,6 +112,10 @@ class WorldClient:
             liveliness.declare_subscriber(keys.world_alive, self._on_world, history=True),
             liveliness.declare_subscriber(keys.robot_alive_pattern, self._on_robot, history=True),
         ]
+
+    @property
+    def run_id(self) -> str:
+        return self._keys.run_id
 
     def _on_world(self, sample: zenoh.Sample) -> None:
         with self._cond:

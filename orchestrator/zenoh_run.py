@@ -18,28 +18,27 @@ path. ``OUT/summary.json`` is computed from the world's event log.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from gather3d.config import CONFIG_FILE, SUMMARY_FILE, RobotSpec, RunConfig
+from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
-from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
-from gather3d.metrics import summarize
 from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
-from orchestrator.progress import Progress, status_line
+from orchestrator.progress import Progress
+from orchestrator.steering import Outcome, report, stop_world, wait_for_robots, watch, write_summary
 from orchestrator.world_client import WorldClient
-from transport.security import RunSecrets, router_security_settings
+from transport.security import SECRETS_DIR, RunSecrets, router_security_settings
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
 
 log = logging.getLogger(__name__)
@@ -50,9 +49,6 @@ INSECURE_WARNING = (
     "gather3d run: WARNING: --insecure: no authentication and no access control. Any process that reaches "
     "the router can move, crash or stop robots, fake the world and stop the run."
 )
-STATUS_PERIOD_S = 0.1
-STATUS_MISSES = 3
-"""Consecutive unanswered status queries (5 s each) after which the run is given up."""
 ROBOT_NICE = 19
 """Robots run at the lowest CPU priority, below the world and the router, which serve
 them all: with many more robots than cores, equal shares starve the world (measured
@@ -65,19 +61,6 @@ def fleet_settings(n_robots: int) -> dict[str, Any]:
         "transport/unicast/accept_pending": max(100, 2 * n_robots),
         "transport/unicast/max_sessions": max(1000, 2 * n_robots + 10),
     }
-
-
-@dataclass
-class Outcome:
-    """How the run ended, for the summary and the exit status."""
-
-    reason: str = "stopped"
-    error: str | None = None
-    interrupted: bool = False
-    ready_s: float | None = None
-    started: bool = False
-    last_status: dict[str, Any] = field(default_factory=dict)
-    shutdown: dict[str, Any] = field(default_factory=dict)
 
 
 class RunDriver:
@@ -94,8 +77,13 @@ class RunDriver:
         observer: bool = True,
         viewer: bool = False,
         insecure: bool = False,
+        router: SessionSpec | None = None,
     ) -> None:
+        """``router`` None: an embedded router (and new credentials in ``out/secrets``); else the
+        processes connect as ``router`` says, to a router serving this run (its credentials already
+        in ``out/secrets``, from ``gather3d credentials``, unless ``insecure``)."""
         self.config = config
+        self.router = router
         self.insecure = insecure
         self.with_observer = observer
         self.viewer = viewer
@@ -116,27 +104,14 @@ class RunDriver:
         handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.monotonic()
         try:
-            n = self.config.n_robots
-            endpoint = free_loopback_endpoint()
-            secrets = None if self.insecure else RunSecrets.create(self.out, n_robots=n)
-            settings = fleet_settings(n)
-            if secrets is not None:
-                settings.update(router_security_settings(secrets, self.keys, n_robots=n))
-            router = open_session(router_spec([endpoint], **settings))
-            try:
-                # Where to attach to this run (a viewer, a debugging client, the tests).
-                attach: dict[str, Any] = {"connect": endpoint, "run_id": self.config.run_id}
-                if secrets is not None:
-                    attach["credentials_dir"] = str(secrets.directory)
-                (self.out / ZENOH_FILE).write_text(json.dumps(attach) + "\n", encoding="utf-8")
-                child = SessionSpec(mode="client", connect=(endpoint,))
+            with self._router() as (child, secrets):
 
                 def as_(user: str) -> SessionSpec:
                     return child.with_credentials(None if secrets is None else secrets.path_for(user))
 
                 own = open_session(as_("orchestrator"))
                 try:
-                    client = WorldClient(own, keys=self.keys, n_robots=n)
+                    client = WorldClient(own, keys=self.keys, n_robots=self.config.n_robots)
                     self.observer = ObserverLauncher(own, keys=self.keys) if self.with_observer else None
                     group = ProcessGroup(self.out)
                     try:
@@ -150,8 +125,6 @@ class RunDriver:
                             self.observer.close()
                 finally:
                     own.close()
-            finally:
-                router.close()
         except (TransportError, ConfigError) as exc:  # credentials or the router could not be set up
             self.outcome.error = str(exc)
         finally:
@@ -160,6 +133,36 @@ class RunDriver:
                 signal.signal(s, h)
         self.progress.done()
         return self._report(wall_s)
+
+    @contextlib.contextmanager
+    def _router(self) -> Iterator[tuple[SessionSpec, RunSecrets | None]]:
+        """The children's session spec (without credentials) and the run's secrets, while the router is up."""
+        n = self.config.n_robots
+        if self.router is not None:
+            secrets = None if self.insecure else RunSecrets(directory=self.out / SECRETS_DIR, n_robots=n)
+            if secrets is not None and not secrets.dictionary_file.exists():
+                raise ConfigError(f"--connect: {secrets.directory} holds no credentials (gather3d credentials first)")
+            self._write_attach(self.router.connect, secrets)
+            yield self.router.with_credentials(None), secrets
+            return
+        endpoint = free_loopback_endpoint()
+        secrets = None if self.insecure else RunSecrets.create(self.out, n_robots=n)
+        settings = fleet_settings(n)
+        if secrets is not None:
+            settings.update(router_security_settings(secrets, self.keys, n_robots=n))
+        router = open_session(router_spec([endpoint], **settings))
+        try:
+            self._write_attach((endpoint,), secrets)
+            yield SessionSpec(mode="client", connect=(endpoint,)), secrets
+        finally:
+            router.close()
+
+    def _write_attach(self, endpoints: tuple[str, ...], secrets: RunSecrets | None) -> None:
+        """Where to attach to this run (a viewer, a debugging client, the tests): ``zenoh.json``."""
+        attach: dict[str, Any] = {"connect": endpoints[0] if endpoints else None, "run_id": self.config.run_id}
+        if secrets is not None:
+            attach["credentials_dir"] = str(secrets.directory)
+        (self.out / ZENOH_FILE).write_text(json.dumps(attach) + "\n", encoding="utf-8")
 
     # -- the run ----------------------------------------------------------------------
     def _drive(self, client: WorldClient, group: ProcessGroup, as_: Callable[[str], SessionSpec]) -> None:
@@ -187,53 +190,38 @@ class RunDriver:
         ready_timeout_s = 20.0 + 0.3 * n  # ~0.25 s of CPU to start each interpreter, on a shared machine
         self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
 
-        def ready() -> bool:
-            return len(client.robots_up) + len(client.robots_lost - client.robots_up) >= n or not world.running()
+        def world_failure() -> str | None:
+            if world.running():
+                return None
+            return f"the world exited with status {world.popen.returncode} (see logs/world.log)"
 
-        if not client.wait_for(ready, timeout_s=ready_timeout_s, abort=self.abort):
-            if self.abort.is_set():
-                return
-            dead = [r.name for r in robots if not r.running()]
-            raise TransportError(
-                f"only {len(client.robots_up)} of {n} robots were ready after {ready_timeout_s:.0f} s"
-                + (f" ({', '.join(dead[:5])} exited: see logs/)" if dead else "")
+        try:
+            ready = wait_for_robots(
+                client,
+                n_robots=n,
+                timeout_s=ready_timeout_s,
+                abort=self.abort,
+                progress=self.progress,
+                world_failure=world_failure,
             )
+        except TransportError as exc:
+            dead = [r.name for r in robots if not r.running()]
+            raise TransportError(f"{exc}" + (f" ({', '.join(dead[:5])} exited: see logs/)" if dead else "")) from None
+        if not ready:
+            return
         if self.observer is not None:
             self.observer.wait_ready(abort=self.abort)
         self.outcome.ready_s = time.monotonic() - t_spawn
-        reply = client.start()
-        self.outcome.started = True
-        t_start = time.monotonic()
-        self.progress.message(
-            f"{n} robots ready in {self.outcome.ready_s:.1f} s; run {config.run_id} started (t_s {reply.get('t_s')})"
+        watch(
+            client,
+            self.outcome,
+            n_robots=n,
+            time_limit_s=config.time_limit_s,
+            until_time_limit=self.until_time_limit,
+            abort=self.abort,
+            progress=self.progress,
+            world_failure=world_failure,
         )
-        missed = 0
-        while not self.abort.is_set():
-            if not world.running():
-                raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
-            try:
-                status = client.command("status")
-                missed = 0
-            except TransportError as exc:
-                # A world starved of CPU may answer late: give up only when it stays silent.
-                missed += 1
-                log.warning("status: %s", exc)
-                if missed >= STATUS_MISSES:
-                    raise
-                continue
-            self.outcome.last_status = status
-            elapsed_s = time.monotonic() - t_start
-            self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s))
-            gathered = bool(status.get("gathered")) and not status.get("pending_crashes")
-            if gathered and not self.until_time_limit:
-                self.outcome.reason = "gathered"
-                self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
-                return
-            if elapsed_s >= config.time_limit_s:
-                self.outcome.reason = "gathered" if gathered else "time_limit"
-                self.progress.show(status_line(status, n_robots=n, elapsed_s=elapsed_s), force=True)
-                return
-            self.abort.wait(STATUS_PERIOD_S)
 
     def _robot_args(self, robot_id: int) -> list[str]:
         """Robot ``robot_id``'s flags: its spec file (written before the robots start) and more."""
@@ -250,33 +238,13 @@ class RunDriver:
         """
         world = next((c for c in group.children if c.name == "world"), None)
         if world is not None and world.running() and client.world_up:
-            try:
-                client.command("stop", reason=self.outcome.reason, timeout_s=10.0)
-            except TransportError as exc:
-                log.warning("world stop: %s", exc)
+            stop_world(client, self.outcome)
         grace_s = 5.0 + 0.02 * self.config.n_robots
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
 
     # -- results ----------------------------------------------------------------------
     def _report(self, wall_s: float) -> int:
-        o = self.outcome
-        events_path = self.out / EVENTS_FILE
-        summary: dict[str, Any]
-        try:
-            summary = summarize(read_events(events_path), wall_s=wall_s)
-        except (ConfigError, ValueError) as exc:
-            summary = {"gathered": False, "error": f"no usable event log: {exc}", "wall_s": wall_s}
-        summary["orchestrator"] = {
-            "stop_reason": o.reason,
-            "interrupted": o.interrupted,
-            "error": o.error,
-            "ready_s": o.ready_s,
-            "world_reported_gathered": bool(o.last_status.get("gathered")),
-            "processes": o.shutdown,
-        }
-        (self.out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-        if o.error:
-            print(f"gather3d run: error: {o.error}", file=sys.stderr)
+        summary = write_summary(self.out, self.outcome, wall_s=wall_s)
         observer = self.observer.child if self.observer is not None else None
         if observer is not None and (observer.popen.returncode or 0) > 0:
             print(
@@ -284,20 +252,4 @@ class RunDriver:
                 f"{self.out}/{RECORDING_FILE} is missing or incomplete: gather3d record {self.out} rebuilds it",
                 file=sys.stderr,
             )
-        gathered = bool(summary.get("gathered"))
-        if gathered != bool(o.last_status.get("gathered")) and o.started and not o.error:
-            print("gather3d run: warning: the event log and the world's status disagree on gathering", file=sys.stderr)
-        if gathered:
-            p = summary["gathering_point"]
-            print(
-                f"gathered: {summary['alive']} live robot(s) of {summary['n_robots']} at "
-                f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) at t {summary['gathered_t_s']:.2f} s, "
-                f"{summary['epochs']} epoch(s), "
-                f"{sum(summary['cycles_per_robot'])} cycles; results in {self.out}"
-            )
-        else:
-            why = "interrupted" if o.interrupted else o.reason
-            print(f"not gathered ({why}); results in {self.out}")
-        if o.interrupted:
-            return 130
-        return 0 if gathered and not o.error else 1
+        return report(self.out, self.outcome, summary, prog="gather3d run")

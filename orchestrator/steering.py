@@ -1,0 +1,184 @@
+"""Steering a run whose world is up: wait for the robots, start, watch, stop, write the summary.
+
+Shared by ``gather3d run`` (:class:`orchestrator.zenoh_run.RunDriver`, which
+also starts the processes) and ``gather3d drive`` (processes started
+elsewhere). Everything goes through a :class:`~orchestrator.world_client.WorldClient`
+on the orchestrator's session; ``world_failure`` tells either caller's way of
+noticing that the world is gone (its process exited, or its token vanished).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gather3d.config import SUMMARY_FILE
+from gather3d.errors import ConfigError, TransportError
+from gather3d.eventlog import EVENTS_FILE, read_events
+from gather3d.metrics import summarize
+from orchestrator.progress import Progress, status_line
+from orchestrator.world_client import WorldClient
+
+log = logging.getLogger(__name__)
+
+STATUS_PERIOD_S = 0.1
+STATUS_MISSES = 3
+"""Consecutive unanswered status queries (5 s each) after which a run on one machine is given up."""
+READY_LINE_PERIOD_S = 1.0
+
+
+@dataclass
+class Outcome:
+    """How the run ended, for the summary and the exit status."""
+
+    reason: str = "stopped"
+    error: str | None = None
+    interrupted: bool = False
+    ready_s: float | None = None
+    started: bool = False
+    last_status: dict[str, Any] = field(default_factory=dict)
+    shutdown: dict[str, Any] = field(default_factory=dict)
+
+
+def wait_for_robots(
+    client: WorldClient,
+    *,
+    n_robots: int,
+    timeout_s: float,
+    abort: threading.Event,
+    progress: Progress,
+    world_failure: Callable[[], str | None],
+) -> bool:
+    """Wait until every robot has shown its token (up, or up and already lost), with a progress line.
+
+    False on ``abort``; TransportError when the world fails or after ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+
+    def ready() -> bool:
+        return len(client.robots_up | client.robots_lost) >= n_robots
+
+    while True:
+        failure = world_failure()
+        if failure is not None:
+            raise TransportError(failure)
+        if client.wait_for(ready, timeout_s=READY_LINE_PERIOD_S, abort=abort):
+            return True
+        if abort.is_set():
+            return False
+        left_s = deadline - time.monotonic()
+        if left_s <= 0.0:
+            raise TransportError(
+                f"only {len(client.robots_up)} of {n_robots} robots were ready after {timeout_s:.0f} s"
+            )
+        progress.show(f"waiting for robots: {len(client.robots_up)}/{n_robots} up ({left_s:.0f} s left)")
+
+
+def watch(
+    client: WorldClient,
+    outcome: Outcome,
+    *,
+    n_robots: int,
+    time_limit_s: float,
+    until_time_limit: bool,
+    abort: threading.Event,
+    progress: Progress,
+    world_failure: Callable[[], str | None],
+    status_misses: int = STATUS_MISSES,
+) -> None:
+    """Start the run, show progress, and return when it gathered, hit ``time_limit_s`` or ``abort`` is set.
+
+    ``status_misses`` consecutive unanswered status queries end it with TransportError.
+    """
+    reply = client.start()
+    outcome.started = True
+    t_start = time.monotonic()
+    ready_s = outcome.ready_s or 0.0
+    progress.message(
+        f"{n_robots} robots ready in {ready_s:.1f} s; run {client.run_id} started (t_s {reply.get('t_s')})"
+    )
+    missed = 0
+    while not abort.is_set():
+        failure = world_failure()
+        if failure is not None:
+            raise TransportError(failure)
+        try:
+            status = client.command("status")
+            missed = 0
+        except TransportError as exc:
+            # A world starved of CPU may answer late: give up only when it stays silent.
+            missed += 1
+            log.warning("status: %s", exc)
+            if missed >= status_misses:
+                raise
+            continue
+        outcome.last_status = status
+        elapsed_s = time.monotonic() - t_start
+        progress.show(status_line(status, n_robots=n_robots, elapsed_s=elapsed_s))
+        gathered = bool(status.get("gathered")) and not status.get("pending_crashes")
+        if gathered and not until_time_limit:
+            outcome.reason = "gathered"
+            progress.show(status_line(status, n_robots=n_robots, elapsed_s=elapsed_s), force=True)
+            return
+        if elapsed_s >= time_limit_s:
+            outcome.reason = "gathered" if gathered else "time_limit"
+            progress.show(status_line(status, n_robots=n_robots, elapsed_s=elapsed_s), force=True)
+            return
+        abort.wait(STATUS_PERIOD_S)
+
+
+def stop_world(client: WorldClient, outcome: Outcome) -> None:
+    """Ask the world to end the run (it logs ``run_end`` and tells the robots to stop); a failure is logged."""
+    try:
+        client.command("stop", reason=outcome.reason, timeout_s=10.0)
+    except TransportError as exc:
+        log.warning("world stop: %s", exc)
+
+
+def write_summary(out: Path, outcome: Outcome, *, wall_s: float) -> dict[str, Any]:
+    """``out/summary.json``: :func:`gather3d.metrics.summarize` of ``out/events.jsonl`` and how the run was steered."""
+    summary: dict[str, Any]
+    try:
+        summary = summarize(read_events(out / EVENTS_FILE), wall_s=wall_s)
+    except (ConfigError, ValueError) as exc:
+        summary = {"gathered": False, "error": f"no usable event log: {exc}", "wall_s": wall_s}
+    summary["orchestrator"] = {
+        "stop_reason": outcome.reason,
+        "interrupted": outcome.interrupted,
+        "error": outcome.error,
+        "ready_s": outcome.ready_s,
+        "world_reported_gathered": bool(outcome.last_status.get("gathered")),
+        "processes": outcome.shutdown,
+    }
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    return summary
+
+
+def report(out: Path, outcome: Outcome, summary: dict[str, Any], *, prog: str) -> int:
+    """The outcome lines (stdout; errors and warnings on stderr) and the exit status: 0 gathered, 1 not, 130."""
+    if outcome.error:
+        print(f"{prog}: error: {outcome.error}", file=sys.stderr)
+    gathered = bool(summary.get("gathered"))
+    if gathered != bool(outcome.last_status.get("gathered")) and outcome.started and not outcome.error:
+        print(f"{prog}: warning: the event log and the world's status disagree on gathering", file=sys.stderr)
+    if gathered:
+        p = summary["gathering_point"]
+        print(
+            f"gathered: {summary['alive']} live robot(s) of {summary['n_robots']} at "
+            f"({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) at t {summary['gathered_t_s']:.2f} s, "
+            f"{summary['epochs']} epoch(s), "
+            f"{sum(summary['cycles_per_robot'])} cycles; results in {out}"
+        )
+    else:
+        why = "interrupted" if outcome.interrupted else outcome.reason
+        print(f"not gathered ({why}); results in {out}")
+    if outcome.interrupted:
+        return 130
+    return 0 if gathered and not outcome.error else 1
