@@ -20,13 +20,18 @@ from orchestrator import (
     certs_cmd,
     credentials_cmd,
     decide_cmd,
+    drive_cmd,
+    observer_cmd,
     record_cmd,
     replay_cmd,
     report_cmd,
+    robots_cmd,
+    router_cmd,
     run_cmd,
     sweep_cmd,
     sweep_report_cmd,
     view_cmd,
+    world_cmd,
 )
 
 COMMANDS = [
@@ -40,6 +45,11 @@ COMMANDS = [
     sweep_report_cmd,
     certs_cmd,
     credentials_cmd,
+    router_cmd,
+    world_cmd,
+    robots_cmd,
+    observer_cmd,
+    drive_cmd,
 ]
 
 

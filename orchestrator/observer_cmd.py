@@ -1,0 +1,62 @@
+"""``gather3d observer``: record a run whose world runs elsewhere, from any router.
+
+Asks the world for the run's configuration (``--run-id``; no copy of
+``config.json`` needed), writes it to ``OUT/config.json`` and runs the
+observer (:mod:`observer.main`) into ``OUT`` (``recording.rrd``,
+``observer.json``). It stops at the run's end, when the world goes, on SIGINT
+or SIGTERM, not with its parent. ``--credentials``: the run's ``observer`` user.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+from pathlib import Path
+from typing import Any
+
+from gather3d.config import CONFIG_FILE
+from gather3d.errors import ConfigError
+from observer.main import main as observer_main
+from orchestrator.observer_launch import READY_TIMEOUT_S
+from orchestrator.robots_cmd import run_keys
+from orchestrator.world_client import fetch_config
+from transport.session import add_session_args, open_session, spec_from_args
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "observer",
+        help="record a run whose world runs elsewhere (recording.rrd)",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    p.add_argument("--run-id", required=True, help="the run's id")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="config.json, recording.rrd, observer.json")
+    p.add_argument("--viewer-url", default=None, metavar="URL", help="also stream to the Rerun viewer at URL")
+    p.add_argument(
+        "--wait-world",
+        type=float,
+        default=READY_TIMEOUT_S,
+        metavar="SECONDS",
+        help="how long to wait for the world to answer (default: %(default)s)",
+    )
+    add_session_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    keys = run_keys(args.run_id)
+    session = open_session(spec_from_args(args))
+    try:
+        config = fetch_config(session, keys, timeout_s=args.wait_world, abort=threading.Event())
+    finally:
+        session.close()
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    config.save(out / CONFIG_FILE)
+    argv = ["--config", str(out / CONFIG_FILE), "--out", str(out), "--lifetime", "own", *spec_from_args(args).to_args()]
+    if args.viewer_url:
+        argv += ["--viewer-url", args.viewer_url]
+    return observer_main(argv)
