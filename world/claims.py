@@ -30,8 +30,9 @@ from gather3d.errors import ConfigError, ProtocolError
 from transport.security import RunSecrets, robot_user
 
 MAX_CLAIM_BYTES = 256
-LOG_CHUNK_BYTES = 512 * 1024
-"""Bytes of the event log per reply (a 50-robot run's log is a few MB)."""
+LOG_CHUNK_BYTES = 128 * 1024
+"""Bytes of the event log per reply (a 50-robot run's log is a few MB): small enough that a reply
+is a few fragments, so a congested link rarely drops it (the reader asks again if it does)."""
 
 
 class ClaimDesk:

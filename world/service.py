@@ -56,6 +56,8 @@ from world.claims import ClaimDesk, config_reply, log_chunk
 from world.core import Respond, WorldCore
 
 CLAIMS_FILE = "claims.json"
+LOG_READ_GRACE_S = 5.0
+"""How long the world lingers after its log was read to the end (a lost reply is asked again)."""
 
 log = logging.getLogger("world")
 
@@ -230,6 +232,9 @@ def run(
             deadline = time.monotonic() + linger_s
             while not (log_read_to_end.is_set() or stop.is_set()) and time.monotonic() < deadline:
                 log_read_to_end.wait(0.2)
+            # The last reply may be lost on its way (a reply is dropped when a link's queue is full):
+            # the reader asks again, so serve a little longer.
+            stop.wait(max(0.0, min(LOG_READ_GRACE_S, deadline - time.monotonic())))
         for d in for_everyone:
             d.undeclare()
 
