@@ -24,6 +24,7 @@ import signal
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -142,8 +143,10 @@ def claim_all(
 
         sub = session.liveliness().declare_subscriber(keys.world_alive, on_world, history=True)
         try:
-            if not world_up.wait(args.wait_world) or stop.is_set():
-                raise TransportError(f"no world of run {keys.run_id} within {args.wait_world:.0f} s")
+            deadline = time.monotonic() + args.wait_world
+            while not world_up.wait(0.2):
+                if stop.is_set() or time.monotonic() >= deadline:
+                    raise TransportError(f"no world of run {keys.run_id} within {args.wait_world:.0f} s")
             return [claim(session, keys, robot_id) for robot_id in wanted]
         finally:
             sub.undeclare()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -155,6 +156,35 @@ def test_processes_started_by_hand_outlive_their_parent_and_run_children_do_not(
         assert _alive(own_pid), "gather3d world died with its parent"
     finally:
         session.close()
+
+
+def test_a_robot_host_stops_its_robots_cleanly_on_sigterm(tmp_path: Path, spawn: Callable[..., Child]) -> None:
+    hub = _loopback_host("hub")
+    router = spawn(hub.gather3d("router", "--listen", hub.endpoint), name="router")
+    wait_for(lambda: "READY" in router.output() or router.proc.poll() is not None, what="the router")
+    world = spawn(hub.gather3d("world", "--out", str(tmp_path / "w"), "--run-id", "term", "--robots", "3",
+                               "--connect", hub.endpoint), name="world")  # fmt: skip
+    work = tmp_path / "robots"
+    robots = spawn(hub.gather3d("robots", "--claim", "2", "--run-id", "term", "--work-dir", str(work),
+                                "--connect", hub.endpoint), name="robots")  # fmt: skip
+    wait_for(lambda: "started" in robots.output() or robots.proc.poll() is not None, what="the claims")
+    pids = json.loads((work / "processes.json").read_text())
+    assert sorted(pids) == ["robot-0", "robot-1"]
+    session = open_session(SessionSpec(connect=(hub.endpoint,)))
+    try:
+        for k in (0, 1):
+            wait_for(lambda k=k: any(x.ok for x in session.liveliness().get(RunKeys("term").robot_alive(k),
+                                                                             timeout=1.0)),
+                     timeout_s=30.0, what=f"robot {k}")  # fmt: skip
+    finally:
+        session.close()
+    robots.proc.send_signal(signal.SIGTERM)  # the launcher only, as docker stop does
+    assert wait_exit(robots, timeout_s=30.0) == 0, robots.output()
+    assert not any(_alive(pid) for pid in pids.values())
+    for k in (0, 1):
+        log = (work / "logs" / f"robot-{k}.log").read_text()
+        assert "Traceback" not in log, log
+    assert world.proc.poll() is None, "the world goes on: its robots crashed, it was not stopped"
 
 
 def _alive(pid: int) -> bool:

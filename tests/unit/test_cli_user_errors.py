@@ -278,3 +278,18 @@ def test_sweep_report_of_a_sweep_whose_every_run_failed_says_so(tmp_path: Path) 
     row = "sw-1,zenoh,gathering3d,3,0,random,0.1,rigid,async,ball,0,5.0,error,RuntimeError: no summary"
     (tmp_path / "results.csv").write_text(f"{head}\n{row}\n")
     refused(gather3d("sweep-report", "results.csv", cwd=tmp_path), says="every one of the 1 run(s) failed")
+
+
+def test_the_per_host_commands_refuse_bad_options_in_one_line_before_connecting(tmp_path: Path) -> None:
+    connect = ("--connect", "tcp/127.0.0.1:9")  # nothing listens there: these must fail before trying
+    refused(gather3d("robots", "--ids", "4-2", "--run-id", "r", *connect, cwd=tmp_path), says="goes backwards")
+    refused(gather3d("robots", "--claim", "0", "--run-id", "r", *connect, cwd=tmp_path), says="--claim must be")
+    refused(gather3d("drive", "--run-id", "bad id!", "--out", "d", *connect, cwd=tmp_path), says="--run-id")
+    refused(gather3d("drive", "--run-id", "r", "--out", "d", "--time-limit", "0", *connect, cwd=tmp_path),
+            says="--time-limit must be > 0")  # fmt: skip
+    refused(gather3d("observer", "--run-id", "x/y", "--out", "o", *connect, cwd=tmp_path), says="--run-id")
+    refused(gather3d("world", "--out", "w", "--robots", "0", *connect, cwd=tmp_path), says="--robots must be >= 1")
+    refused(gather3d("router", "--router-index", "1", "--listen", "tcp/127.0.0.1:0", cwd=tmp_path),
+            says="--router-index needs --run-dir")  # fmt: skip
+    refused(gather3d("run", "--zenoh-config", "x.json5", "--out", "r", cwd=tmp_path), says="only with --connect")
+    assert not any((tmp_path / name).exists() for name in ("d", "o", "w", "r"))
