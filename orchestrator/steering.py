@@ -32,6 +32,7 @@ STATUS_PERIOD_S = 0.1
 STATUS_MISSES = 3
 """Consecutive unanswered status queries (5 s each) after which a run on one machine is given up."""
 READY_LINE_PERIOD_S = 1.0
+MISS_PERIOD_S = 1.0
 
 
 @dataclass
@@ -113,11 +114,14 @@ def watch(
             status = client.command("status")
             missed = 0
         except TransportError as exc:
-            # A world starved of CPU may answer late: give up only when it stays silent.
+            # A world starved of CPU may answer late: give up only when it stays silent. A miss
+            # takes at least MISS_PERIOD_S: a query nobody serves (the world's link closed, being
+            # reopened) fails at once, and would otherwise use up every miss in a millisecond.
             missed += 1
             log.warning("status: %s", exc)
             if missed >= status_misses:
                 raise
+            abort.wait(MISS_PERIOD_S)
             continue
         outcome.last_status = status
         elapsed_s = time.monotonic() - t_start

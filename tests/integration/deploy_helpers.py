@@ -74,9 +74,11 @@ def deploy(
     drive_host: Host,
     per_host_routers: bool,
     zenoh_config: Path | None = None,
+    router_zenoh_config: Path | None = None,
 ) -> Deployment:
     """Start everything (routers first, drive last); returns once drive runs (wait on ``children["drive"]``).
 
+    ``zenoh_config`` goes to every process, ``router_zenoh_config`` (default: the same) to the routers.
     The first robot host runs ``--ids 0-(k-1)`` (k = half the robots), the
     others share the rest with ``--claim``.
     """
@@ -91,12 +93,14 @@ def deploy(
     assert creds.proc.wait(timeout=60) == 0, creds.output()
     secrets = run_dir / "secrets"
     extra = ["--zenoh-config", str(zenoh_config)] if zenoh_config is not None else []
+    router_config = router_zenoh_config or zenoh_config
+    router_extra = ["--zenoh-config", str(router_config)] if router_config is not None else []
     dep = Deployment(run_dir=run_dir, results=tmp_path / "results", observer_dir=tmp_path / "observer", config=config)
     hosts = [router_host, world_host, *robot_hosts, observer_host, drive_host]
     routers = [router_host] + ([h for h in dict.fromkeys(hosts) if h != router_host] if per_host_routers else [])
     for index, host in enumerate(routers):
         args = ["router", "--listen", f"tcp/{'0.0.0.0' if host.prefix else host.address}:{host.port}",
-                "--run-dir", str(run_dir), "--router-index", str(index), *extra]  # fmt: skip
+                "--run-dir", str(run_dir), "--router-index", str(index), *router_extra]  # fmt: skip
         if index > 0:
             args += ["--connect", router_host.endpoint, "--credentials", str(secrets / "router.json")]
         router = spawn(host.gather3d(*args), name=f"router-{host.name}")

@@ -34,13 +34,13 @@ pytestmark = pytest.mark.integration
 
 ROLES = ("hub", "world", "robots-a", "robots-b", "observer", "drive")
 SUBNET = "10.213.0"
-LEASE_CONFIG = """{
+ROUTER_CONFIG = """{
   transport: { link: { tx: {
-    // Notice a cut link within ~2 s instead of Zenoh's default 10 s lease.
-    lease: 2000, keep_alive: 4,
-    // A message that must not be dropped (move_end, control) waits at most 0.5 s for a link whose
-    // queue is full (a cut host's) before that link is closed; Zenoh's default, 5 s, stalls the
-    // router's traffic from the world, hence the whole run, that long for each such message.
+    // As deploy/router.json5: a message that must not be dropped (move_end, a reply) waits at most
+    // 0.5 s for a link whose queue is full (a cut host's) before that link is closed; Zenoh's
+    // default, 5 s, stalls the router's traffic from the world, hence the whole run, that long.
+    // (Leases stay at Zenoh's 10 s: shorter ones, 2 s, made the router's stall while it gives up
+    // on a cut link long enough for healthy robots to be declared crashed.)
     queue: { congestion_control: { block: { wait_before_close: 500000 } } },
   } } },
 }
@@ -117,14 +117,14 @@ def network() -> Iterator[Network]:
 
 def _deploy(net: Network, spawn: Callable[..., Child], tmp_path: Path, *, per_host_routers: bool,
             speed: float = 16.0) -> Deployment:  # fmt: skip
-    lease = tmp_path / "lease.json5"
-    lease.write_text(LEASE_CONFIG)
+    router_config = tmp_path / "router.json5"
+    router_config.write_text(ROUTER_CONFIG)
     config = fast_config(f"netns-{net.tag}", 8)
     config = type(config).from_dict({**config.to_dict(), "speed": speed})
     h = net.hosts
     return deploy(spawn, tmp_path, config=config, router_host=h["hub"], world_host=h["world"],
                   robot_hosts=[h["robots-a"], h["robots-b"]], observer_host=h["observer"], drive_host=h["drive"],
-                  per_host_routers=per_host_routers, zenoh_config=lease)  # fmt: skip
+                  per_host_routers=per_host_routers, router_zenoh_config=router_config)  # fmt: skip
 
 
 def _gathered(dep: Deployment) -> dict[str, object]:
