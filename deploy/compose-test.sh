@@ -146,6 +146,7 @@ t0=$(date +%s)
 # The build's RUN steps reach the package index through the host's network (no docker0 here).
 docker build --network host -q -f "$CTX/deploy/Dockerfile" -t "$IMAGE" "$CTX" >"$WORK/build.log" 2>&1 \
   || { say "ERROR: the image did not build:"; tail -20 "$WORK/build.log"; exit 1; }
+docker image prune -f >/dev/null 2>&1 || true  # earlier builds' layers: the cache stays one image's size
 SIZE=$(docker image inspect -f '{{.Size}}' "$IMAGE")
 say "image $IMAGE built in $(( $(date +%s) - t0 )) s: $(( SIZE / 1000000 )) MB"
 
