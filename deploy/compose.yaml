@@ -38,7 +38,8 @@ services:
       router: {condition: service_healthy}
     healthcheck:
       # The world opens its event log once its session is up, just before it declares itself.
-      test: ["CMD", "test", "-e", "/srv/run/events.jsonl"]
+      # (events.jsonl today, events.msgpack with the binary log: whichever the image writes.)
+      test: ["CMD-SHELL", "ls /srv/run/events.* >/dev/null 2>&1"]
       interval: 1s
       timeout: 2s
       retries: 60
