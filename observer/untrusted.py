@@ -1,6 +1,6 @@
 """What the observer accepts from other processes: every message is checked before it changes anything.
 
-The world's events (published live, or the lines of ``events.jsonl`` for a
+The world's events (published live, or the records of the event log for a
 rebuild) and the robots' decision telemetry come from other processes, any of
 which may be buggy or hostile. :func:`event_message`, :func:`check_event` and
 :func:`telemetry_message` return what the observer may use as it is (the

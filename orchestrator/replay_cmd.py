@@ -1,6 +1,6 @@
 """``gather3d replay RUN_DIR``: feed every logged Look back through the rule and check the logged decisions.
 
-For each ``look`` event of ``RUN_DIR/events.jsonl`` whose ``decision`` was
+For each ``look`` event of ``RUN_DIR/events.msgpack`` whose ``decision`` was
 logged (same robot, ``look_msg_id``), the robot is rebuilt from
 ``RUN_DIR/config.json`` as both engines build it (its frame from
 ``default_rng([seed, k])``), the served snapshot (rebuilt from the log by

@@ -1,6 +1,6 @@
 """``gather3d run --engine sim``: the same run directory as the zenoh engine, from the sim engine.
 
-``OUT/config.json`` (written by the caller), ``OUT/events.jsonl`` and
+``OUT/config.json`` (written by the caller), ``OUT/events.msgpack`` and
 ``OUT/summary.json`` (with ``engine`` = ``"sim"`` and the ``scheduler``), so
 ``record``, ``report``, ``replay`` and sweeps read both engines' runs alike.
 Times in the log are simulated seconds; ``wall_s`` is what the run cost.

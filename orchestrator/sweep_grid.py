@@ -152,9 +152,7 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     unknown = sorted(set(data) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(f"sweep file: unknown field(s) {', '.join(unknown)} (known: {', '.join(TOP_KEYS)})")
-    if "grid" not in data:
-        raise ConfigError("sweep file: no [grid] table, so nothing to sweep (give at least one key, e.g. n = [5, 10])")
-    grid = data["grid"]
+    grid = data.get("grid", {})
     if not isinstance(grid, dict):
         raise ConfigError("sweep file: [grid] must be a table")
     bad = sorted(set(grid) - set(GRID_KEYS))
@@ -175,6 +173,8 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     expect = data.get("expect")
     if expect is not None and expect not in EXPECTATIONS:
         raise ConfigError(f"expect must be one of {', '.join(EXPECTATIONS)}, got {expect!r}")
+    if "grid" not in data:
+        raise ConfigError("sweep file: no [grid] table, so nothing to sweep (give at least one key, e.g. n = [5, 10])")
 
     engines = _list(grid, "engine")
     _choices(engines, "engine", ("sim", "zenoh"))

@@ -16,7 +16,7 @@ ids (1, 2, 3, ... per robot, a Look then its Move).
 A scheduler (:mod:`sim.schedulers`) decides when each robot Looks and Moves,
 through :meth:`SimEngine.advance_to`, :meth:`SimEngine.look` and
 :meth:`SimEngine.move`. Times are simulated seconds since the start; the run
-directory gets ``events.jsonl`` (written by the world core) and the caller
+directory gets ``events.msgpack`` (written by the world core) and the caller
 writes ``summary.json`` from it with :func:`gather3d.metrics.summarize`.
 Nothing reads the wall clock except to report ``wall_s``: the same config and
 scheduler give the same event log, byte for byte.

@@ -46,7 +46,7 @@ def run_sim(
 ) -> SimResult:
     """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
 
-    Writes ``events.jsonl`` and (``write_summary``) ``summary.json``; the
+    Writes ``events.msgpack`` and (``write_summary``) ``summary.json``; the
     summary is computed from the written log, as the zenoh engine's is, plus
     ``engine`` = ``"sim"``, ``scheduler`` and the engine's own counters
     (``sim.look_budget_exhausted``: the guard of ``max_cycles_per_robot``

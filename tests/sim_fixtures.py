@@ -58,7 +58,7 @@ def simulate(
     max_events: int = 20000,
     until_gathered: bool = True,
 ) -> SimRun:
-    """Run ``config`` on the sim engine (async scheduler) and write ``run_dir/{config.json,events.jsonl}``.
+    """Run ``config`` on the sim engine (async scheduler) and write ``run_dir/{config.json,events.msgpack}``.
 
     The world's own core writes the log, so its events are the zenoh world's,
     field for field. With ``until_gathered`` False the swarm keeps cycling

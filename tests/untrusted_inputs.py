@@ -2,7 +2,7 @@
 
 - :func:`valid_run`: a real run made by the sim engine (``sim.run.run_sim``: the world
   process's own core and the robots' own Compute step), its ``config.json`` and
-  ``events.jsonl``, and the decision telemetry the robots would publish (world axes at
+  ``events.msgpack``, and the decision telemetry the robots would publish (world axes at
   the robot, as docs/protocol.md says; computed here with the run's rule in a frame
   whose axes are the world's, a legal robot frame).
 - :func:`hostile_events` and :func:`hostile_telemetry`: labelled payloads (and keys)

@@ -359,3 +359,18 @@ def test_config_json_is_the_whole_run_and_config_reruns_it_bit_for_bit(tmp_path:
     (tmp_path / "old.json").write_text(json.dumps(old))
     loaded = RunConfig.load(tmp_path / "old.json")
     assert (loaded.engine, loaded.scheduler) == ("zenoh", "async")
+
+
+def test_the_per_host_commands_refuse_bad_options_in_one_line_before_connecting(tmp_path: Path) -> None:
+    connect = ("--connect", "tcp/127.0.0.1:9")  # nothing listens there: these must fail before trying
+    refused(gather3d("robots", "--ids", "4-2", "--run-id", "r", *connect, cwd=tmp_path), says="goes backwards")
+    refused(gather3d("robots", "--claim", "0", "--run-id", "r", *connect, cwd=tmp_path), says="--claim must be")
+    refused(gather3d("drive", "--run-id", "bad id!", "--out", "d", *connect, cwd=tmp_path), says="--run-id")
+    refused(gather3d("drive", "--run-id", "r", "--out", "d", "--time-limit", "0", *connect, cwd=tmp_path),
+            says="--time-limit must be > 0")  # fmt: skip
+    refused(gather3d("observer", "--run-id", "x/y", "--out", "o", *connect, cwd=tmp_path), says="--run-id")
+    refused(gather3d("world", "--out", "w", "--robots", "0", *connect, cwd=tmp_path), says="--robots must be >= 1")
+    refused(gather3d("router", "--router-index", "1", "--listen", "tcp/127.0.0.1:0", cwd=tmp_path),
+            says="--router-index needs --run-dir")  # fmt: skip
+    refused(gather3d("run", "--zenoh-config", "x.json5", "--out", "r", cwd=tmp_path), says="only with --connect")
+    assert not any((tmp_path / name).exists() for name in ("d", "o", "w", "r"))
