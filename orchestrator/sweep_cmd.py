@@ -194,12 +194,24 @@ def expectation_met(row: dict[str, Any], expect: str | None) -> bool | None:
 class SweepProgress:
     """A progress bar with an ETA on ``stream``; a plain line now and then when it is not a terminal."""
 
-    def __init__(self, stream: IO[str], *, total: int, already: int, enabled: bool = True) -> None:
+    def __init__(
+        self,
+        stream: IO[str],
+        *,
+        total: int,
+        already: int,
+        enabled: bool = True,
+        todo_by_engine: dict[str, int] | None = None,
+    ) -> None:
         self.stream = stream
         self.total = total
         self.done = already
         self.already = already
         self.failed = 0
+        # The engines' pools run side by side at very different paces (a sim run takes milliseconds,
+        # a zenoh run seconds): each gets its own rate, and the ETA is the slowest pool's.
+        self.todo = dict(todo_by_engine or {"": total - already})
+        self.new_by_engine = dict.fromkeys(self.todo, 0)
         self.enabled = enabled
         self.tty = stream.isatty()
         self.t0 = time.monotonic()
@@ -209,15 +221,30 @@ class SweepProgress:
         width = 30
         share = self.done / self.total if self.total else 1.0
         bar = "#" * int(width * share) + "." * (width - int(width * share))
-        new = self.done - self.already
         elapsed = time.monotonic() - self.t0
-        left = self.total - self.done
-        eta = "--" if new == 0 else _duration(elapsed / new * left)
-        return f"[{bar}] {self.done}/{self.total} runs, {self.failed} failed, {_duration(elapsed)} elapsed, ETA {eta}"
+        return (
+            f"[{bar}] {self.done}/{self.total} runs, {self.failed} failed, {_duration(elapsed)} elapsed, "
+            f"ETA {self.eta(elapsed)}"
+        )
 
-    def update(self, *, failed: bool) -> None:
+    def eta(self, elapsed: float) -> str:
+        """The time left: for each engine with runs left, its runs left at its own pace so far; the
+        longest ("--" while an engine with runs left has finished none: no pace to go by)."""
+        left_s = 0.0
+        for engine, todo in self.todo.items():
+            done = self.new_by_engine[engine]
+            if todo - done <= 0:
+                continue
+            if done == 0:
+                return "--"
+            left_s = max(left_s, elapsed / done * (todo - done))
+        return _duration(left_s)
+
+    def update(self, *, failed: bool, engine: str = "") -> None:
         self.done += 1
         self.failed += failed
+        key = engine if engine in self.new_by_engine else next(iter(self.new_by_engine))
+        self.new_by_engine[key] += 1
         if not self.enabled:
             return
         now = time.monotonic()
@@ -310,7 +337,10 @@ def run_sweep(
     # Finished rows are kept; error rows (a zenoh run that failed to start, say) are tried again.
     done = {r["key"]: r for r in previous if r.get("status") == "ok"}
     todo = [p for p in spec.runs if p.key not in done]
-    bar = SweepProgress(stream, total=len(spec.runs), already=len(done), enabled=progress)
+    todo_by_engine = {e: sum(1 for p in todo if p.engine == e) for e in sorted({p.engine for p in todo})}
+    bar = SweepProgress(
+        stream, total=len(spec.runs), already=len(done), enabled=progress, todo_by_engine=todo_by_engine or None
+    )
     if progress and done:
         stream.write(f"resuming: {len(done)} of {len(spec.runs)} runs already done in {out}\n")
     try:
@@ -322,7 +352,7 @@ def run_sweep(
                 f.flush()
                 os.fsync(f.fileno())
                 done[row["key"]] = row
-                bar.update(failed=row["status"] != "ok" or met is False)
+                bar.update(failed=row["status"] != "ok" or met is False, engine=str(row.get("engine", "")))
     finally:
         bar.finish()
         rows = [done[p.key] for p in spec.runs if p.key in done]

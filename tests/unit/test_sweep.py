@@ -207,3 +207,18 @@ def test_sweep_report_never_pools_what_differs_against_f() -> None:
     low, high = wilson(8, 10)
     assert abs(low - 0.4902) < 1e-3
     assert abs(high - 0.9433) < 1e-3
+
+
+def test_the_eta_of_a_mixed_grid_goes_by_each_engines_own_pace() -> None:
+    """24 fast sim runs done of 48 used to give an ETA of seconds while the slow zenoh ones were still to come."""
+    import io
+
+    from orchestrator.sweep_cmd import SweepProgress
+
+    bar = SweepProgress(io.StringIO(), total=48, already=0, enabled=False, todo_by_engine={"sim": 40, "zenoh": 8})
+    for _ in range(24):
+        bar.update(failed=False, engine="sim")
+    assert bar.eta(elapsed=2.0) == "--"  # no zenoh run finished yet: no pace to go by
+    bar.update(failed=False, engine="zenoh")
+    # zenoh: 1 done in 20 s, 7 left -> 140 s; sim: 24 done in 20 s, 16 left -> 13 s: the slower one.
+    assert bar.eta(elapsed=20.0) == "2m20s"
