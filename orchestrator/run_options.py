@@ -264,6 +264,11 @@ def resolve(req: RunRequest) -> RunConfig:
         raise ConfigError(f"--speed must be a finite number > 0, got {speed!r}")
     horizon_s = size / speed
     if req.crash is not None:
+        if file_crashes:  # two plans for one run: neither may silently win
+            raise ConfigError(
+                f"--crash {req.crash} and the crashes of scenario file {req.scenario}: give one "
+                "(drop --crash, or the file's crashes)"
+            )
         crashes = parse_crash_plan(req.crash, n_robots=n, seed=req.seed, horizon_s=horizon_s)
     else:
         crashes = _file_crashes(file_crashes, path=req.scenario, n_robots=n, seed=req.seed, horizon_s=horizon_s)

@@ -74,8 +74,12 @@ def test_a_toml_scenario_file_with_a_crash_plan(tmp_path: Path) -> None:
     assert config.positions == ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
     assert config.crashes == (CrashSpec(robot_id=1, at_s=0.5),)
     assert config.scenario == "s"
-    # --crash on the command line wins over the file's plan.
-    assert resolve(RunRequest(scenario=str(f), crash="2@g")).crashes == (
+    # --crash beside the file's plan is refused, not silently preferred; without a plan in the file it applies.
+    with pytest.raises(ConfigError, match=r"--crash 2@g and the crashes of scenario file .*s.toml: give one"):
+        resolve(RunRequest(scenario=str(f), crash="2@g"))
+    g = tmp_path / "plain.toml"
+    g.write_text("positions = [[0, 0, 1], [1, 0, 0], [0, 1, 0]]\n")
+    assert resolve(RunRequest(scenario=str(g), crash="2@g")).crashes == (
         CrashSpec(robot_id=2, at_s=0.0, after_gathering=True),
     )
 
