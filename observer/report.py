@@ -17,10 +17,12 @@ else the summary is computed from the log); all points are in the world frame.
 
 from __future__ import annotations
 
+import base64
+import html
 import json
 import math
 import textwrap
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +39,7 @@ from gather3d.metrics import summarize
 from observer.state import SwarmState
 
 REPORT_FILE = "report.md"
+HTML_FILE = "report.html"
 TRAJECTORIES_PNG = "trajectories.png"
 METRICS_PNG = "metrics.png"
 
@@ -61,6 +64,7 @@ class Replay:
     diameter_live: list[float] = field(default_factory=list)
     top_plane: list[int] = field(default_factory=list)
     top_height: list[float] = field(default_factory=list)
+    cycles_done: list[int] = field(default_factory=list)
     crash_t_s: list[float] = field(default_factory=list)
     gathered_t_s: float | None = None
 
@@ -99,6 +103,7 @@ def replay(events: Iterable[Event], *, span_s: float | None = None) -> Replay:
         out.diameter_live.append(m.diameter_live)
         out.top_plane.append(m.top_plane_positions)
         out.top_height.append(m.top_height)
+        out.cycles_done.append(state.counts()[0])
 
     for e in events:
         kind = e["kind"]
@@ -199,13 +204,15 @@ def draw_trajectories(r: Replay, path: Path, *, title: str) -> None:
     plt.close(fig)
 
 
-def draw_metrics(r: Replay, path: Path, *, title: str, simulated: bool = False) -> None:
+def draw_metrics(
+    r: Replay, path: Path, *, title: str, simulated: bool = False, epochs: Sequence[tuple[float, float]] = ()
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), dpi=110, sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), dpi=110, sharex=True)
     t = np.array(r.t_s)
     axes[0].plot(t, r.diameter, color="black", label="all robots", drawstyle="steps-post")
     if r.crash_t_s:
@@ -218,7 +225,12 @@ def draw_metrics(r: Replay, path: Path, *, title: str, simulated: bool = False) 
     axes[1].set_ylim(bottom=0)
     axes[2].plot(t, r.top_height, color="#1f8a5b", drawstyle="steps-post")
     axes[2].set_ylabel("top height (z)")
-    axes[2].set_xlabel(
+    axes[3].plot(t, r.cycles_done, color="#555555", drawstyle="steps-post")
+    axes[3].set_ylabel("cycles done\n(all robots)")
+    axes[3].set_ylim(bottom=0)
+    for k, (_, end) in enumerate(epochs):  # the epochs' ends (the first starts at 0)
+        axes[3].axvline(end, color="#7a3fb8", linestyle=":", linewidth=1, label="epoch end" if k == 0 else None)
+    axes[3].set_xlabel(
         "simulated time since the start (s, the sim engine's clock)" if simulated else "wall time since the start (s)"
     )
     for ax in axes:
@@ -229,6 +241,8 @@ def draw_metrics(r: Replay, path: Path, *, title: str, simulated: bool = False) 
             ax.axvline(r.gathered_t_s, color=GATHER_COLOUR, linewidth=2, label="gathered")
     # Above the panels, not over the curves (the "all robots" line ran under it).
     handles, labels = axes[0].get_legend_handles_labels()
+    more = axes[3].get_legend_handles_labels()
+    handles, labels = handles + more[0][:1], labels + more[1][:1]  # the epoch line once
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.91), ncol=max(1, len(labels)),
                frameon=False)  # fmt: skip
     fig.suptitle(title)
@@ -298,6 +312,7 @@ class ReportFiles:
     report: Path
     trajectories: Path
     metrics: Path
+    html: Path
 
 
 def write_report(run_dir: Path, *, progress: LogProgress | None = None) -> ReportFiles:
@@ -328,10 +343,12 @@ def write_report(run_dir: Path, *, progress: LogProgress | None = None) -> Repor
     config = _run_config(run_dir, path)
     params = run_parameters(config, summary)
     title = f"run {summary.get('run_id')}: {summary.get('n_robots')} robots, {verdict}"
-    files = ReportFiles(run_dir / REPORT_FILE, run_dir / TRAJECTORIES_PNG, run_dir / METRICS_PNG)
+    files = ReportFiles(run_dir / REPORT_FILE, run_dir / TRAJECTORIES_PNG, run_dir / METRICS_PNG, run_dir / HTML_FILE)
     simulated = (config is not None and config.engine == "sim") or summary.get("engine") == "sim"
     draw_trajectories(r, files.trajectories, title="\n".join([title, *textwrap.wrap(params, 190)]))
-    draw_metrics(r, files.metrics, title="\n".join([title, *textwrap.wrap(params, 95)]), simulated=simulated)
+    intervals = [(float(a), float(b)) for a, b in summary.get("epoch_intervals_s") or []]
+    draw_metrics(r, files.metrics, title="\n".join([title, *textwrap.wrap(params, 95)]), simulated=simulated,
+                 epochs=intervals)  # fmt: skip
     lines = [f"# {title}", "", f"*{params}*", "", "| | |", "| --- | --- |"]
     lines += [f"| {k} | {v} |" for k, v in summary_rows(summary)]
     lines += [
@@ -356,4 +373,34 @@ def write_report(run_dir: Path, *, progress: LogProgress | None = None) -> Repor
         lines += [f"- `{json.dumps(v)}`" for v in summary.get("invariant_violation_list", [])]
         lines.append("")
     files.report.write_text("\n".join(lines), encoding="utf-8")
+    violations = list(summary.get("invariant_violation_list", [])) if summary.get("invariant_violations") else []
+    write_html(files, title=title, params=params, rows=summary_rows(summary), violations=violations)
     return files
+
+
+def write_html(
+    files: ReportFiles, *, title: str, params: str, rows: list[tuple[str, str]], violations: list[Any]
+) -> None:
+    """``report.html``: the report in one self-contained file (the pictures embedded), to send or open anywhere."""
+
+    def picture(path: Path, alt: str) -> str:
+        data = base64.b64encode(path.read_bytes()).decode("ascii")
+        return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}" style="max-width:100%">'
+
+    table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
+    broken = "".join(f"<li><code>{html.escape(json.dumps(v))}</code></li>" for v in violations)
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;max-width:1400px;margin:2em auto;padding:0 1em}}
+th{{text-align:left;padding-right:2em;font-weight:normal;color:#555}}td{{font-family:monospace}}</style></head>
+<body><h1>{html.escape(title)}</h1><p><em>{html.escape(params)}</em></p>
+<table>{table}</table>
+<h2>Paths</h2><p>Blue: robots alive at the end; red: crashed robots (a cross where each stopped). Hollow circles
+are the starts; the gold star is the gathering point.</p>{picture(files.trajectories, "paths")}
+<h2>Over time</h2><p>The diameter, the positions on the top plane, the top height (which never decreases) and
+the cycles done; dashed red lines are crashes, the gold line the gathering, dotted lines the epochs' ends.</p>
+{picture(files.metrics, "figures over time")}
+{"<h2>Invariant violations</h2><ul>" + broken + "</ul>" if violations else ""}
+</body></html>
+"""
+    files.html.write_text(page, encoding="utf-8")

@@ -34,5 +34,6 @@ def run(args: argparse.Namespace) -> int:
         files = write_report(args.run_dir, progress=log_progress(bar, "reading"))
     finally:
         bar.done()
-    print(f"gather3d report: wrote {files.report}, {files.trajectories.name} and {files.metrics.name}")
+    pictures = f"{files.trajectories.name} and {files.metrics.name}"
+    print(f"gather3d report: wrote {files.report}, {files.html.name} (one file, pictures inside), {pictures}")
     return 0

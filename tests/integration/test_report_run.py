@@ -8,6 +8,7 @@ and not be blank.
 
 from __future__ import annotations
 
+import base64
 import json
 import subprocess
 import sys
@@ -96,6 +97,13 @@ def test_a_run_is_recorded_live_rebuilt_alike_and_reported(spawn: Callable[..., 
     for png in ("trajectories.png", "metrics.png"):
         assert f"]({png})" in report
         _not_blank(run.out / png)
+    # The same in one self-contained HTML file: both pictures embedded, byte for byte, no link outside it.
+    page = (run.out / "report.html").read_text()
+    for png in ("trajectories.png", "metrics.png"):
+        assert base64.b64encode((run.out / png).read_bytes()).decode() in page
+    assert 'src="http' not in page
+    assert "<td>yes</td>" in page
+    assert "zenoh engine (processes)" in page
 
 
 def test_a_run_without_observer_can_be_recorded_and_viewed_later(spawn: Callable[..., Child], tmp_path: Path) -> None:
