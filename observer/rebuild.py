@@ -124,6 +124,10 @@ def rebuild_recording(
     target = out if out is not None else run_dir / RECORDING_FILE
     partial = target.with_name(target.name + ".partial")
     initial = np.array(config.positions, dtype=np.float64)
+    try:  # before a recording stream exists (one that cannot save warns at exit of the data it drops)
+        partial.open("wb").close()
+    except OSError as exc:
+        raise ConfigError(f"cannot write {partial}: {exc.strerror}") from None
     rec = open_recording(partial, run_id=config.run_id, initial_positions=initial)
     try:
         recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))

@@ -88,6 +88,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Gather3dError as exc:
         print(f"gather3d {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the machine refused a write or a read (a read-only or full disk): one line
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"gather3d {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"gather3d {args.command}: interrupted", file=sys.stderr)
         return 130
