@@ -1,10 +1,10 @@
-"""``python -m orchestrator`` is the ``gather3d`` command."""
+"""``python -m orchestrator`` is the ``gather3d`` command (see :mod:`orchestrator.entry`)."""
 
 from __future__ import annotations
 
 import sys
 
-from orchestrator.cli import main
+from orchestrator.entry import main
 
 if __name__ == "__main__":
     sys.exit(main())

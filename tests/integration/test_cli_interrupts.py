@@ -106,3 +106,31 @@ def test_a_run_whose_robots_all_crashed_ends_at_once_with_its_own_reason(
     assert summary["gathered_t_s"] is None
     assert summary["run_t_s"] < summary["crashes"][-1]["t_s"] + 30.0
     assert "not gathered (no_live_robot)" in child.stdout.read_text()
+
+
+def test_ctrl_c_while_the_command_is_still_importing_is_one_line_not_a_traceback(tmp_path: Path) -> None:
+    # -X importtime reports each import as it completes: once orchestrator.entry is in, its handler is
+    # set and the heavy imports (numpy, zenoh, the rule) are under way.
+    with subprocess.Popen(
+        [sys.executable, "-X", "importtime", "-m", "orchestrator", "run", "--engine", "sim", "-n", "3",
+         "--out", str(tmp_path / "r")],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+    ) as proc:  # fmt: skip
+        try:
+            assert proc.stderr is not None
+            seen = []
+            for line in proc.stderr:
+                seen.append(line)
+                if line.rstrip().endswith("orchestrator.entry"):
+                    break
+            proc.send_signal(signal.SIGINT)
+            rest = proc.stderr.read()
+            assert proc.wait(timeout=60) == 130
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    text = "".join(seen) + rest
+    assert "Traceback" not in text
+    assert "gather3d: interrupted" in text
+    assert not (tmp_path / "r").exists()
