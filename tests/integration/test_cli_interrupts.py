@@ -41,7 +41,8 @@ def test_ctrl_c_during_a_sweep_keeps_the_finished_rows_in_every_table(
     spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
     sweep = tmp_path / "s.toml"
-    sweep.write_text("workers = 1\ntime_limit_s = 20.0\n[grid]\nn = [80]\nseeds = 20\n")
+    # 200 runs of a fraction of a second: far more than can finish between the first row and the signal.
+    sweep.write_text("workers = 1\ntime_limit_s = 20.0\n[grid]\nn = [80]\nseeds = 200\n")
     out = tmp_path / "out"
     child = spawn(["-m", "orchestrator", "sweep", str(sweep), "--out", str(out), "--quiet"], name="sweep")
     wait_for(lambda: read_rows(out / "results.jsonl"), timeout_s=120.0, what="a first finished row")
@@ -49,7 +50,7 @@ def test_ctrl_c_during_a_sweep_keeps_the_finished_rows_in_every_table(
     assert child.proc.wait(timeout=60.0) == 130, child.output()
     assert "Traceback" not in child.output()
     rows = read_rows(out / "results.jsonl")
-    assert 1 <= len(rows) < 20
+    assert 1 <= len(rows) < 200
     with (out / "results.csv").open(newline="") as f:
         assert [r["key"] for r in csv.DictReader(f)] == [r["key"] for r in rows]
 
