@@ -20,6 +20,8 @@ Definitions:
   snapshot, rebuilt by :mod:`gather3d.replay`, and in the replayed positions)
   never decreases. Heights are
   compared with a tolerance of ``INVARIANT_REL_TOL`` times the initial scale.
+- *Claims* of the paper (Observation 1, Lemma 1, Lemma 2, collisions), watched
+  by :class:`gather3d.claims.ClaimMonitor` in the same pass: the summary's ``claims``.
 """
 
 from __future__ import annotations
@@ -31,9 +33,12 @@ from typing import Any
 
 import numpy as np
 
+from gather3d.claims import ClaimMonitor
+from gather3d.compiled import will_compile
 from gather3d.events import Event
 from gather3d.geometry import Array, diameter, snapshot_scale
 from gather3d.replay import SnapshotReplay
+from gather3d.tolerance import REL_TOL
 
 INVARIANT_REL_TOL = 1e-7
 """Height drops smaller than this share of the initial scale are rounding, not breaches."""
@@ -109,6 +114,7 @@ class RunMetrics:
                 self._count_rejected(e)
             return  # joins and refusals before the start: no robot has a position yet
         snap = self._replay.apply(e)
+        self.claims.add(e, snap)
         if kind == "look":
             self._look(e, snap)
         elif kind == "decision":
@@ -148,6 +154,12 @@ class RunMetrics:
         self._top = float(self._height.max()) if n else 0.0
         self._top_seen = -math.inf
         self._replay = SnapshotReplay(init)  # each Look's snapshot, rebuilt (only its heights matter: no order)
+        config = e.get("config")
+        algorithm = config.get("algorithm", "gathering3d") if isinstance(config, dict) else "gathering3d"
+        contact_tol = float(e.get("contact_tol", REL_TOL * snapshot_scale(init)))  # the world's (gather3d.tolerance)
+        # The rule's compiled kernel where it is ready (cached, or loaded by the sim engine), never compiled here.
+        ready = not will_compile()
+        self.claims = ClaimMonitor(self._replay, algorithm=str(algorithm), contact_tol=contact_tol, compiled=ready)
         self._last_look: dict[int, tuple[int, float]] = {}  # robot -> (msg id, t_s) of its latest Look
         self._decided: dict[int, tuple[int, int, float, bool]] = {}  # robot -> (move, look msg, look t, null)
         self._moving_since: dict[tuple[int, int], float] = {}  # real moves under way (robot, msg) -> start t_s
@@ -342,6 +354,7 @@ class RunMetrics:
             "internal_errors": self.rejected.get("internal", 0),
             "invariant_violations": self.violation_count,
             "invariant_violation_list": list(self.violations),
+            "claims": self.claims.summary(gathering_point=None if point is None or not gathered else point.tolist()),
         }
 
 
