@@ -85,6 +85,11 @@ def view_of(points: Array, *, use_cocircle: bool, floor_eps: float = 0.0, compil
     is at least ``floor_eps`` (the world's contact tolerance: a swarm near one point has a scale near 0).
     ``compiled``: the rule's kernel compiled (the same Decision, faster; see :func:`gather3d.rule.decide`)."""
     top = int(np.argmax(points[:, 2]))
+    if float(np.ptp(points, axis=0).max()) <= floor_eps:
+        # One point for the world (it snaps within floor_eps), though robots arriving together may differ by
+        # rounding: on such a configuration (scale ~1e-16) the rule's own tolerance is rounding-sized and its
+        # kernel can find no position on S (an empty ClosestPoint: docs/claims.md).
+        return View(top=points[top : top + 1].copy(), eps=floor_eps, vertex=None)
     d = decide(points, self_index=top, use_cocircle=use_cocircle, compiled=compiled)
     vertex: Array | None = None
     if d.cone_vertex is not None:

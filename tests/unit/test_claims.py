@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gather3d.claims import on_cone, on_sides
+from gather3d.claims import on_cone, on_sides, view_of
 from gather3d.metrics import summarize
+from gather3d.rule import decide
 
 S3 = math.sqrt(3.0)
 
@@ -271,3 +272,18 @@ def test_robots_passing_through_each_other_mid_move_collide() -> None:
     assert (col["status"], col["meetings"], col["meetings_both_moving"], col["splits"]) == ("failed", 1, 1, 1)
     assert col["first_failure"]["passing"] is True
     assert col["first_failure"]["robots"] == [1, 2]
+
+
+def test_a_swarm_arriving_together_within_rounding_is_one_point() -> None:
+    # Six robots arriving at one point together, a few ulps apart (met in a sim run: arc-top, gathering3d-mec,
+    # fsync, rigid): the world's one point. The rule cannot decide on this snapshot: its tolerance is
+    # rounding-sized and no position lies on S within it (an empty ClosestPoint).
+    x, x2 = float.fromhex("0x1.0000000000004p-1"), float.fromhex("0x1.0000000000002p-1")
+    ys = [float.fromhex(f"0x1.bb67ae8584ca{d}p-1") for d in "aacabb"]
+    z = float.fromhex("0x1.5db3d742c2654p+1")
+    points = np.array([[x2 if k == 4 else x, ys[k], z] for k in range(6)])
+    with pytest.raises((ValueError, StopIteration)):
+        decide(points, self_index=0, use_cocircle=False)
+    view = view_of(points, use_cocircle=False, floor_eps=1e-9)
+    assert len(view.top) == 1
+    assert view.vertex is None
