@@ -66,6 +66,15 @@ def arc_top(n: int, rng: np.random.Generator) -> Array:
     return np.vstack([top, below])
 
 
+def near_collinear_top(n: int, rng: np.random.Generator) -> Array:
+    """Three top robots nearly collinear, (-1, 0, 0), (1, 0, 0), (0, 0.05, 0), and three below (n = 6): the
+    circle of co-circularity has radius 10 while the configuration's diameter is about 2.5 (the adversarial
+    search's finding, docs/algorithm.md)."""
+    return np.array(
+        [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.05, 0.0], [0.2, 0.1, -1.0], [-0.3, 0.2, -1.5], [0.1, -0.4, -2.0]]
+    )
+
+
 def hexagon(n: int, rng: np.random.Generator) -> Array:
     """A planar regular hexagon of radius 1 (n = 6): all on the top plane, co-circular."""
     return _ring(6, radius=1.0, z=0.0)
@@ -137,6 +146,7 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("collinear-top", collinear_top, 3),
         Scenario("arc-top", arc_top, 4),
         Scenario("hexagon", hexagon, 6, fixed_n=6),
+        Scenario("near-collinear-top", near_collinear_top, 6, fixed_n=6),
         Scenario("vertical-line", vertical_line, 1),
         Scenario("ball", ball, 1),
         Scenario("plane", plane, 1),

@@ -18,6 +18,7 @@ from gather3d import __version__
 from gather3d.errors import Gather3dError
 from orchestrator import (
     certs_cmd,
+    claims_cmd,
     credentials_cmd,
     decide_cmd,
     events_cmd,
@@ -40,6 +41,7 @@ COMMANDS = [
     replay_cmd,
     sweep_cmd,
     sweep_report_cmd,
+    claims_cmd,
     certs_cmd,
     credentials_cmd,
 ]
