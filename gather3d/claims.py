@@ -63,6 +63,10 @@ MAX_WATCHED = 64
 MAX_LISTED = 100
 """At most this many meetings and splits are listed in full in a summary."""
 
+MAX_ROBOTS = 100
+"""Runs of more robots are not watched: a sample costs the rule's pass over n positions, and the collision
+check (moving robots) x n distances per motion event; at n = 100 a summary takes about 0.1 ms more an event."""
+
 MAX_CONFIGURATION_ROBOTS = 1000
 """A failure's configuration is listed in full for runs of at most this many robots."""
 
@@ -193,6 +197,7 @@ class ClaimMonitor:
         self._cocircle = algorithm != "gathering3d-mec"
         n = replay.n_robots
         self.n_robots = n
+        self.watching = 0 < n <= MAX_ROBOTS
         self._offset: float | None = None  # model time minus t_s, from the latest event carrying both
         self._move_end_tm: dict[int, float] = {}  # robot -> model time its move under way ends
         self._decided: dict[int, tuple[str, Array]] = {}  # robot -> (case, destination) of its latest decision
@@ -214,13 +219,15 @@ class ClaimMonitor:
         self.splits = 0
         self.meeting_list: list[dict[str, Any]] = []
         self.split_list: list[dict[str, Any]] = []
-        if n:
+        if self.watching:
             self._eps = view_of(self._pos, use_cocircle=self._cocircle, floor_eps=contact_tol, compiled=compiled).eps
 
     # ------------------------------------------------------------ feeding
 
     def add(self, e: Event, snapshot: Array | None) -> None:
         """One event of the log, in order; ``snapshot`` is the replay's answer for a Look."""
+        if not self.watching:
+            return
         kind = e["kind"]
         if kind == "look":
             self._set_offset(e, "tm")
@@ -428,7 +435,10 @@ class ClaimMonitor:
 
     def summary(self, *, gathering_point: list[float] | None) -> dict[str, Any]:
         """Every claim's verdict. ``gathering_point``: where every live robot ended, gathered (None: the run
-        did not end gathered). A gathered swarm moves no more, so an existential still open then failed."""
+        did not end gathered). A gathered swarm moves no more, so an existential still open then failed.
+        A run of more than :data:`MAX_ROBOTS` robots gets ``{"watched": False}``."""
+        if not self.watching:
+            return {"watched": False, "reason": f"{self.n_robots} robots: claims are watched up to {MAX_ROBOTS}"}
         lemma2 = self.lemma2.as_dict(
             unit="premise, held, failed, open: distinct cones of top planes with h > 2", open_count=len(self._cones)
         )
@@ -443,6 +453,7 @@ class ClaimMonitor:
             "lemma1": self.lemma1.as_dict(unit="premise: triangles climbed; held, failed: samples after"),
             "lemma2": lemma2,
             "collisions": self._collisions(gathering_point),
+            "watched": True,
             "watched_dropped": self.dropped,
         }
 

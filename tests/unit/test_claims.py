@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gather3d.claims import on_cone, on_sides, view_of
+from gather3d.claims import MAX_ROBOTS, on_cone, on_sides, view_of
 from gather3d.metrics import summarize
 from gather3d.rule import decide
 
@@ -287,3 +287,12 @@ def test_a_swarm_arriving_together_within_rounding_is_one_point() -> None:
     view = view_of(points, use_cocircle=False, floor_eps=1e-9)
     assert len(view.top) == 1
     assert view.vertex is None
+
+
+def test_runs_of_more_robots_than_watched_say_so() -> None:
+    positions = [[float(k), 0.0, 0.0] for k in range(MAX_ROBOTS + 1)]
+    run = Trajectory(positions)
+    run.move(1, 0.0, positions[0])
+    run.end(1)
+    assert run.claims() == {"watched": False, "reason": f"{MAX_ROBOTS + 1} robots: claims are watched up to 100"}
+    assert Trajectory(positions[:MAX_ROBOTS]).claims()["watched"] is True
