@@ -7,11 +7,13 @@ sim runs for CI), each run into ``OUT/PART`` (default ``OUT`` =
 summary holds every claim's verdict (:mod:`gather3d.claims`); the table counts,
 per claim, the runs where its premise occurred, held, failed and stayed open,
 and lists every failure with the one command that reproduces it, its run
-directory and a Rerun recording of it (``RUN_DIR/recording.rrd``, rebuilt from
-the log for the first failing run of each claim; it draws every decision's
-geometry, the triangle and peak of Lemma 1, the circle, cone and vertex of
-Lemma 2). The table is printed and written to ``OUT/claims.md``, the counts
-and failures to ``OUT/claims.json``.
+directory, its schedule as a script (``RUN_DIR/schedule.json``: ``gather3d
+script replay`` runs it again exactly, :mod:`sim.script`) and a Rerun
+recording of it (``RUN_DIR/recording.rrd``, rebuilt from the log for the first
+failing run of each claim; it draws every decision's geometry, the triangle
+and peak of Lemma 1, the circle, cone and vertex of Lemma 2). The table is
+printed and written to ``OUT/claims.md``, the counts and failures to
+``OUT/claims.json``.
 
 Exit status: 0 every run finished (whatever the claims' verdicts: a failed
 claim is a finding), 1 some run could not be run, 2 bad input, 130 interrupted.
@@ -30,6 +32,7 @@ from typing import Any
 from gather3d.claims import CLAIMS
 from gather3d.config import SUMMARY_FILE
 from gather3d.errors import ConfigError
+from orchestrator.script_cmd import export_run
 from orchestrator.sweep_cmd import run_sweep
 from orchestrator.sweep_grid import SweepSpec, parse_sweep
 
@@ -76,8 +79,11 @@ class Tally:
 
 
 def verdicts(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Each claim's verdict in one run's summary, the theorem's from ``gathered``."""
-    out = {name: summary["claims"][name] for name in CLAIMS}
+    """Each claim's verdict in one run's summary, the theorem's from ``gathered`` (a run too large to be
+    watched counts as one where no claim's premise occurred)."""
+    claims = summary.get("claims") or {}
+    unwatched = {"status": "no_premise", "premise_occurred": False, "first_failure": None}
+    out = {name: claims.get(name, unwatched) for name in CLAIMS}
     gathered = bool(summary.get("gathered"))
     # Not gathered is a failure only when nothing could happen any more (the sim engine's "stopped" without its
     # Look budget spent); a time limit, a spent budget or an interruption leaves "finite time" open.
@@ -122,19 +128,24 @@ def tally(rows: list[dict[str, Any]]) -> dict[str, Tally]:
     return table
 
 
-def record_failures(table: dict[str, Tally]) -> None:
-    """A Rerun recording of the first failing run of each claim (``recording`` in its failure), rebuilt from its log."""
-    from observer.rebuild import rebuild_recording  # rerun: only when there is something to show
-
-    done: dict[str, str] = {}
+def record_failures(table: dict[str, Tally], *, recordings: bool = True) -> None:
+    """Beside every failing run its schedule as a script (``schedule`` in its failure: ``gather3d script replay``
+    runs it again exactly) and, for the first failing run of each claim, a Rerun recording rebuilt from its log
+    (``recording``)."""
+    schedules: dict[str, str] = {}
+    shown: dict[str, str] = {}
     for t in table.values():
-        if not t.failures:
-            continue
-        first = t.failures[0]
-        run_dir = first["run_dir"]
-        if run_dir not in done:
-            done[run_dir] = str(rebuild_recording(Path(run_dir)).path)
-        first["recording"] = done[run_dir]
+        for k, failure in enumerate(t.failures):
+            run_dir = failure["run_dir"]
+            if run_dir not in schedules:
+                schedules[run_dir] = str(export_run(Path(run_dir)))
+            failure["schedule"] = schedules[run_dir]
+            if recordings and k == 0:
+                if run_dir not in shown:
+                    from observer.rebuild import rebuild_recording  # rerun: only when there is something to show
+
+                    shown[run_dir] = str(rebuild_recording(Path(run_dir)).path)
+                failure["recording"] = shown[run_dir]
 
 
 def _params(p: dict[str, Any]) -> str:
@@ -161,6 +172,7 @@ def markdown(table: dict[str, Tally], *, runs: int, shown: int = 5) -> str:
         for f in t.failures[:shown]:
             lines.append(
                 f"- {_params(f['params'])}, first at t {f['t_s']} s: `{f['command']}` ({f['run_dir']}"
+                + f", schedule {f['schedule']}"
                 + (f", recording {f['recording']}" if f.get("recording") else "")
                 + ")"
             )
@@ -201,8 +213,7 @@ def run(args: argparse.Namespace) -> int:
         rows += run_sweep(spec, out / spec.name, progress=not args.quiet)
     errors = [r for r in rows if r.get("status") != "ok"]
     table = tally(rows)
-    if not args.no_recordings:
-        record_failures(table)
+    record_failures(table, recordings=not args.no_recordings)
     text = markdown(table, runs=len(rows))
     (out / "claims.md").write_text(text, encoding="utf-8")
     data = {

@@ -24,6 +24,7 @@ scheduler give the same event log, byte for byte.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -228,9 +229,21 @@ class SimEngine:
         self.stats.rule_cpu_s += time.process_time() - t0
         return plan
 
-    def move(self, robot_id: int, pending: Pending, msg_id: int | None = None) -> Accepted | Refusal:
-        """Robot ``robot_id`` sends its Move now; accepted with the move's duration (s), or refused (it crashed)."""
+    def move(
+        self, robot_id: int, pending: Pending, msg_id: int | None = None, *, length: float | None = None
+    ) -> Accepted | Refusal:
+        """Robot ``robot_id`` sends its Move now; accepted with the move's duration (s), or refused (it crashed).
+
+        ``length``: the adversary stops this move after that distance instead of the truncation policy
+        (the whole move when it is shorter; ValueError below delta for a move longer than delta).
+        """
         robot = self.robots[robot_id]
+        if length is not None:
+            full = math.hypot(*pending.plan.displacement_in_world)  # as the world measures it
+            if not (math.isfinite(length) and length >= min(self.config.delta, full)):
+                raise ValueError(f"robot {robot_id}: a move of {full!r} cannot stop after {length!r} (delta "
+                                 f"{self.config.delta!r})")  # fmt: skip
+            self.model.next_move_length = length
         got = self.core.move(
             robot_id,
             msg_id=robot.new_msg_id() if msg_id is None else msg_id,
@@ -238,6 +251,7 @@ class SimEngine:
             displacement=pending.plan.displacement_in_world,
             case=pending.plan.decision.case.value,
         )
+        self.model.next_move_length = None  # consumed by the move; a refused one leaves nothing behind
         if isinstance(got, Refusal):
             self._refused(robot, got)
             return got
@@ -254,6 +268,10 @@ class SimEngine:
                 }
             )
         return Accepted(msg_id=got.msg_id, duration_s=got.t_end_s - got.t_s)
+
+    def crash(self, robot_id: int) -> None:
+        """Robot ``robot_id`` crashes now, where it is (mid-move included): as when its process is killed."""
+        self.core.on_robot_token(robot_id, present=False)
 
     def _refused(self, robot: SimRobot, refusal: Refusal) -> None:
         self.stats.refusals += 1

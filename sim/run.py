@@ -17,7 +17,7 @@ from gather3d.config import SUMMARY_FILE, RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.metrics import summarize
 from sim.engine import DEFAULT_MAX_CYCLES_PER_ROBOT, SimEngine, SimStats
-from sim.schedulers import make_scheduler
+from sim.schedulers import Scheduler, make_scheduler
 
 
 @dataclass(frozen=True)
@@ -36,14 +36,15 @@ def run_sim(
     config: RunConfig,
     *,
     out_dir: Path,
-    scheduler: str = "async",
+    scheduler: str | Scheduler = "async",
     write_summary: bool = True,
     progress: Callable[[SimEngine], None] | None = None,
     max_cycles_per_robot: int = DEFAULT_MAX_CYCLES_PER_ROBOT,
     until_gathered: bool = True,
     record_telemetry: bool = False,
 ) -> SimResult:
-    """Run ``config`` on the sim engine under ``scheduler`` into ``out_dir`` (which must exist).
+    """Run ``config`` on the sim engine under ``scheduler`` (a name, or a scheduler such as
+    :class:`sim.script.ScriptScheduler`) into ``out_dir`` (which must exist).
 
     Writes ``events.jsonl`` and (``write_summary``) ``summary.json``; the
     summary is computed from the written log, as the zenoh engine's is, plus
@@ -51,7 +52,7 @@ def run_sim(
     (``sim.look_budget_exhausted``: the guard of ``max_cycles_per_robot``
     Looks per robot, on average, was reached).
     """
-    sched = make_scheduler(scheduler, config)
+    sched = make_scheduler(scheduler, config) if isinstance(scheduler, str) else scheduler
     t0 = time.perf_counter()
     engine = SimEngine(
         config,
@@ -67,7 +68,7 @@ def run_sim(
         wall_s = time.perf_counter() - t0
         summary = summarize(read_events(out_dir / EVENTS_FILE), wall_s=wall_s)
         summary["engine"] = "sim"
-        summary["scheduler"] = scheduler
+        summary["scheduler"] = sched.name
         summary["interrupted"] = interrupted
         summary["sim"] = {
             "looks": engine.stats.looks,

@@ -240,6 +240,10 @@ class WorldModel:
         self._joined = np.zeros(n, dtype=bool)
         self._cycles = np.zeros(n, dtype=np.int64)
         self._truncated_moves = 0
+        self.next_move_length: float | None = None
+        """Set by a scripted adversary (the sim engine's ``script`` scheduler): how far the next move that
+        starts travels instead of what the truncation policy says (at least ``delta``, at most the whole
+        move: checked by the caller); the move consumes it."""
         # Epoch: bumped whenever any robot's position changes; a Look records the
         # epoch it saw, so "the Look came after the configuration arose" is
         # "the Look's epoch is the current epoch" (no ties between equal times).
@@ -530,6 +534,9 @@ class WorldModel:
     # ----------------------------------------------------------------- internals
 
     def _truncated_length(self, full: float) -> float:
+        scripted, self.next_move_length = self.next_move_length, None
+        if scripted is not None:
+            return min(full, scripted)
         if full <= self.delta or self.truncation == "rigid":
             return full
         if self.truncation == "min":

@@ -65,6 +65,7 @@ def test_a_failure_is_listed_with_the_command_reproducing_it_and_a_recording(
     assert (row["premise"], row["failed"]) == (1, 1)
     (failure,) = row["failures"]
     assert Path(failure["recording"]).stat().st_size > 10_000
+    assert Path(failure["schedule"]) == Path(failure["run_dir"]) / "schedule.json"
     assert f"`{failure['command']}`" in (out / "claims.md").read_text()
     summary = json.loads((Path(failure["run_dir"]) / SUMMARY_FILE).read_text())
     # The command runs it again, and the collision comes back at the same time.
@@ -76,6 +77,12 @@ def test_a_failure_is_listed_with_the_command_reproducing_it_and_a_recording(
     rerun = json.loads((again / SUMMARY_FILE).read_text())["claims"]["collisions"]
     assert rerun["collisions"] == summary["claims"]["collisions"]["collisions"] >= 1
     assert rerun["first_failure"] == summary["claims"]["collisions"]["first_failure"]
+    # And so does its schedule, replayed by the script scheduler.
+    scripted = tmp_path / "scripted"
+    assert main(["script", "replay", failure["schedule"], "--config", failure["run_dir"], "--out", str(scripted)]) == 0
+    replayed = json.loads((scripted / SUMMARY_FILE).read_text())
+    assert replayed["script"]["largest_distance"] == 0.0
+    assert replayed["claims"]["collisions"]["first_failure"] == summary["claims"]["collisions"]["first_failure"]
 
 
 def test_a_claims_file_must_hold_named_parts(tmp_path: Path) -> None:
