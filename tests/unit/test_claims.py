@@ -296,3 +296,42 @@ def test_runs_of_more_robots_than_watched_say_so() -> None:
     run.end(1)
     assert run.claims() == {"watched": False, "reason": f"{MAX_ROBOTS + 1} robots: claims are watched up to 100"}
     assert Trajectory(positions[:MAX_ROBOTS]).claims()["watched"] is True
+
+
+def _climbing_log(cycles: int) -> Any:
+    """Three robots taking turns to climb 0.01 (each move watched: no sample repeats), generated lazily."""
+    pos = [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    yield {"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "r", "config": {}, "positions": [list(p) for p in pos],
+           "contact_tol": 0.0}  # fmt: skip
+    seq = 1
+    for c in range(cycles):
+        r, t = c % 3, 0.1 * c
+        start = list(pos[r])
+        pos[r] = [start[0], start[1], start[2] + 0.01]
+        for kind, fields in (
+            ("look", {"msg_id": 2 * c, "pos": start, "tm": t}),
+            ("decision", {"msg_id": 2 * c + 1, "look_msg_id": 2 * c, "case": "to_cone_vertex", "destination": pos[r],
+                          "null_move": False}),
+            ("move_start", {"msg_id": 2 * c + 1, "from": start, "to": pos[r], "stop_at": pos[r],
+                            "requested_distance": 0.01, "actual_distance": 0.01, "truncated": False,
+                            "duration_s": 0.05, "tm": t, "t_end_m": t + 0.05}),
+            ("move_end", {"msg_id": 2 * c + 1, "pos": pos[r], "distance": 0.01}),
+        ):  # fmt: skip
+            yield {"seq": seq, "t_s": t + (0.05 if kind == "move_end" else 0.0), "kind": kind, "robot_id": r, **fields}
+            seq += 1
+
+
+def test_the_monitors_memory_does_not_grow_with_the_log() -> None:
+    import tracemalloc
+
+    def peak(cycles: int) -> int:
+        tracemalloc.start()
+        s = summarize(_climbing_log(cycles))
+        got = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert s["looks"] == cycles
+        assert s["claims"]["lemma2"]["premise"] >= 1  # the monitors really ran
+        return got
+
+    small, large = peak(200), peak(2_000)
+    assert large < 1.5 * small + 100_000, (small, large)
