@@ -11,7 +11,8 @@ directory, its schedule as a script (``RUN_DIR/schedule.json``: ``gather3d
 script replay`` runs it again exactly, :mod:`sim.script`) and a Rerun
 recording of it (``RUN_DIR/recording.rrd``, rebuilt from the log for the first
 failing run of each claim; it draws every decision's geometry, the triangle
-and peak of Lemma 1, the circle, cone and vertex of Lemma 2). The table is
+and peak of Lemma 1, the circle, cone and vertex of Lemma 2) with a picture of
+that failure and the claim's geometry (``RUN_DIR/claim-NAME.png``). The table is
 printed and written to ``OUT/claims.md``, the counts and failures to
 ``OUT/claims.json``.
 
@@ -130,22 +131,32 @@ def tally(rows: list[dict[str, Any]]) -> dict[str, Tally]:
 
 def record_failures(table: dict[str, Tally], *, recordings: bool = True) -> None:
     """Beside every failing run its schedule as a script (``schedule`` in its failure: ``gather3d script replay``
-    runs it again exactly) and, for the first failing run of each claim, a Rerun recording rebuilt from its log
-    (``recording``)."""
+    runs it again exactly); for the first failing run of each claim, a Rerun recording rebuilt from its log
+    (``recording``) and a picture of the failure with the claim's geometry (``picture``, RUN_DIR/claim-NAME.png)."""
     schedules: dict[str, str] = {}
     shown: dict[str, str] = {}
-    for t in table.values():
+    for name, t in table.items():
         for k, failure in enumerate(t.failures):
             run_dir = failure["run_dir"]
             if run_dir not in schedules:
                 schedules[run_dir] = str(export_run(Path(run_dir)))
             failure["schedule"] = schedules[run_dir]
-            if recordings and k == 0:
-                if run_dir not in shown:
-                    from observer.rebuild import rebuild_recording  # rerun: only when there is something to show
+            if not recordings or k > 0:
+                continue
+            from observer.claim_pictures import draw_failure  # matplotlib and rerun: only for a failure
+            from observer.rebuild import rebuild_recording
 
-                    shown[run_dir] = str(rebuild_recording(Path(run_dir)).path)
-                failure["recording"] = shown[run_dir]
+            if run_dir not in shown:
+                shown[run_dir] = str(rebuild_recording(Path(run_dir)).path)
+            failure["recording"] = shown[run_dir]
+            summary = json.loads((Path(run_dir) / SUMMARY_FILE).read_text(encoding="utf-8"))
+            first = verdicts(summary)[name].get("first_failure") or {}
+            picture = Path(run_dir) / f"claim-{name}.png"
+            t_s = first.get("t_s")
+            when = f"{t_s:.4f} s" if isinstance(t_s, int | float) else "the end"
+            title = f"{TITLES[name]}\nfirst failure at t {when}: {_params(failure['params'])}"
+            draw_failure(name, first, run_dir=Path(run_dir), path=picture, title=title)
+            failure["picture"] = str(picture)
 
 
 def _params(p: dict[str, Any]) -> str:
@@ -173,7 +184,7 @@ def markdown(table: dict[str, Tally], *, runs: int, shown: int = 5) -> str:
             lines.append(
                 f"- {_params(f['params'])}, first at t {f['t_s']} s: `{f['command']}` ({f['run_dir']}"
                 + f", schedule {f['schedule']}"
-                + (f", recording {f['recording']}" if f.get("recording") else "")
+                + (f", recording {f['recording']}, picture {f['picture']}" if f.get("recording") else "")
                 + ")"
             )
         if len(t.failures) > shown:
@@ -192,7 +203,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--file", type=Path, default=None, help="a claims file of [[part]] sweeps (default: built in)")
     p.add_argument("--out", type=Path, default=None, help="results directory (default: claims/full or claims/quick)")
     p.add_argument("--workers", type=int, default=None, help="sim runs in parallel (default: each part's)")
-    p.add_argument("--no-recordings", action="store_true", help="do not rebuild recordings of the failures")
+    p.add_argument(
+        "--no-recordings", action="store_true", help="no recordings nor pictures of the failures (schedules still)"
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 

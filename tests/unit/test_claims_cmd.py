@@ -66,6 +66,7 @@ def test_a_failure_is_listed_with_the_command_reproducing_it_and_a_recording(
     (failure,) = row["failures"]
     assert Path(failure["recording"]).stat().st_size > 10_000
     assert Path(failure["schedule"]) == Path(failure["run_dir"]) / "schedule.json"
+    assert Path(failure["picture"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"`{failure['command']}`" in (out / "claims.md").read_text()
     summary = json.loads((Path(failure["run_dir"]) / SUMMARY_FILE).read_text())
     # The command runs it again, and the collision comes back at the same time.
