@@ -213,7 +213,6 @@ class ClaimMonitor:
         self._eps = 0.0
         self._last_sample: tuple[Array, View] | None = None
         self._pos = replay.positions_at(0.0)
-        self._t_m = 0.0
         self.meetings = 0
         self.meetings_mid_move = 0
         self.splits = 0
@@ -250,7 +249,7 @@ class ClaimMonitor:
             if t_m is None:
                 t_m = self._model_time(e)
             points = self._replay.positions_at(t_m)
-            self._motion(e, t_m, points)
+            self._motion(e, points)
             self._sample(e, points)
 
     def _set_offset(self, e: Event, name: str) -> None:
@@ -267,16 +266,16 @@ class ClaimMonitor:
         r = int(e["robot_id"])
         self._set_offset(e, "tm")
         t_m = self._model_time(e) if e.get("tm") is None else float(e["tm"])
-        if float(e.get("actual_distance", 0.0)) <= 0.0:
-            return
-        end = e.get("t_end_m")
-        self._move_end_tm[r] = float(end) if end is not None else t_m + float(e.get("duration_s", 0.0))
-        self._motion(e, t_m, self._replay.positions_at(t_m))
         case, destination = self._decided.get(r, ("", np.zeros(3)))
         if case == "to_cone_vertex":
             self._vertices[r] = destination
         else:
             self._vertices.pop(r, None)
+        if float(e.get("actual_distance", 0.0)) <= 0.0:
+            return  # a null move: nothing moves, no climb begins
+        end = e.get("t_end_m")
+        self._move_end_tm[r] = float(end) if end is not None else t_m + float(e.get("duration_s", 0.0))
+        self._motion(e, self._replay.positions_at(t_m))
         top = self._look_top.get(r)
         if case == "to_triangle_peak" and top is not None:
             self._watch_triangle(_Triangle(top[0], destination, top[1], float(e["t_s"]), r))
@@ -382,10 +381,10 @@ class ClaimMonitor:
 
     # ------------------------------------------------------------ collisions
 
-    def _motion(self, e: Event, t_m: float, points: Array) -> None:
+    def _motion(self, e: Event, points: Array) -> None:
         """Meetings and splits of every pair with a robot that moved since the previous motion event."""
         p0, p1 = self._pos, points
-        self._pos, self._t_m = points.copy(), t_m
+        self._pos = points.copy()
         moved = np.flatnonzero(np.any(p0 != p1, axis=1))
         if len(moved) == 0:
             return
