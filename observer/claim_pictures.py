@@ -26,7 +26,7 @@ def _geometry(claim: str, failure: dict[str, Any]) -> list[np.ndarray[Any, Any]]
     lines: list[np.ndarray[Any, Any]] = []
     if claim == "lemma1":
         r_i, peak, r_j = (np.array(p, dtype=np.float64) for p in failure["triangle"])
-        lines.append(np.array([r_i, peak, r_j, r_i]))
+        lines.append(np.array([r_i, peak, r_j]))  # the non-horizontal sides
     elif claim in ("lemma2", "observation1"):
         v = np.array(failure["vertex"], dtype=np.float64)
         positions = failure.get("positions")

@@ -95,3 +95,20 @@ def test_scripts_the_run_cannot_follow_are_refused(tmp_path: Path) -> None:
     (tmp_path / "b").mkdir()
     with pytest.raises(ValueError, match="cannot stop after"):
         run_sim(config, out_dir=tmp_path / "b", scheduler=ScriptScheduler(config, short))
+
+
+def test_the_hand_written_counterexample_to_lemma1_breaks_it(tmp_path: Path) -> None:
+    # docs/claims.md: B climbs to T from a C2 configuration at t0 = 1; A then sends the Move it computed at
+    # t = 0 from a C>2 one, to the cone vertex (0, 0, 1), and is the top plane alone there, on no side.
+    docs = Path(__file__).resolve().parents[2] / "docs" / "claims"
+    config = RunConfig.load(docs / "lemma1-counterexample.json")
+    steps = load_script(docs / "lemma1-counterexample.toml", n_robots=config.n_robots)
+    s = run_sim(config, out_dir=tmp_path, scheduler=ScriptScheduler(config, steps)).summary
+    lemma1 = s["claims"]["lemma1"]
+    assert (lemma1["status"], lemma1["premise"], lemma1["failed"]) == ("failed", 1, 1)
+    first = lemma1["first_failure"]
+    assert first["t_s"] == pytest.approx(2.0 + math.sqrt(2.0))
+    assert first["since_t_s"] == 1.0
+    assert first["climber"] == 1
+    assert first["top"] == [pytest.approx([0.0, 0.0, 1.0], abs=1e-12)]
+    assert first["triangle"] == [[-1.0, 0.0, 0.0], pytest.approx([0.0, 0.0, S3], abs=1e-12), [1.0, 0.0, 0.0]]
