@@ -235,12 +235,13 @@ class SimEngine:
         """Robot ``robot_id`` sends its Move now; accepted with the move's duration (s), or refused (it crashed).
 
         ``length``: the adversary stops this move after that distance instead of the truncation policy
-        (the whole move when it is shorter; ValueError below delta for a move longer than delta).
+        (the whole move when it is shorter, ``math.inf`` for the whole move; ValueError below delta for a
+        move longer than delta).
         """
         robot = self.robots[robot_id]
         if length is not None:
             full = math.hypot(*pending.plan.displacement_in_world)  # as the world measures it
-            if not (math.isfinite(length) and length >= min(self.config.delta, full)):
+            if not length >= min(self.config.delta, full):  # NaN fails too
                 raise ValueError(f"robot {robot_id}: a move of {full!r} cannot stop after {length!r} (delta "
                                  f"{self.config.delta!r})")  # fmt: skip
             self.model.next_move_length = length

@@ -6,9 +6,10 @@ A script is a list of steps, in order, each at a simulated time ``t_s``
 - ``look = [k, ...]``: these robots Look now, in this order, and Compute at once
   (each holds its plan until its ``move`` step);
 - ``move = k``: robot k sends the Move of its latest Look; ``length`` (optional)
-  is where the adversary stops it, a distance from its start (the whole move
-  when it is shorter; at least delta, as the model allows); without
-  ``length`` the run's truncation policy decides;
+  is where the adversary stops it, a distance from its start (at least delta,
+  as the model allows; the whole move when that is shorter); without
+  ``length`` the move goes all the way (the run's truncation policy is not
+  consulted: the script is the adversary);
 - ``crash = k``: robot k crashes now, where it is (logged as a crash of cause
   ``killed``, as when its process dies; a run's planned crashes stay in its
   configuration and happen by themselves).
@@ -119,8 +120,10 @@ def save_script(steps: list[Step], path: Path) -> None:
 
 
 def export_script(events: Iterable[Event]) -> list[Step]:
-    """The schedule a run followed, from its event log: every Look, every Move with where it stopped, every
-    crash that was not planned (planned ones are in the run's configuration)."""
+    """The schedule a run followed, from its event log: every Look, every Move (with where it stopped when the
+    world truncated it; a move that went all the way has no ``length``, so that a replayed move whose length
+    differs by rounding still goes all the way), every crash that was not planned (planned ones are in the
+    run's configuration)."""
     steps: list[Step] = []
     started = False
     for e in events:
@@ -138,7 +141,8 @@ def export_script(events: Iterable[Event]) -> list[Step]:
             else:
                 steps.append(Step(t_s=t, look=(r,)))
         elif kind == "move_start":
-            steps.append(Step(t_s=t, move=int(e["robot_id"]), length=float(e["actual_distance"])))
+            length = float(e["actual_distance"]) if e["truncated"] else None
+            steps.append(Step(t_s=t, move=int(e["robot_id"]), length=length))
         elif kind == "crash" and e.get("cause") != "plan":
             steps.append(Step(t_s=t, crash=int(e["robot_id"])))
     return steps
@@ -179,7 +183,7 @@ class ScriptScheduler:
                     if not engine.model.alive[k]:
                         continue  # a crashed robot's Move is refused by the world: nothing happens
                     raise ScriptError(f"script step {i}: robot {k} has no Look to move from")
-                engine.move(k, pending, length=step.length)
+                engine.move(k, pending, length=math.inf if step.length is None else step.length)
                 engine.take_ended()
             elif step.crash is not None:
                 engine.crash(step.crash)

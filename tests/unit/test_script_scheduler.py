@@ -65,6 +65,7 @@ def test_a_runs_schedule_exported_from_its_log_replays_it_exactly(tmp_path: Path
     steps = export_script(events)
     assert any(e["kind"] == "move_start" and e["truncated"] for e in events)  # the adversary's stops matter
     assert sum(s.move is not None for s in steps) == sum(e["kind"] == "move_start" for e in events)
+    assert sum(s.length is not None for s in steps) == sum(e["kind"] == "move_start" and e["truncated"] for e in events)
     save_script(steps, tmp_path / "schedule.json")
     again = tmp_path / "again"
     again.mkdir()
