@@ -18,6 +18,7 @@ from gather3d import __version__
 from gather3d.errors import Gather3dError
 from orchestrator import (
     certs_cmd,
+    claims_cmd,
     credentials_cmd,
     decide_cmd,
     drive_cmd,
@@ -29,6 +30,7 @@ from orchestrator import (
     robots_cmd,
     router_cmd,
     run_cmd,
+    script_cmd,
     sweep_cmd,
     sweep_report_cmd,
     view_cmd,
@@ -43,8 +45,10 @@ COMMANDS = [
     view_cmd,
     report_cmd,
     replay_cmd,
+    script_cmd,
     sweep_cmd,
     sweep_report_cmd,
+    claims_cmd,
     certs_cmd,
     credentials_cmd,
     router_cmd,
