@@ -355,6 +355,12 @@ def run_sweep(
                 bar.update(failed=row["status"] != "ok" or met is False, engine=str(row.get("engine", "")))
     finally:
         bar.finish()
+        # From the file itself, not from memory: a Ctrl-C between a row's fsync and its entry in ``done``
+        # left the tables without a row the results file holds.
+        for r in read_rows(results):  # in write order: a later attempt of a key replaces an earlier error
+            key = r.get("key")
+            if key in wanted and done.get(key, {}).get("status") != "ok":
+                done[key] = r
         rows = [done[p.key] for p in spec.runs if p.key in done]
         if rows:
             write_tables(rows, out)
