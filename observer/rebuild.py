@@ -25,13 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gather3d.config import CONFIG_FILE, RunConfig
+from gather3d.config import RunConfig
 from gather3d.errors import ConfigError, ProtocolError
 from gather3d.eventlog import Progress, Unreadable, events_path, scan_events
 from gather3d.events import Event
 from gather3d.rule import RULES
 from observer.matching import DecisionMatcher
 from observer.recording import SwarmRecorder, open_recording, robot_radius_for
+from observer.run_config import config_of_run
 from observer.untrusted import Faults, check_event, message_limit
 
 log = logging.getLogger(__name__)
@@ -53,37 +54,11 @@ class RebuildStats:
     """Events (or decisions) skipped because logging them raised an unexpected exception."""
 
 
-def load_run_config(run_dir: Path, events: list[Event] | None = None) -> RunConfig:
-    """The run's configuration: ``config.json``, else the first ``run_start`` event's copy that is one."""
-    path = run_dir / CONFIG_FILE
-    if path.exists():
-        return RunConfig.load(path)
-    for event in events or []:
-        if event.get("kind") == "run_start" and isinstance(event.get("config"), dict):
-            try:
-                return RunConfig.from_dict(event["config"])
-            except ConfigError as exc:
-                log.warning("%s: a run_start event's config is not one: %s", run_dir, exc)
-    raise ConfigError(f"{run_dir}: no {CONFIG_FILE} and no run_start event with a config")
-
-
 def recomputing_matcher(config: RunConfig, *, faults: Faults | None = None) -> DecisionMatcher:
     """A matcher that recomputes every decision with the run's rule."""
     if config.algorithm not in RULES:
         raise ConfigError(f"unknown algorithm {config.algorithm!r} (known: {', '.join(sorted(RULES))})")
     return DecisionMatcher(RULES[config.algorithm], use_telemetry=False, faults=faults)
-
-
-def _config_from_log(run_dir: Path, path: Path) -> RunConfig:
-    """:func:`load_run_config` when ``config.json`` is missing, from the log's first ``run_start``."""
-    if (run_dir / CONFIG_FILE).exists():
-        return load_run_config(run_dir)
-    starts: list[Event] = []
-    for item in scan_events(path):
-        if not isinstance(item, Unreadable) and item.get("kind") == "run_start":
-            starts.append(item)
-            break
-    return load_run_config(run_dir, starts)
 
 
 def read_checked_events(
@@ -116,7 +91,7 @@ def rebuild_recording(
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a run directory")
     path = events_path(run_dir)
-    config = _config_from_log(run_dir, path)
+    config = config_of_run(run_dir, path)
     faults = Faults()
     events = read_checked_events(path, n_robots=config.n_robots, faults=faults, progress=progress)
     count = 0

@@ -29,13 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import CONFIG_FILE, SUMMARY_FILE, RunConfig
+from gather3d.config import SUMMARY_FILE, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import Progress as LogProgress
 from gather3d.eventlog import events_path, read_events
 from gather3d.events import Event
 from gather3d.geometry import Array
 from gather3d.metrics import summarize
+from observer.run_config import config_of_run
 from observer.state import SwarmState
 
 REPORT_FILE = "report.md"
@@ -256,18 +257,11 @@ def _fmt_point(p: Any) -> str:
 
 
 def _run_config(run_dir: Path, path: Path) -> RunConfig | None:
-    """The run's configuration (``config.json``, else the log's ``run_start``), or None when neither is one."""
+    """The run's configuration (:func:`observer.run_config.config_of_run`), or None when there is none."""
     try:
-        return RunConfig.load(run_dir / CONFIG_FILE)
+        return config_of_run(run_dir, path)
     except ConfigError:
-        pass
-    for event in read_events(path):
-        if event["kind"] == "run_start":
-            try:
-                return RunConfig.from_dict(event["config"])
-            except (ConfigError, TypeError):
-                return None
-    return None
+        return None
 
 
 def run_parameters(config: RunConfig | None, summary: dict[str, Any]) -> str:

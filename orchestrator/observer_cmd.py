@@ -17,7 +17,7 @@ from typing import Any
 from gather3d.config import CONFIG_FILE
 from gather3d.errors import ConfigError
 from observer.main import main as observer_main
-from orchestrator.observer_launch import READY_TIMEOUT_S
+from orchestrator.observer_launch import add_wait_world_arg
 from orchestrator.robots_cmd import run_keys
 from orchestrator.world_client import fetch_config
 from transport.session import add_session_args, open_session, spec_from_args
@@ -32,13 +32,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--run-id", required=True, help="the run's id")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="config.json, recording.rrd, observer.json")
     p.add_argument("--viewer-url", default=None, metavar="URL", help="also stream to the Rerun viewer at URL")
-    p.add_argument(
-        "--wait-world",
-        type=float,
-        default=READY_TIMEOUT_S,
-        metavar="SECONDS",
-        help="how long to wait for the world to answer (default: %(default)s)",
-    )
+    add_wait_world_arg(p)
     add_session_args(p)
     p.set_defaults(func=run)
 

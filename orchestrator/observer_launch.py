@@ -10,6 +10,7 @@ event log) and a warning says so.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import threading
 import time
@@ -68,3 +69,14 @@ class ObserverLauncher:
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+def add_wait_world_arg(p: argparse.ArgumentParser) -> None:
+    """``--wait-world SECONDS``: how long a per-host command waits for the world to answer."""
+    p.add_argument(
+        "--wait-world",
+        type=float,
+        default=READY_TIMEOUT_S,
+        metavar="SECONDS",
+        help="how long to wait for the world to answer (default: %(default)s)",
+    )

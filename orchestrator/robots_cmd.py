@@ -36,7 +36,7 @@ from gather3d.config import RobotSpec
 from gather3d.errors import ConfigError, Gather3dError, TransportError
 from gather3d.keys import RunKeys
 from orchestrator.launch import ProcessGroup
-from orchestrator.observer_launch import READY_TIMEOUT_S
+from orchestrator.observer_launch import add_wait_world_arg
 from orchestrator.world_client import ask
 from orchestrator.zenoh_run import ROBOT_NICE
 from transport.security import Credentials, robot_user, write_credentials
@@ -89,13 +89,7 @@ def add_parser(sub: Any) -> None:
         metavar="DIR",
         help="robot specs, credentials, logs (default: a temp dir)",
     )
-    p.add_argument(
-        "--wait-world",
-        type=float,
-        default=READY_TIMEOUT_S,
-        metavar="SECONDS",
-        help="how long to wait for the world to answer (default: %(default)s)",
-    )
+    add_wait_world_arg(p)
     p.add_argument("--nice", type=int, default=ROBOT_NICE, help="the robots' CPU priority (default: %(default)s)")
     add_session_args(p)
     p.set_defaults(func=run)
