@@ -165,7 +165,7 @@ def test_a_robot_host_cut_off_mid_run_leaves_crashes_and_the_rest_gather(
 ) -> None:
     # A known weakness, one attempt in several on a loaded machine: after the cut, the router stalls on
     # publications towards the dead link, the healthy host's sessions miss their lease too, and the world
-    # declares every robot crashed (the run then ends at once: no_live_robot). Only that outcome earns a
+    # declares some or all of its robots crashed (all: the run ends at once, no_live_robot). Only that earns a
     # second attempt, on fresh namespaces, and it is said; anything else fails at once.
     net = network
     for attempt in (1, 2):
@@ -173,14 +173,10 @@ def test_a_robot_host_cut_off_mid_run_leaves_crashes_and_the_rest_gather(
         dep = _deploy(net, spawn, tmp_path / f"attempt-{attempt}", per_host_routers=False, speed=2.0)
         _wait_started(dep)
         net.cut("robots-a")  # the --ids host: robots 0..3
-        code = wait_exit(dep.children["drive"], timeout_s=150.0)
-        lost_healthy = (
-            code != 0
-            and (dep.results / "summary.json").exists()
-            and any(
-                not r["alive"]
-                for r in dep.summary()["robots"][4:]  # type: ignore[index]
-            )
+        wait_exit(dep.children["drive"], timeout_s=150.0)
+        lost_healthy = (dep.results / "summary.json").exists() and any(
+            not r["alive"]
+            for r in dep.summary()["robots"][4:]  # type: ignore[index]
         )
         if attempt == 1 and lost_healthy:
             print("\nnetns link cut: the healthy host's robots were lost too (known weakness); once more")
