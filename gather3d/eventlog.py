@@ -33,6 +33,7 @@ carrying ``seq``) still read: :func:`read_events` takes either and
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -336,6 +337,74 @@ def scan_events(
                 seq += 1
                 if progress is not None and seq % PROGRESS_EVERY == 0:
                     progress(unpacker.tell(), total)
+
+
+@dataclass(frozen=True)
+class LogTail:
+    """What :func:`check_log` found: ``events`` in the whole records, which end at byte ``whole_bytes``;
+    ``torn_bytes`` after them (a torn last record, 0 if none)."""
+
+    events: int
+    whole_bytes: int
+    torn_bytes: int
+
+
+MIN_TORN_LIMIT_BYTES = 1024 * 1024
+"""A torn last record is at most this long, or twice the log's longest record if that is longer
+(``run_end`` of many robots): a longer unreadable tail is damage, not one interrupted write."""
+
+
+def check_log(path: Path) -> LogTail:
+    """Check that a binary log is whole records, perhaps followed by one torn record (a writer killed
+    with ``kill -9`` mid-write). ConfigError, naming the record and its byte offset, for anything else:
+    bytes that are not a record before the end, or an unreadable tail too long to be one record."""
+    if not path.exists():
+        raise ConfigError(f"no event log at {path}")
+    if path.suffix == ".jsonl":
+        raise ConfigError(f"{path}: a JSON Lines log (an older format) cannot be appended to")
+    total = path.stat().st_size
+    with path.open("rb") as f:
+        unpacker = msgpack.Unpacker(f, raw=False, strict_map_key=True, max_buffer_size=_MAX_BUFFER)
+        header = _next(unpacker)
+        if header is None:
+            return LogTail(events=0, whole_bytes=0, torn_bytes=total)
+        if isinstance(header, Unreadable) or header != HEADER:
+            raise ConfigError(f"{path}: not a gather3d event log (no header)")
+        seq = 0
+        index = 0
+        longest = 0
+        while True:
+            before = unpacker.tell()
+            record = _next(unpacker)
+            if record is None:
+                torn = total - before
+                if torn > max(MIN_TORN_LIMIT_BYTES, 2 * longest):
+                    raise ConfigError(
+                        f"{path}: the last {torn} bytes (from byte {before}, record {index}) are no record: "
+                        "too long for one torn record, the log is damaged"
+                    )
+                return LogTail(events=seq, whole_bytes=before, torn_bytes=torn)
+            where = f"{path}: record {index} (byte {before})"
+            if isinstance(record, Unreadable):
+                raise ConfigError(f"{where}: {record.reason}: the log is damaged before its end")
+            try:
+                seq += len(_decode(record, seq=seq))
+            except ValueError as exc:
+                raise ConfigError(f"{where}: {exc}: the log is damaged before its end") from None
+            longest = max(longest, unpacker.tell() - before)
+            index += 1
+
+
+def cut_torn_tail(path: Path) -> LogTail:
+    """:func:`check_log`, then the torn last record (if any) cut away so that appending is safe (a
+    record written after torn bytes would be unreadable); the file is synced. ConfigError as there."""
+    tail = check_log(path)
+    if tail.torn_bytes:
+        with path.open("r+b") as f:
+            f.truncate(tail.whole_bytes)
+            f.flush()
+            os.fsync(f.fileno())
+    return tail
 
 
 _MAX_BUFFER = 64 * 1024 * 1024

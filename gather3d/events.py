@@ -63,6 +63,7 @@ KINDS: tuple[Kind, ...] = (
         "run_start",
         1,
         (("run_id", "str"), ("config", "map"), ("positions", "positions"), ("contact_tol", "float")),
+        optional=(("tm", "time"), ("wall_s", "float")),
     ),
     Kind("join", 2, (("robot_id", "robot"),)),
     Kind(
@@ -116,6 +117,7 @@ KINDS: tuple[Kind, ...] = (
         "crash",
         7,
         (("robot_id", "robot"), ("pos", "point"), ("cause", "str"), ("mid_move", "bool"), ("move_msg_id", "id?")),
+        optional=(("tm", "time"),),
     ),
     Kind("rejected", 8, (("robot_id", "robot?"), ("code", "str"), ("reason", "str"), ("request", "str"))),
     Kind("gathered", 9, (("point", "point"),)),
@@ -131,9 +133,20 @@ KINDS: tuple[Kind, ...] = (
             ("internal_errors", "int"),
         ),
     ),
+    Kind(
+        "world_restarted",
+        12,
+        (("restart", "int"), ("down_s", "time"), ("torn_bytes", "int"), ("tm", "time"), ("wall_s", "float")),
+    ),
 )
 """Every kind. ``run_end.reason``: ``gathered``, ``time_limit``, ``stopped``, ...; ``crash.cause``:
-``plan`` or ``killed``; ``move_start.to`` is the requested destination, ``stop_at`` where the
+``plan`` or ``killed``; ``run_start.tm`` and ``crash.tm`` are model times (a restarted world
+rebuilds its model from them exactly, :mod:`world.resume`), ``run_start.wall_s`` and
+``world_restarted.wall_s`` the wall clock (seconds since the epoch) at that model time ``tm``
+(the zenoh world only: how a restarted world knows how long it was down); ``world_restarted``:
+the ``restart``-th restart from the log, ``down_s`` seconds after the log's last event (the world
+died in between), ``torn_bytes`` of a torn last record cut away first; ``move_start.to`` is the
+requested destination, ``stop_at`` where the
 truncation policy stops it (a null move: both equal ``from``, ``duration_s`` 0)."""
 
 BY_NAME: dict[str, Kind] = {k.name: k for k in KINDS}

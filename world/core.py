@@ -32,7 +32,7 @@ import os
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from gather3d import messages
 from gather3d.config import RunConfig
@@ -43,6 +43,9 @@ from gather3d.messages import Refusal
 from world import events
 from world.logwriter import AsyncEventLog
 from world.model import MAX_MSG_ID, Crash, Gathered, Look, MoveEnd, MoveStart, Outcome, Refused, WorldModel
+
+if TYPE_CHECKING:
+    from world.resume import Rebuilt
 
 log = logging.getLogger(__name__)
 _T = TypeVar("_T")
@@ -118,7 +121,10 @@ class WorldCore:
     """One run's world: the model, the clock, the event log in ``out_dir`` and the publications.
 
     ``log_in_thread`` False writes every event at once in the caller's thread
-    (for the sim engine; see :mod:`world.logwriter`). ``log_snapshots`` (default:
+    (for the sim engine; see :mod:`world.logwriter`). ``wall_clock`` (the zenoh
+    world's ``time.time``; None for the sim) is logged in ``run_start`` with the
+    model time, so that a restarted world (:meth:`resume_from`) knows how long
+    it was down. ``log_snapshots`` (default:
     the environment variable :data:`LOG_SNAPSHOTS_ENV` is ``1``) also logs each
     Look's snapshot, as the log did before readers rebuilt it.
     """
@@ -132,6 +138,7 @@ class WorldCore:
         clock: Callable[[], float],
         log_in_thread: bool = True,
         log_snapshots: bool | None = None,
+        wall_clock: Callable[[], float] | None = None,
     ) -> None:
         self.config = config
         self.log_snapshots = os.environ.get(LOG_SNAPSHOTS_ENV) == "1" if log_snapshots is None else log_snapshots
@@ -149,6 +156,7 @@ class WorldCore:
         """Set once ``run_end`` is written (a ``stop`` command, or :meth:`shutdown`)."""
         self._sink = sink
         self._clock = clock
+        self._wall_clock = wall_clock
         self._origin = clock()
         self._start_t: float | None = None
         self._early: list[tuple[float, str, dict[str, Any]]] = []
@@ -293,6 +301,32 @@ class WorldCore:
             wait = min(wait, due - now)
         return max(wait, 0.0)
 
+    def resume_from(self, state: Rebuilt, *, torn_bytes: int) -> None:
+        """Continue the run of a world that died, from ``state`` (:func:`world.resume.rebuild` of the
+        log this core appends to): the model, its counters and clock taken over, what fell due while no
+        world was up processed at its own times (logged, ``move_end`` published), then
+        ``world_restarted`` logged. The run's clock kept running: model time now is the latest
+        (model time, wall clock) pair of the log plus the wall-clock time since, never before the log's
+        last event. Call it once, on a new core, before serving."""
+        if self._wall_clock is None or state.anchor_wall_s is None:
+            raise ValueError("a resumed world needs a wall clock, and a log that holds one")
+        with self.lock:
+            self.model = state.model
+            self.rejected = state.rejected
+            self.internal_errors = state.internal_errors
+            self._start_t = state.start_m
+            wall_now = self._wall_clock()
+            now_m = max(state.last_m, state.anchor_m + (wall_now - state.anchor_wall_s))
+            self._origin = self._clock() - now_m
+            now = self._now()  # moves and planned crashes that fell due while no world was up
+            line = events.world_restarted(
+                restart=state.restarts + 1, down_s=now - state.last_m, torn_bytes=torn_bytes, tm=now, wall_s=wall_now
+            )
+            self._emit(now, line)
+            self.wake.notify_all()
+        log.warning("resumed the run from its log (restart %d, %.2f s after its last event)", state.restarts + 1,
+                    now - state.last_m)  # fmt: skip
+
     @property
     def log_failure(self) -> str | None:
         """Why the event log stopped being whole (the first failed write), or None."""
@@ -390,7 +424,8 @@ class WorldCore:
         self._start_t = now
         self.model.start(t_s=now)
         self._emit_early()
-        self._emit(now, events.run_start(self.config, self.model))
+        wall_s = None if self._wall_clock is None else self._wall_clock()
+        self._emit(now, events.run_start(self.config, self.model, tm=now, wall_s=wall_s))
         self._sink.control("start")
         self.wake.notify_all()
 

@@ -23,12 +23,27 @@ def _lst(p: Any) -> list[float]:
     return [float(v) for v in p]
 
 
-def run_start(config: RunConfig, model: WorldModel) -> tuple[str, Fields]:
-    return "run_start", {
+def run_start(config: RunConfig, model: WorldModel, *, tm: float, wall_s: float | None) -> tuple[str, Fields]:
+    """``tm``: the model time of the start; ``wall_s``: the wall clock then (None: the sim's runs)."""
+    fields: Fields = {
         "run_id": config.run_id,
         "config": config.to_dict(),
         "positions": model.initial_positions.tolist(),
         "contact_tol": model.contact_tol,
+        "tm": tm,
+    }
+    if wall_s is not None:
+        fields["wall_s"] = wall_s
+    return "run_start", fields
+
+
+def world_restarted(*, restart: int, down_s: float, torn_bytes: int, tm: float, wall_s: float) -> tuple[str, Fields]:
+    return "world_restarted", {
+        "restart": restart,
+        "down_s": down_s,
+        "torn_bytes": torn_bytes,
+        "tm": tm,
+        "wall_s": wall_s,
     }
 
 
@@ -86,6 +101,7 @@ def outcome(o: Outcome) -> tuple[str, Fields]:
             "cause": o.cause,
             "mid_move": o.mid_move,
             "move_msg_id": o.move_msg_id,
+            "tm": o.t_s,
         }
     if isinstance(o, Gathered):
         return "gathered", {"point": _lst(o.point)}

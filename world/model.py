@@ -463,20 +463,7 @@ class WorldModel:
         else:
             stop = to
         duration = actual / self.speed
-        del self._open_look[robot_id]
-        self._stop[robot_id] = stop
-        self._t0[robot_id] = t_s
-        self._t1[robot_id] = t_s + duration
-        self._moving[robot_id] = True
-        self._due_cache = _STALE
-        self._move_msg[robot_id] = msg_id
-        self._move_null[robot_id] = null_move
-        self._move_look_epoch[robot_id] = look.epoch
-        if stop != start:
-            self._epoch += 1
-        if truncated:
-            self._truncated_moves += 1
-        return MoveStart(
+        move = MoveStart(
             robot_id=robot_id,
             msg_id=msg_id,
             t_s=t_s,
@@ -489,6 +476,53 @@ class WorldModel:
             null_move=null_move,
             t_end_s=t_s + duration,
         )
+        self._commit_move(move, epoch=look.epoch)
+        return move
+
+    def apply_move(self, move: MoveStart, *, look_msg_id: int) -> None:
+        """Start a move as the event log recorded it (a world rebuilding its state from its log,
+        :mod:`world.resume`): the same changes as the :meth:`begin_move` that logged it, the same
+        truncation draw consumed, so the generators continue where they were.
+
+        ValueError, nothing changed, when the log disagrees with the model: the robot cannot
+        move then (crashed, moving, the Look named not open, ``from`` not where it looked), or the
+        truncation policy gives another distance than the logged one (the move was not this
+        model's: another configuration, or a scripted adversary's length).
+        """
+        r = move.robot_id
+        self._check_id(r)
+        look = self._open_look.get(r)
+        if not self._alive[r] or self._moving[r] or look is None or look.msg_id != look_msg_id:
+            raise ValueError(f"the log's move {move.msg_id} of robot {r} answers no open Look {look_msg_id}")
+        if look.pos_in_world != move.from_:
+            raise ValueError(f"the log's move {move.msg_id} of robot {r} starts where the robot was not")
+        self._check_advanced(move.t_s)
+        trunc_state = self._trunc_rng.bit_generator.state
+        actual = self._truncated_length(move.requested_distance)
+        if actual != move.actual_distance or move.t_end_s != move.t_s + actual / self.speed:
+            self._trunc_rng.bit_generator.state = trunc_state
+            raise ValueError(
+                f"the log's move {move.msg_id} of robot {r} travels {move.actual_distance!r}, "
+                f"the model's truncation says {actual!r}"
+            )
+        self._commit_move(move, epoch=look.epoch)
+
+    def _commit_move(self, move: MoveStart, *, epoch: int) -> None:
+        """Every change a move's start makes (``epoch``: that of the Look it answers)."""
+        r = move.robot_id
+        del self._open_look[r]
+        self._stop[r] = move.stop_at
+        self._t0[r] = move.t_s
+        self._t1[r] = move.t_end_s
+        self._moving[r] = True
+        self._due_cache = _STALE
+        self._move_msg[r] = move.msg_id
+        self._move_null[r] = move.null_move
+        self._move_look_epoch[r] = epoch
+        if move.stop_at != move.from_:
+            self._epoch += 1
+        if move.truncated:
+            self._truncated_moves += 1
 
     def complete_due(self, t_s: float) -> list[Outcome]:
         """Bring the model to ``t_s``: every move end and armed crash due by then, in time order.

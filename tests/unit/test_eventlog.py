@@ -42,11 +42,12 @@ def test_every_event_kind_the_world_writes_round_trips(tmp_path: Path) -> None:
     run_sim(config, out_dir=tmp_path)
     events = list(read_events(tmp_path / EVENTS_FILE))
     kinds = {e["kind"] for e in events}
-    assert kinds == EVENT_KINDS, sorted(EVENT_KINDS - kinds)
+    # world_restarted: only a restarted zenoh world writes it (tests/unit/test_world_resume.py reads it back).
+    assert kinds == EVENT_KINDS - {"world_restarted"}, sorted(EVENT_KINDS - kinds)
     assert [e["seq"] for e in events] == list(range(len(events)))
-    for e in events:  # every event holds exactly its kind's fields
+    for e in events:  # every event holds its kind's fields, and optional ones it declares
         spec = next(k for k in KINDS if k.name == e["kind"])
-        assert set(_fields(e)) == set(spec.names), e["kind"]
+        assert set(spec.names) <= set(_fields(e)) <= set(spec.names) | {n for n, _ in spec.optional}, e["kind"]
     # Read back, written again, read again: the same events, to the last bit; and the same bytes.
     copy = tmp_path / "copy.msgpack"
     with EventLogWriter(copy) as writer:
