@@ -91,6 +91,8 @@ class RunMetrics:
         self.epochs_complete = 0
         self._epochs_before_gathering = 0  # epochs that began before the first gathering judgement
         self._unsure_epoch_start: float | None = None  # an epoch closed at the instant it began
+        self.world_restarts = 0
+        self.world_down_s = 0.0
         self.completed: list[Cycle] | None = None
         """With ``keep_cycles()``: every whole cycle, in order of completion (for tests and tools)."""
 
@@ -136,6 +138,9 @@ class RunMetrics:
             self.last_gathered_point = list(e["point"])
         elif kind == "run_end":
             self.end_reason = e.get("reason")
+        elif kind == "world_restarted":
+            self.world_restarts += 1
+            self.world_down_s += float(e["down_s"])
 
     def _start(self, e: Event) -> None:
         if self._started:
@@ -352,6 +357,10 @@ class RunMetrics:
             "rejected_total": sum(self.rejected.values()),
             # Requests whose handling raised (code "internal"): a bug of the world, never a refused input.
             "internal_errors": self.rejected.get("internal", 0),
+            # A world that died and was restarted from the log: how often, and the time from the log's last
+            # event before each death to the restart (the run's clock kept running).
+            "world_restarts": self.world_restarts,
+            "world_down_s": self.world_down_s,
             "invariant_violations": self.violation_count,
             "invariant_violation_list": list(self.violations),
             "claims": self.claims.summary(gathering_point=None if point is None or not gathered else point.tolist()),

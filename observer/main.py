@@ -12,7 +12,9 @@ observer's thread or in a Zenoh callback) is counted in ``internal_errors``;
 neither stops the observer. Streams to
 a Rerun viewer only when asked (``--viewer`` spawns one, ``--viewer-url``
 connects to one): streaming to an absent viewer stalls. Stops at the run's
-``run_end`` event, when the world's token goes away, or on SIGINT/SIGTERM;
+``run_end`` event, when the world's token has been gone for ``--world-gone-s``
+(default :data:`WORLD_GONE_GRACE_S`: a world that died may be restarted from its log
+and carry on: the observer goes on with it), or on SIGINT/SIGTERM;
 always flushes and closes the recording, writes ``RUN_DIR/observer.json``
 (what it received, dropped, refused and logged; its last log line says the
 same, at WARNING when anything was refused or failed) and closes its Zenoh session.
@@ -51,7 +53,9 @@ log = logging.getLogger("observer")
 
 STATS_FILE = "observer.json"
 READY_LINE = "observer: READY"
-WORLD_GONE_GRACE_S = 1.0
+WORLD_GONE_GRACE_S = 60.0
+"""How long the observer waits for a world whose token vanished (and whose ``run_end`` it has not seen) to come
+back: ``gather3d run`` restarts a world that dies, which takes a few seconds."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,6 +66,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer-url", default=None, metavar="URL", help="also stream to the Rerun viewer at URL")
     p.add_argument("--queue", type=int, default=20000, help="inbox capacity before the oldest is dropped")
     p.add_argument("--nice", type=int, default=0, metavar="INCREMENT", help="lower this process's CPU priority")
+    p.add_argument(
+        "--world-gone-s",
+        type=float,
+        default=WORLD_GONE_GRACE_S,
+        metavar="SECONDS",
+        help="stop when the world's token has been gone this long (default: %(default)s)",
+    )
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_lifetime_arg(p)
     add_session_args(p)
@@ -114,6 +125,7 @@ def _observe(
     matcher = DecisionMatcher(RULES[config.algorithm], use_telemetry=True, faults=faults)
     observer = LiveObserver(recorder=recorder, matcher=matcher, inbox=inbox, keys=keys, faults=faults)
     world_seen = threading.Event()
+    gone: list[threading.Timer] = []  # the pending stop while the world's token is away (Zenoh's thread only)
 
     def guarded(where: str, callback: Callable[[zenoh.Sample], None]) -> Callable[[zenoh.Sample], None]:
         """``callback`` with any exception counted as an internal error (Zenoh's thread goes on)."""
@@ -142,14 +154,17 @@ def _observe(
             faults.refuse("liveliness", f"a liveliness sample on {str(sample.key_expr)[:80]!r}")
             return
         if sample.kind == zenoh.SampleKind.DELETE:
-            if world_seen.is_set():
-                # The world's last events (run_end) may still be on their way: a grace period.
-                log.info("the world's token is gone: stopping in %.1f s", WORLD_GONE_GRACE_S)
-                timer = threading.Timer(WORLD_GONE_GRACE_S, stop_now)
-                timer.daemon = True
-                timer.start()
+            if world_seen.is_set() and not gone:
+                # The world's last events (run_end) may still be on their way, or it is being restarted.
+                log.info("the world's token is gone: stopping unless it is back in %.0f s", args.world_gone_s)
+                gone.append(threading.Timer(args.world_gone_s, stop_now))
+                gone[0].daemon = True
+                gone[0].start()
         else:
             world_seen.set()
+            if gone:
+                log.info("the world is back")
+                gone.pop().cancel()
 
     entities: list[Any] = []
     try:
@@ -185,6 +200,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    if not args.world_gone_s > 0.0:
+        print(f"observer: error: --world-gone-s must be > 0, got {args.world_gone_s}", file=sys.stderr)
+        return 2
     if args.nice > 0:
         os.nice(args.nice)
     stop = stop_event(watch_parent=args.lifetime == "parent")

@@ -42,6 +42,10 @@ can stay silent for a while without being gone (measured: ~10 s while Zenoh's ro
 links of a host cut off mid-run, docs/performance.md)."""
 
 
+DEFAULT_WORLD_GONE_S = 60.0
+"""How long drive waits for a world whose token vanished to come back (restarted by hand from its log)."""
+
+
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "drive",
@@ -66,6 +70,14 @@ def add_parser(sub: Any) -> None:
         default="gathered",
         help="stop when gathered (default), or keep the swarm cycling until the time limit",
     )
+    p.add_argument(
+        "--world-gone-s",
+        type=float,
+        default=DEFAULT_WORLD_GONE_S,
+        metavar="SECONDS",
+        help="how long the world's token may be gone (a world restarted by hand: gather3d world --resume) "
+        "before the run fails (default: %(default)s)",
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines (the outcome line is still printed)")
     add_session_args(p)
     p.set_defaults(func=run)
@@ -75,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     keys = run_keys(args.run_id)
     if args.time_limit is not None and not args.time_limit > 0.0:
         raise ConfigError(f"--time-limit must be > 0, got {args.time_limit}")
+    if not args.world_gone_s >= 0.0:
+        raise ConfigError(f"--world-gone-s must be >= 0, got {args.world_gone_s}")
     out: Path = args.out
     prepare_out(out)
     progress = Progress(sys.stderr, enabled=not args.quiet)
@@ -137,8 +151,20 @@ def _steer(
 ) -> None:
     """Wait, start, watch and stop the run; failures end in ``outcome.error``."""
 
+    gone_since: list[float] = []  # when the world's token was first seen gone (empty while it is up)
+
     def world_failure() -> str | None:
-        return None if client.world_up else "the world's liveliness token is gone (the world stopped or is cut off)"
+        if client.world_up:
+            gone_since.clear()
+            return None
+        if not gone_since:
+            gone_since.append(time.monotonic())
+        if time.monotonic() - gone_since[0] < args.world_gone_s:
+            return None  # a world may be restarted from its log meanwhile (gather3d world --resume)
+        return (
+            f"the world's liveliness token has been gone for {args.world_gone_s:.0f} s "
+            "(the world stopped or is cut off)"
+        )
 
     t_wait = time.monotonic()
     try:
@@ -155,7 +181,8 @@ def _steer(
         outcome.ready_s = time.monotonic() - t_wait
         watch(client, outcome, n_robots=n_robots, time_limit_s=time_limit_s,
               until_time_limit=args.until == "time-limit", abort=abort, progress=progress,
-              world_failure=world_failure, status_misses=STATUS_MISSES)  # fmt: skip
+              world_failure=world_failure, status_misses=STATUS_MISSES,
+              world_restarting=lambda: not client.world_up)  # fmt: skip
     except TransportError as exc:
         outcome.error = str(exc)
     finally:

@@ -28,6 +28,7 @@ from orchestrator import sim_run
 from orchestrator.progress import Progress
 from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, resolve
 from orchestrator.view_cmd import has_display
+from orchestrator.world_keeper import DEFAULT_WORLD_RESTARTS, MAX_WORLD_RESTARTS
 from orchestrator.zenoh_run import INSECURE_WARNING, RunDriver
 from transport.session import SessionSpec
 
@@ -67,6 +68,14 @@ def add_parser(sub: Any) -> None:
         "--insecure",
         action="store_true",
         help="no Zenoh authentication and no access control (for debugging with ad-hoc clients; --engine zenoh)",
+    )
+    p.add_argument(
+        "--world-restarts",
+        type=int,
+        default=None,
+        metavar="K",
+        help="restart a world that dies mid-run from its event log up to K times, then fail the run "
+        f"(default: {DEFAULT_WORLD_RESTARTS}; 0: never; --engine zenoh)",
     )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines (the outcome line is still printed)")
     p.add_argument("--no-observer", action="store_true", help="no observer: no OUT/recording.rrd (gather3d record)")
@@ -270,12 +279,15 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--viewer: no display (DISPLAY and WAYLAND_DISPLAY unset); gather3d view RUN_DIR later")
     if engine == "sim":
         zenoh_only = [("--until time-limit", args.until == "time-limit"), ("--robot-stats", args.robot_stats)]
-        zenoh_only.append(("--viewer", args.viewer))
+        zenoh_only += [("--viewer", args.viewer), ("--world-restarts", args.world_restarts is not None)]
         wanted = [flag for flag, given in zenoh_only if given]
         if wanted:
             raise ConfigError(f"{', '.join(wanted)}: zenoh engine only (drop --engine sim)")
     if engine == "sim" and args.insecure:
         raise ConfigError("--insecure: zenoh engine only (the sim engine has no network)")
+    world_restarts = DEFAULT_WORLD_RESTARTS if args.world_restarts is None else args.world_restarts
+    if not 0 <= world_restarts <= MAX_WORLD_RESTARTS:
+        raise ConfigError(f"--world-restarts must be in 0..{MAX_WORLD_RESTARTS}, got {world_restarts}")
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     if engine == "sim":
@@ -293,5 +305,6 @@ def run(args: argparse.Namespace) -> int:
         viewer=args.viewer,
         insecure=args.insecure,
         router=router,
+        world_restarts=world_restarts,
     )
     return driver.execute()

@@ -46,6 +46,8 @@ class Outcome:
     started: bool = False
     last_status: dict[str, Any] = field(default_factory=dict)
     shutdown: dict[str, Any] = field(default_factory=dict)
+    world_restarts: list[dict[str, Any]] = field(default_factory=list)
+    """Each restart of a world that died (orchestrator/world_keeper.py): exit status, time without a world."""
 
 
 def wait_for_robots(
@@ -93,10 +95,12 @@ def watch(
     progress: Progress,
     world_failure: Callable[[], str | None],
     status_misses: int = STATUS_MISSES,
+    world_restarting: Callable[[], bool] = lambda: False,
 ) -> None:
     """Start the run, show progress, and return when it gathered, hit ``time_limit_s`` or ``abort`` is set.
 
-    ``status_misses`` consecutive unanswered status queries end it with TransportError.
+    ``status_misses`` consecutive unanswered status queries end it with TransportError, except
+    while ``world_restarting()`` (a world restarted from its log is starting: nobody answers yet).
     """
     reply = client.start()
     outcome.started = True
@@ -114,6 +118,10 @@ def watch(
             status = client.command("status")
             missed = 0
         except TransportError as exc:
+            if world_restarting():
+                progress.show(f"the world died: restarting it from its log ({time.monotonic() - t_start:.0f} s)")
+                abort.wait(STATUS_PERIOD_S)
+                continue
             # A world starved of CPU may answer late: give up only when it stays silent. A miss
             # takes at least MISS_PERIOD_S: a query nobody serves (the world's link closed, being
             # reopened) fails at once, and would otherwise use up every miss in a millisecond.
@@ -171,6 +179,7 @@ def write_summary(out: Path, outcome: Outcome, *, wall_s: float, progress: Progr
         "ready_s": outcome.ready_s,
         "world_reported_gathered": bool(outcome.last_status.get("gathered")),
         "processes": outcome.shutdown,
+        "world_restarts": outcome.world_restarts,
     }
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     return summary

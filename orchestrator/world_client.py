@@ -105,6 +105,8 @@ class WorldClient:
         self._n_robots = n_robots
         self._cond = threading.Condition()
         self.world_up = False
+        self.world_ups = 0
+        """World tokens seen appearing (a restarted world's is the second)."""
         self.robots_up: set[int] = set()
         self.robots_lost: set[int] = set()
         liveliness = session.liveliness()
@@ -123,6 +125,7 @@ class WorldClient:
                 self.world_up = False
             else:
                 self.world_up = True
+                self.world_ups += 1
             self._cond.notify_all()
 
     def _on_robot(self, sample: zenoh.Sample) -> None:

@@ -12,6 +12,13 @@ results anywhere. When ``OUT/secrets`` holds the run's credentials
 claimed robots their credentials; ``--credentials`` and ``--secrets`` name
 other files. It does not stop with its parent (a login shell, a container's
 init), only at the run's end, on SIGINT or on SIGTERM.
+
+``--resume RUN_DIR`` restarts the world of a run whose world died (``kill
+-9``, a host lost): the same ``config.json``, keys and credentials, the
+state rebuilt from ``RUN_DIR/events.msgpack``, to which it appends (a
+``world_restarted`` event first; docs/world.md, World restart). The robots,
+the observer and ``gather3d drive`` need nothing: they retry until a world
+answers again.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from typing import Any
 
 from gather3d.config import CONFIG_FILE
 from gather3d.errors import ConfigError
+from gather3d.eventlog import EVENTS_FILE
 from orchestrator.run_cmd import add_run_options, config_from_args, prepare_out
 from orchestrator.run_options import check_fleet_size
 from transport.security import SECRETS_DIR, WORLD, RunSecrets
@@ -40,7 +48,14 @@ def add_parser(sub: Any) -> None:
     )
     add_run_options(p)
     p.add_argument("--config", type=Path, default=None, metavar="FILE|DIR", help="the run's config.json, as it is")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where config.json and events.msgpack go")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="where config.json and events.msgpack go")
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="restart the world of the run in RUN_DIR (its world died) from its event log, appending to it",
+    )
     p.add_argument(
         "--secrets", type=Path, default=None, metavar="DIR", help="the run's secrets (default: OUT/secrets if there)"
     )
@@ -57,15 +72,27 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if (args.out is None) == (args.resume is None):
+        raise ConfigError("give --out DIR (a new run) or --resume RUN_DIR (a run whose world died), one of them")
+    resume: Path | None = args.resume
+    if resume is not None:
+        if args.config is not None:
+            raise ConfigError("--resume RUN_DIR runs RUN_DIR/config.json: no --config")
+        if not (resume / EVENTS_FILE).exists():
+            raise ConfigError(f"--resume {resume}: no event log ({EVENTS_FILE}) there to resume")
+        args.config = resume / CONFIG_FILE  # as it is: any other run option is refused, as with --config
     config = config_from_args(args, rerun=False)
     check_fleet_size(config.n_robots, engine="zenoh")
-    out: Path = args.out
-    prepare_out(out)
-    config.save(out / CONFIG_FILE)
+    out: Path = args.out if resume is None else resume
+    if resume is None:
+        prepare_out(out)
+        config.save(out / CONFIG_FILE)
     secrets_dir: Path | None = args.secrets
     if secrets_dir is None and (out / SECRETS_DIR).is_dir():
         secrets_dir = out / SECRETS_DIR
     argv = ["--config", str(out / CONFIG_FILE), "--out", str(out), "--lifetime", "own", "--linger", str(args.linger)]
+    if resume is not None:
+        argv.append("--resume")
     credentials: Path | None = args.credentials
     if secrets_dir is not None:
         secrets = RunSecrets(directory=secrets_dir, n_robots=config.n_robots)
@@ -75,5 +102,6 @@ def run(args: argparse.Namespace) -> int:
         credentials = credentials or secrets.path_for(WORLD)
     argv += spec_from_args(args).with_credentials(credentials).to_args()
     if not args.quiet:
-        print(f"gather3d world: run {config.run_id}, {config.n_robots} robots, results in {out}", file=sys.stderr)
+        what = "resuming run" if resume is not None else "run"
+        print(f"gather3d world: {what} {config.run_id}, {config.n_robots} robots, results in {out}", file=sys.stderr)
     return world_main(argv)

@@ -38,6 +38,7 @@ from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress
 from orchestrator.steering import Outcome, report, stop_world, wait_for_robots, watch, write_summary
 from orchestrator.world_client import WorldClient
+from orchestrator.world_keeper import DEFAULT_WORLD_RESTARTS, WorldKeeper
 from transport.security import SECRETS_DIR, RunSecrets, router_security_settings
 from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
 
@@ -78,10 +79,12 @@ class RunDriver:
         viewer: bool = False,
         insecure: bool = False,
         router: SessionSpec | None = None,
+        world_restarts: int = DEFAULT_WORLD_RESTARTS,
     ) -> None:
         """``router`` None: an embedded router (and new credentials in ``out/secrets``); else the
         processes connect as ``router`` says, to a router serving this run (its credentials already
-        in ``out/secrets``, from ``gather3d credentials``, unless ``insecure``)."""
+        in ``out/secrets``, from ``gather3d credentials``, unless ``insecure``). A world that dies
+        once the run has started is restarted from its log up to ``world_restarts`` times."""
         self.config = config
         self.router = router
         self.insecure = insecure
@@ -95,6 +98,8 @@ class RunDriver:
         self.progress = progress
         self.abort = threading.Event()
         self.outcome = Outcome()
+        self.world_restarts = world_restarts
+        self.keeper: WorldKeeper | None = None
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.outcome.interrupted = True
@@ -169,7 +174,8 @@ class RunDriver:
         config, out = self.config, self.out
         n = config.n_robots
         world_args = ["--config", str(out / CONFIG_FILE), "--out", str(out), *as_("world").to_args()]
-        world = group.start("world", "world", world_args)
+        self.keeper = keeper = WorldKeeper(group, client, world_args=world_args, max_restarts=self.world_restarts)
+        world = keeper.child
         if self.observer is not None:
             self.observer.start(
                 group, config_path=out / CONFIG_FILE, out=out, child=as_("observer"), viewer=self.viewer
@@ -190,10 +196,7 @@ class RunDriver:
         ready_timeout_s = 20.0 + 0.3 * n  # ~0.25 s of CPU to start each interpreter, on a shared machine
         self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
 
-        def world_failure() -> str | None:
-            if world.running():
-                return None
-            return f"the world exited with status {world.popen.returncode} (see logs/world.log)"
+        world_failure = keeper.failure
 
         try:
             ready = wait_for_robots(
@@ -212,6 +215,7 @@ class RunDriver:
         if self.observer is not None:
             self.observer.wait_ready(abort=self.abort)
         self.outcome.ready_s = time.monotonic() - t_spawn
+        keeper.resumable = True  # the run starts in watch: from then on a dead world is restarted from its log
         watch(
             client,
             self.outcome,
@@ -221,6 +225,7 @@ class RunDriver:
             abort=self.abort,
             progress=self.progress,
             world_failure=world_failure,
+            world_restarting=lambda: keeper.restarting,
         )
 
     def _robot_args(self, robot_id: int) -> list[str]:
@@ -236,9 +241,11 @@ class RunDriver:
         Robots also stop by themselves when the world's token goes; any that do
         not are SIGTERMed, then SIGKILLed.
         """
-        world = next((c for c in group.children if c.name == "world"), None)
+        world = None if self.keeper is None else self.keeper.child
         if world is not None and world.running() and client.world_up:
             stop_world(client, self.outcome)
+        if self.keeper is not None:
+            self.outcome.world_restarts = [r.as_dict() for r in self.keeper.restarts]
         grace_s = 5.0 + 0.02 * self.config.n_robots
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
 

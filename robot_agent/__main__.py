@@ -1,7 +1,9 @@
 """``python -m robot_agent``: one robot process (see :mod:`robot_agent.agent`).
 
-Exit status 0 after a stop (control ``stop``, the world gone, SIGINT or
-SIGTERM), 2 on a bad configuration or an unreachable router.
+Exit status 0 after a stop (control ``stop``, the world gone for longer
+than ``--world-gone-s``, SIGINT or SIGTERM), 2 on a bad configuration or an
+unreachable router. While the world is gone the robot retries its requests
+(a world restarted from its log serves them again).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from gather3d.keys import RunKeys
 from gather3d.rule import RULES
 from robot_agent.agent import AgentStats, RobotAgent
 from robot_agent.clock import robot_frame_and_clock
-from robot_agent.zenoh_link import ZenohWorldLink
+from robot_agent.zenoh_link import WORLD_GONE_S, ZenohWorldLink
 from transport.lifecycle import add_lifetime_arg, stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
@@ -47,6 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="INCREMENT",
         help="lower this process's CPU priority (the world and the router serve every robot: when robots "
         "outnumber the cores they must not starve them)",
+    )
+    p.add_argument(
+        "--world-gone-s",
+        type=float,
+        default=WORLD_GONE_S,
+        metavar="SECONDS",
+        help="stop when the world's token has been gone this long without a stop (default: %(default)s)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_lifetime_arg(p)
@@ -81,6 +90,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         format=f"%(asctime)s robot {spec.robot_id} %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    if not args.world_gone_s > 0.0:
+        print(f"robot_agent: error: --world-gone-s must be > 0, got {args.world_gone_s}", file=sys.stderr)
+        return 2
     stop = stop_event(watch_parent=args.lifetime == "parent")
     if args.nice > 0:
         os.nice(args.nice)
@@ -93,7 +105,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"robot_agent: error: {exc}", file=sys.stderr)
         return 2
     try:
-        link = ZenohWorldLink(session, keys=RunKeys(spec.run_id), robot_id=spec.robot_id, stop=stop)
+        link = ZenohWorldLink(
+            session, keys=RunKeys(spec.run_id), robot_id=spec.robot_id, stop=stop, world_gone_s=args.world_gone_s
+        )
         try:
             agent = RobotAgent(spec.robot_id, frame=frame, clock=clock, rule=RULES[spec.algorithm], link=link)
             stats = agent.run()

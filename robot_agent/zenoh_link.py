@@ -2,7 +2,9 @@
 
 Declares, in this order: the ``control`` subscriber (start, stop: published
 by the world), the ``move_end`` subscriber on the robot's own key, a
-liveliness subscriber on the world's token (the world gone means stop), the
+liveliness subscriber on the world's token (the world gone for longer than
+``world_gone_s`` means stop: a world that died may be restarted from its log,
+docs/world.md, and the robot just retries its requests meanwhile), the
 telemetry publisher, and last the robot's liveliness token, which tells the
 orchestrator it is ready. Looks and Moves are queries on the robot's own keys
 (``keys.look(k)``, ``keys.move(k)``): with access control on, the router lets
@@ -29,6 +31,9 @@ from robot_agent.link import Accepted, LookReply, MoveReply, NoReply, Refusal, S
 log = logging.getLogger(__name__)
 
 _KEEP_MOVE_ENDS = 16
+WORLD_GONE_S = 60.0
+"""How long a robot waits for a world whose token vanished (without a ``stop``) to come back before it
+stops: a world restarted from its log (``gather3d run`` restarts one that dies) takes a few seconds."""
 
 
 def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refusal | NoReply:
@@ -51,8 +56,18 @@ def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refusal | N
 class ZenohWorldLink:
     """Robot ``robot_id`` of the run ``keys``, on an open session (the caller closes it)."""
 
-    def __init__(self, session: zenoh.Session, *, keys: RunKeys, robot_id: int, stop: threading.Event) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        *,
+        keys: RunKeys,
+        robot_id: int,
+        stop: threading.Event,
+        world_gone_s: float = WORLD_GONE_S,
+    ) -> None:
         self._session = session
+        self._world_gone_s = world_gone_s
+        self._world_gone: threading.Timer | None = None  # running while the world's token is away
         self._keys = keys
         self._robot_id = robot_id
         self._stop = stop
@@ -99,9 +114,23 @@ class ZenohWorldLink:
             self._cond.notify_all()
 
     def _on_world_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            log.info("robot %d: the world is gone; stopping", self._robot_id)
-            self.request_stop()
+        with self._cond:
+            if sample.kind != zenoh.SampleKind.DELETE:
+                if self._world_gone is not None:
+                    log.info("robot %d: the world is back", self._robot_id)
+                    self._world_gone.cancel()
+                    self._world_gone = None
+                return
+            if self._world_gone is None:
+                log.info("robot %d: the world is gone; stopping unless it is back in %.0f s", self._robot_id,
+                         self._world_gone_s)  # fmt: skip
+                self._world_gone = threading.Timer(self._world_gone_s, self._world_gone_for_good)
+                self._world_gone.daemon = True
+                self._world_gone.start()
+
+    def _world_gone_for_good(self) -> None:
+        log.info("robot %d: the world did not come back; stopping", self._robot_id)
+        self.request_stop()
 
     # -- WorldLink -----------------------------------------------------------------
     def request_stop(self) -> None:
@@ -190,6 +219,9 @@ class ZenohWorldLink:
 
     def close(self) -> None:
         """Undeclare the token first (the robot is leaving), then everything else."""
+        with self._cond:
+            if self._world_gone is not None:
+                self._world_gone.cancel()
         entities: list[Any] = [self._token, self._telemetry, *self._subs]
         for entity in entities:
             try:

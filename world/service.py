@@ -46,7 +46,7 @@ import zenoh
 
 from gather3d import messages
 from gather3d.config import RunConfig
-from gather3d.errors import Gather3dError
+from gather3d.errors import ConfigError, Gather3dError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.keys import RunKeys
 from transport.lifecycle import add_lifetime_arg, stop_event
@@ -54,8 +54,11 @@ from transport.security import RunSecrets
 from transport.session import add_session_args, open_session, spec_from_args
 from world.core import Respond, WorldCore
 from world.id_claims import ClaimDesk, config_reply, log_chunk
+from world.resume import resume_core
 
 CLAIMS_FILE = "id_claims.json"
+VANISHED_QUERY_S = 5.0
+"""How long a restarted world waits for the router's list of robot tokens."""
 LOG_READ_GRACE_S = 5.0
 """How long the world lingers after its log was read to the end (a lost reply is asked again)."""
 
@@ -141,6 +144,33 @@ def _scheduler(core: WorldCore) -> None:
                 core.wake.wait(wait_s)
 
 
+def _crash_the_vanished(core: WorldCore, session: zenoh.Session, keys: RunKeys) -> None:
+    """A restarted world: robots that had joined, are alive in the log, and whose token is gone now
+    died while no world was up (nobody saw their token vanish): they crash (cause ``killed``), as
+    they would have. The tokens present are asked of the router; if it lists none (or the query
+    fails) nobody is crashed: a live robot must never be declared dead."""
+    present: set[int] = set()
+    try:
+        for reply in session.liveliness().get(keys.robot_alive_pattern, timeout=VANISHED_QUERY_S):
+            if reply.ok is not None:
+                robot_id = keys.robot_id_of(str(reply.ok.key_expr), n_robots=core.model.n_robots)
+                if robot_id is not None:
+                    present.add(robot_id)
+    except zenoh.ZError as exc:
+        log.warning("could not list the robots' tokens after the restart: %s", exc)
+        return
+    if not present:
+        # No token at all: every robot dead, or a router that did not answer; which, nobody can tell.
+        log.warning("no robot token after the restart: crashing nobody")
+        return
+    with core.lock:
+        joined, alive = core.model.joined, core.model.alive
+    for robot_id in range(core.model.n_robots):
+        if joined[robot_id] and alive[robot_id] and robot_id not in present:
+            log.warning("robot %d died while no world was up", robot_id)
+            core.on_robot_token(robot_id, present=False)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m world", description="The world process of a gather3d run.")
     p.add_argument("--config", type=Path, required=True, help="the run's config.json (RunConfig)")
@@ -158,6 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         metavar="SECONDS",
         help="after the run ends, keep serving the event log this long, or until it is read to its end (default: 0)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run whose event log is in --out (its world died): the state is rebuilt from the "
+        "log, which is appended to (docs/world.md, World restart)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_lifetime_arg(p)
@@ -183,9 +219,11 @@ def run(
     desk: ClaimDesk,
     events_path: Path,
     linger_s: float = 0.0,
+    resumed: bool = False,
 ) -> None:
     """Declare everything on ``session``, announce readiness, serve until ``stop`` or the run's end,
-    then serve the event log for up to ``linger_s`` more seconds (until it is read to its end)."""
+    then serve the event log for up to ``linger_s`` more seconds (until it is read to its end).
+    ``resumed``: a restarted world, which first crashes the robots that died while it was down."""
     log_read_to_end = threading.Event()
 
     def on_token(sample: zenoh.Sample) -> None:
@@ -214,6 +252,8 @@ def run(
         session.declare_queryable(keys.world_config, _serve(_serve_fixed(lambda payload: (True, config)))),
         session.declare_queryable(keys.world_log, _serve(_serve_fixed(serve_log))),
     ]
+    if resumed:
+        _crash_the_vanished(core, session, keys)
     scheduler = threading.Thread(target=_scheduler, args=(core,), name="world-scheduler", daemon=True)
     scheduler.start()
     token = session.liveliness().declare_token(keys.world_alive)
@@ -254,8 +294,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = RunConfig.load(args.config)
         secrets = None if args.secrets is None else RunSecrets(directory=args.secrets, n_robots=config.n_robots)
         desk = ClaimDesk(config, secrets=secrets)
-        if has_log(args.out):  # the log is appended to: two runs in one would mix
+        if has_log(args.out) and not args.resume:  # the log is appended to: two runs in one would mix
             print(f"world: error: --out {args.out} already holds an event log ({EVENTS_FILE})", file=sys.stderr)
+            return 2
+        if args.resume and not (args.out / EVENTS_FILE).exists():
+            print(f"world: error: --resume: {args.out} holds no event log ({EVENTS_FILE}) to resume", file=sys.stderr)
             return 2
         try:
             args.out.mkdir(parents=True, exist_ok=True)
@@ -268,13 +311,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"world: error: {exc}", file=sys.stderr)
         return 2
     try:
+        sink = ZenohSink(session, keys)
         try:
-            core = WorldCore(config, out_dir=args.out, sink=ZenohSink(session, keys), clock=time.monotonic)
-        except OSError as exc:  # the event log cannot be opened
+            if args.resume:
+                core = resume_core(config, out_dir=args.out, sink=sink, clock=time.monotonic, wall_clock=time.time)
+            else:
+                core = WorldCore(config, out_dir=args.out, sink=sink, clock=time.monotonic, wall_clock=time.time)
+        except (OSError, ConfigError) as exc:  # the event log cannot be opened, or not resumed
             print(f"world: error: {exc}", file=sys.stderr)
             return 2
         try:
-            run(core, session, keys, stop, desk=desk, events_path=args.out / EVENTS_FILE, linger_s=args.linger)
+            run(core, session, keys, stop, desk=desk, events_path=args.out / EVENTS_FILE, linger_s=args.linger,
+                resumed=args.resume)  # fmt: skip
         finally:
             core.shutdown(reason="stopped")
             (args.out / CLAIMS_FILE).write_text(json.dumps(desk.stats()) + "\n", encoding="utf-8")

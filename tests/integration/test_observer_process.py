@@ -171,7 +171,7 @@ def test_frames_reach_the_file_as_they_come_and_a_signal_keeps_them(
 def test_the_observer_stops_when_the_world_is_gone(swarm: Swarm, observer_dir: Path) -> None:
     events = swarm.run.events
     half = events[len(events) // 2]["seq"]
-    proc = start_observer(swarm, observer_dir)
+    proc = start_observer(swarm, observer_dir, "--world-gone-s", "1")
     try:
         wait_ready(swarm, proc)
         swarm.play(upto=half)
