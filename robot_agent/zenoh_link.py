@@ -31,6 +31,8 @@ from robot_agent.link import Accepted, LookReply, MoveReply, NoReply, Refusal, S
 log = logging.getLogger(__name__)
 
 _KEEP_MOVE_ENDS = 16
+STOP_POLL_S = 0.1
+"""How often a robot waiting for a start or a move end checks for a stop it was not told of."""
 WORLD_GONE_S = 60.0
 """How long a robot waits for a world whose token vanished (without a ``stop``) to come back before it
 stops: a world restarted from its log (``gather3d run`` restarts one that dies) takes a few seconds."""
@@ -148,7 +150,13 @@ class ZenohWorldLink:
             self._stop.wait(duration_s)
 
     def wait_start(self, timeout_s: float) -> bool:
-        return self._started.wait(timeout_s) and not self._stop.is_set()
+        deadline = time.monotonic() + timeout_s
+        while not self._stop.is_set():  # the stop event may be set without a word to us (a signal, the parent gone)
+            if self._started.wait(max(0.0, min(STOP_POLL_S, deadline - time.monotonic()))):
+                break
+            if time.monotonic() >= deadline:
+                return False
+        return self._started.is_set() and not self._stop.is_set()
 
     def look(self, *, msg_id: int, timeout_s: float) -> LookReply:
         payload = messages.encode("look", robot_id=self._robot_id, msg_id=msg_id)
@@ -201,8 +209,14 @@ class ZenohWorldLink:
         return got
 
     def wait_move_end(self, *, msg_id: int, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
         with self._cond:
-            self._cond.wait_for(lambda: msg_id in self._ended or self._stop.is_set(), timeout=timeout_s)
+            # In slices: the stop event may be set without a notification (a signal, the parent gone).
+            while msg_id not in self._ended and not self._stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    break
+                self._cond.wait(min(left, STOP_POLL_S))
             return msg_id in self._ended
 
     def publish_decision(self, *, msg_id: int, look_msg_id: int, decision: dict[str, Any]) -> None:

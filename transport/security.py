@@ -79,6 +79,7 @@ _ROUTER_MESSAGES = (
     "declare_queryable",
     "liveliness_token",
     "declare_liveliness_subscriber",
+    "liveliness_query",
 )
 _MAX_FILE_BYTES = 64 * 1024
 
@@ -287,6 +288,8 @@ def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()
     acl.allow([WORLD], "world/subscribers", ["declare_subscriber"], "egress", world_puts)
     acl.allow([WORLD], "world/token", ["liveliness_token"], "ingress", [keys.world_alive])
     acl.watch([WORLD], "world/watch", [keys.robot_alive_pattern])
+    # A restarted world lists the robot tokens present (those that died while it was down crash).
+    acl.allow([WORLD], "world/list-robots", ["liveliness_query"], "ingress", [keys.robot_alive_pattern])
     acl.allow([OBSERVER], "observer/subscribe", ["declare_subscriber"], "ingress", observed)
     acl.allow([OBSERVER], "observer/receive", ["put"], "egress", observed)
     acl.allow([OBSERVER], "observer/token", ["liveliness_token"], "ingress", [keys.observer_alive])

@@ -324,8 +324,8 @@ class WorldCore:
             )
             self._emit(now, line)
             self.wake.notify_all()
-        log.warning("resumed the run from its log (restart %d, %.2f s after its last event)", state.restarts + 1,
-                    now - state.last_m)  # fmt: skip
+        log.warning("resumed the run from its log (restart %d, %.2f s after its last event; %d torn bytes cut)",
+                    state.restarts + 1, now - state.last_m, torn_bytes)  # fmt: skip
 
     @property
     def log_failure(self) -> str | None:

@@ -19,8 +19,10 @@ configuration: other hosts need no copy of ``config.json``), ``keys.claim``
 ``keys.world_log`` (the event log by offset). After the run ends it goes on
 serving the log for up to ``--linger`` seconds (until it has been read to its
 end), robots already gone: ``gather3d drive`` reads it from another host.
-``--lifetime own`` makes the process independent of its parent (started from a
-login shell, a container); ``parent`` (the default, for ``gather3d run``'s
+``--resume`` continues a run whose world died: the state is rebuilt from the
+log in ``--out`` (:mod:`world.resume`), which it appends to. ``--lifetime
+own`` makes the process independent of its parent (started from a login
+shell, a container); ``parent`` (the default, for ``gather3d run``'s
 children) stops it when its parent dies.
 
 Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on

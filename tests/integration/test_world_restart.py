@@ -80,6 +80,27 @@ def test_a_world_killed_mid_run_is_restarted_from_its_log_and_the_run_gathers(
     assert processes_mentioning(str(run.out)) == []
 
 
+def test_a_robot_killed_while_no_world_is_up_is_crashed_by_the_restarted_world(
+    spawn: Callable[..., Child], tmp_path: Path
+) -> None:
+    run = start_run(spawn, tmp_path, SLOW)
+    run.wait_started(timeout_s=120.0)
+    wait_for(lambda: len(run.kinds("move_end")) >= 4, timeout_s=120.0, what="some moves before the kill")
+    pids = run.pids()
+    os.kill(pids["world"], signal.SIGKILL)
+    os.kill(pids["robot-3"], signal.SIGKILL)  # its token vanishes with nobody to see it but the router
+    assert run.wait(timeout_s=300.0) == 0, run.child.output()
+    events = run.events()
+    at = _check_restarted_log(events, run.config)["seq"]
+    (crash,) = [e for e in events if e["kind"] == "crash"]
+    assert (crash["robot_id"], crash["cause"]) == (3, "killed")
+    assert crash["seq"] > at  # crashed by the new world, once up
+    summary = run.summary()
+    assert summary["gathered"] is True
+    assert summary["alive"] == 4
+    assert processes_mentioning(str(run.out)) == []
+
+
 def test_past_the_restart_limit_the_run_fails_and_says_why(spawn: Callable[..., Child], tmp_path: Path) -> None:
     run = start_run(spawn, tmp_path, [*SLOW, "--world-restarts", "0"])
     run.wait_started(timeout_s=120.0)
