@@ -305,22 +305,17 @@ def scan_events(
         return
     total = path.stat().st_size
     with path.open("rb") as f:
-        unpacker = msgpack.Unpacker(f, raw=False, strict_map_key=True, max_buffer_size=_MAX_BUFFER)
-        header = _next(unpacker)
+        unpacker, header = _unpacker(f)
         if header is None:
             return
         if isinstance(header, Unreadable) or header != HEADER:
             yield Unreadable(str(path), "not a gather3d event log (no header)", fatal=True)
             return
         seq = 0
-        index = 0
-        while True:
-            before = unpacker.tell()
-            record = _next(unpacker)
+        for index, before, record in _framed(unpacker):
             if record is None:
                 return
             where = f"{path}: record {index}"
-            index += 1
             if isinstance(record, Unreadable):
                 yield Unreadable(where, record.reason, fatal=True)
                 return
@@ -364,18 +359,14 @@ def check_log(path: Path) -> LogTail:
         raise ConfigError(f"{path}: a JSON Lines log (an older format) cannot be appended to")
     total = path.stat().st_size
     with path.open("rb") as f:
-        unpacker = msgpack.Unpacker(f, raw=False, strict_map_key=True, max_buffer_size=_MAX_BUFFER)
-        header = _next(unpacker)
+        unpacker, header = _unpacker(f)
         if header is None:
             return LogTail(events=0, whole_bytes=0, torn_bytes=total)
         if isinstance(header, Unreadable) or header != HEADER:
             raise ConfigError(f"{path}: not a gather3d event log (no header)")
         seq = 0
-        index = 0
         longest = 0
-        while True:
-            before = unpacker.tell()
-            record = _next(unpacker)
+        for index, before, record in _framed(unpacker):
             if record is None:
                 torn = total - before
                 if torn > max(MIN_TORN_LIMIT_BYTES, 2 * longest):
@@ -392,7 +383,7 @@ def check_log(path: Path) -> LogTail:
             except ValueError as exc:
                 raise ConfigError(f"{where}: {exc}: the log is damaged before its end") from None
             longest = max(longest, unpacker.tell() - before)
-            index += 1
+    raise AssertionError("unreachable: _framed ends with the stream's end")
 
 
 def cut_torn_tail(path: Path) -> LogTail:
@@ -409,6 +400,25 @@ def cut_torn_tail(path: Path) -> LogTail:
 
 _MAX_BUFFER = 64 * 1024 * 1024
 """The largest record a reader holds (the ``run_start`` of 100,000 robots is about 3 MB)."""
+
+
+def _unpacker(f: IO[bytes]) -> tuple[msgpack.Unpacker, Any]:
+    """An unpacker on a binary log and its first value, the header (None, Unreadable: see :func:`_next`)."""
+    unpacker = msgpack.Unpacker(f, raw=False, strict_map_key=True, max_buffer_size=_MAX_BUFFER)
+    return unpacker, _next(unpacker)
+
+
+def _framed(unpacker: msgpack.Unpacker) -> Iterator[tuple[int, int, Any]]:
+    """``(index, byte offset, value)`` of each record after the header (value as :func:`_next` gives
+    it); the last has value None, at the offset where the whole records end."""
+    index = 0
+    while True:
+        before = unpacker.tell()
+        record = _next(unpacker)
+        yield index, before, record
+        if record is None:
+            return
+        index += 1
 
 
 def _next(unpacker: msgpack.Unpacker) -> Any:

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from deploy_helpers import Host, deploy, fast_config, wait_exit
 from proc_helpers import Child, wait_for
-from run_helpers import processes_mentioning, start_run
+from run_helpers import Run, processes_mentioning, start_run
 
 from gather3d.config import RunConfig
 from gather3d.errors import ConfigError
@@ -57,13 +57,21 @@ def _check_restarted_log(events: list[Event], config: RunConfig) -> Event:
     return restarted
 
 
-def test_a_world_killed_mid_run_is_restarted_from_its_log_and_the_run_gathers(
-    spawn: Callable[..., Child], tmp_path: Path
-) -> None:
+def _kill_mid_run(spawn: Callable[..., Child], tmp_path: Path, *names: str) -> Run:
+    """A slow run, its processes ``names`` killed with SIGKILL (in this order) after a few moves."""
     run = start_run(spawn, tmp_path, SLOW)
     run.wait_started(timeout_s=120.0)
     wait_for(lambda: len(run.kinds("move_end")) >= 4, timeout_s=120.0, what="some moves before the kill")
-    os.kill(run.pids()["world"], signal.SIGKILL)
+    pids = run.pids()
+    for name in names:
+        os.kill(pids[name], signal.SIGKILL)
+    return run
+
+
+def test_a_world_killed_mid_run_is_restarted_from_its_log_and_the_run_gathers(
+    spawn: Callable[..., Child], tmp_path: Path
+) -> None:
+    run = _kill_mid_run(spawn, tmp_path, "world")
     assert run.wait(timeout_s=300.0) == 0, run.child.output()
     events = run.events()
     restarted = _check_restarted_log(events, run.config)
@@ -83,12 +91,8 @@ def test_a_world_killed_mid_run_is_restarted_from_its_log_and_the_run_gathers(
 def test_a_robot_killed_while_no_world_is_up_is_crashed_by_the_restarted_world(
     spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
-    run = start_run(spawn, tmp_path, SLOW)
-    run.wait_started(timeout_s=120.0)
-    wait_for(lambda: len(run.kinds("move_end")) >= 4, timeout_s=120.0, what="some moves before the kill")
-    pids = run.pids()
-    os.kill(pids["world"], signal.SIGKILL)
-    os.kill(pids["robot-3"], signal.SIGKILL)  # its token vanishes with nobody to see it but the router
+    # Robot 3's token vanishes with nobody to see it but the router.
+    run = _kill_mid_run(spawn, tmp_path, "world", "robot-3")
     assert run.wait(timeout_s=300.0) == 0, run.child.output()
     events = run.events()
     at = _check_restarted_log(events, run.config)["seq"]

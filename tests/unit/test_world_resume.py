@@ -164,6 +164,9 @@ def test_a_resumed_world_ends_the_moves_due_while_it_was_down_then_serves(tmp_pa
     first.flush_log()  # the world dies here (no run_end); its model is what the new one must rebuild
     first._log.close()  # what the kernel does for a killed process: the file closed, nothing more written
     before = model_state(first.model)
+    path = tmp_path / EVENTS_FILE
+    whole = path.read_bytes()
+    path.write_bytes(whole + msgpack.packb([6, 0.9, 1, 3, [0.0, 0.0, 0.0]])[:7])  # killed mid-record
 
     wall.t += 2.0  # two seconds without a world: robot 0's move ended in between
     sink = Recorder()
@@ -176,7 +179,7 @@ def test_a_resumed_world_ends_the_moves_due_while_it_was_down_then_serves(tmp_pa
     assert end["robot_id"] == 0
     assert end["t_s"] == pytest.approx(0.5 + 0.3)  # at its own time, inside the down time
     assert restarted["kind"] == "world_restarted"
-    assert (restarted["restart"], restarted["torn_bytes"]) == (1, 0)
+    assert (restarted["restart"], restarted["torn_bytes"]) == (1, 7)
     assert restarted["t_s"] == pytest.approx(2.5)
     assert restarted["down_s"] == pytest.approx(2.0)
     assert sink.move_ends == [(0, 2, False)]
