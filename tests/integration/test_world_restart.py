@@ -10,6 +10,7 @@ the same log. By hand, ``gather3d world --resume RUN_DIR`` does the same.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 from collections.abc import Callable
@@ -152,7 +153,7 @@ def test_gather3d_world_resume_by_hand(spawn: Callable[..., Child], tmp_path: Pa
     assert wait_exit(drive, timeout_s=300.0) == 0, drive.output() + again.output()
     assert wait_exit(again, timeout_s=90.0) == 0, again.output()
     events = list(read_events(log_path))
-    _check_restarted_log(events, config)
+    restarted = _check_restarted_log(events, config)
     assert events[-1]["kind"] == "run_end"
     assert (dep.results / EVENTS_FILE).read_bytes() == log_path.read_bytes()
     summary = dep.summary()
@@ -160,3 +161,7 @@ def test_gather3d_world_resume_by_hand(spawn: Callable[..., Child], tmp_path: Pa
     assert summary["world_restarts"] == 1
     for role in ("robots-a", "robots-b", "observer"):
         assert wait_exit(dep.children[role], timeout_s=90.0) == 0, dep.children[role].output()
+    # The observer waited for the new world and recorded on, to the run's end.
+    observed = json.loads((dep.observer_dir / "observer.json").read_text())
+    assert observed["ended"] == "gathered"
+    assert observed["events"] > restarted["seq"]
