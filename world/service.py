@@ -59,8 +59,9 @@ from world.id_claims import ClaimDesk, config_reply, log_chunk
 from world.resume import resume_core
 
 CLAIMS_FILE = "id_claims.json"
-VANISHED_QUERY_S = 5.0
-"""How long a restarted world waits for the router's list of robot tokens."""
+VANISHED_QUERY_S = 30.0
+"""How long a restarted world waits, at most, for the router's list of robot tokens (the answer ends the
+wait: on a quiet machine it takes milliseconds; a loaded one can take seconds)."""
 LOG_READ_GRACE_S = 5.0
 """How long the world lingers after its log was read to the end (a lost reply is asked again)."""
 
@@ -165,6 +166,7 @@ def _crash_the_vanished(core: WorldCore, session: zenoh.Session, keys: RunKeys) 
         # No token at all: every robot dead, or a router that did not answer; which, nobody can tell.
         log.warning("no robot token after the restart: crashing nobody")
         return
+    log.warning("after the restart: %d robot token(s) present", len(present))
     with core.lock:
         joined, alive = core.model.joined, core.model.alive
     for robot_id in range(core.model.n_robots):

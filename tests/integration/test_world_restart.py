@@ -94,7 +94,8 @@ def test_a_robot_killed_while_no_world_is_up_is_crashed_by_the_restarted_world(
 ) -> None:
     # Robot 3's token vanishes with nobody to see it but the router.
     run = _kill_mid_run(spawn, tmp_path, "world", "robot-3")
-    assert run.wait(timeout_s=300.0) == 0, run.child.output()
+    code = run.wait(timeout_s=300.0)
+    assert code == 0, run.child.output() + (run.out / "logs" / "world-restart-1.log").read_text()
     events = run.events()
     at = _check_restarted_log(events, run.config)["seq"]
     (crash,) = [e for e in events if e["kind"] == "crash"]
