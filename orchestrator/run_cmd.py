@@ -186,13 +186,18 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+def given_run_options(args: argparse.Namespace) -> list[str]:
+    """The run options given on the command line, as flags (``--robots``, ...)."""
+    return [_flag(name) for name in RUN_OPTIONS if getattr(args, name, None) is not None]
+
+
 def config_from_args(args: argparse.Namespace, *, rerun: bool = True) -> RunConfig:
     """The run the options describe: ``--config`` (a new run id when ``rerun``, unless ``--run-id``;
     ``--engine``/``--scheduler``, where the command has them, may override its own, printed; any other run
     option is refused), or resolved from the options (defaults: :data:`DEFAULTS`)."""
     engine, scheduler = getattr(args, "engine", None), getattr(args, "scheduler", None)
     if args.config is not None:
-        given = [_flag(name) for name in RUN_OPTIONS if getattr(args, name, None) is not None]
+        given = given_run_options(args)
         if given:
             raise ConfigError(
                 f"--config reruns a configuration as it is: {', '.join(given)} cannot change it "

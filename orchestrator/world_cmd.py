@@ -31,7 +31,7 @@ from typing import Any
 from gather3d.config import CONFIG_FILE
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE
-from orchestrator.run_cmd import add_run_options, config_from_args, prepare_out
+from orchestrator.run_cmd import add_run_options, config_from_args, given_run_options, prepare_out
 from orchestrator.run_options import check_fleet_size
 from transport.security import SECRETS_DIR, WORLD, RunSecrets
 from transport.session import add_session_args, spec_from_args
@@ -76,8 +76,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("give --out DIR (a new run) or --resume RUN_DIR (a run whose world died), one of them")
     resume: Path | None = args.resume
     if resume is not None:
-        if args.config is not None:
-            raise ConfigError("--resume RUN_DIR runs RUN_DIR/config.json: no --config")
+        given = given_run_options(args) + (["--config"] if args.config is not None else [])
+        if given:
+            raise ConfigError(
+                f"--resume RUN_DIR continues the run of RUN_DIR/config.json: {', '.join(given)} cannot change it"
+            )
         if not (resume / EVENTS_FILE).exists():
             raise ConfigError(f"--resume {resume}: no event log ({EVENTS_FILE}) there to resume")
         args.config = resume / CONFIG_FILE  # as it is: any other run option is refused, as with --config
