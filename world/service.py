@@ -59,9 +59,11 @@ from world.id_claims import ClaimDesk, config_reply, log_chunk
 from world.resume import resume_core
 
 CLAIMS_FILE = "id_claims.json"
-VANISHED_QUERY_S = 30.0
-"""How long a restarted world waits, at most, for the router's list of robot tokens (the answer ends the
-wait: on a quiet machine it takes milliseconds; a loaded one can take seconds)."""
+VANISHED_GRACE_S = 10.0
+"""How long after a restart the world waits for the tokens of the robots still alive before it crashes
+those it has not seen (:func:`_crash_the_vanished`)."""
+VANISHED_QUERY_S = 10.0
+"""How long the router's list of robot tokens is waited for, at most (the answer ends the wait)."""
 LOG_READ_GRACE_S = 5.0
 """How long the world lingers after its log was read to the end (a lost reply is asked again)."""
 
@@ -147,12 +149,16 @@ def _scheduler(core: WorldCore) -> None:
                 core.wake.wait(wait_s)
 
 
-def _crash_the_vanished(core: WorldCore, session: zenoh.Session, keys: RunKeys) -> None:
-    """A restarted world: robots that had joined, are alive in the log, and whose token is gone now
-    died while no world was up (nobody saw their token vanish): they crash (cause ``killed``), as
-    they would have. The tokens present are asked of the router; if it lists none (or the query
-    fails) nobody is crashed: a live robot must never be declared dead."""
-    present: set[int] = set()
+def _crash_the_vanished(core: WorldCore, session: zenoh.Session, keys: RunKeys, seen: Callable[[], set[int]]) -> None:
+    """A restarted world, :data:`VANISHED_GRACE_S` after it came up: robots that had joined, are alive
+    in the log, and whose token it has not seen since (``seen``: the tokens its liveliness
+    subscriber reported, history included, and those the router lists now) died while no world was
+    up (nobody saw their token vanish): they crash (cause ``killed``), as they would have.
+
+    Why a grace and two sources: measured, one liveliness ``get`` right after the restart listed 2 of
+    4 live robots' tokens on a loaded machine. If no token at all was seen, nobody is crashed: a
+    live robot must never be declared dead."""
+    present = seen()
     try:
         for reply in session.liveliness().get(keys.robot_alive_pattern, timeout=VANISHED_QUERY_S):
             if reply.ok is not None:
@@ -229,12 +235,20 @@ def run(
     then serve the event log for up to ``linger_s`` more seconds (until it is read to its end).
     ``resumed``: a restarted world, which first crashes the robots that died while it was down."""
     log_read_to_end = threading.Event()
+    seen: set[int] = set()  # robots whose token was seen (a restarted world crashes the others, later)
+    seen_lock = threading.Lock()
+
+    def seen_now() -> set[int]:
+        with seen_lock:
+            return set(seen)
 
     def on_token(sample: zenoh.Sample) -> None:
         robot_id = keys.robot_id_of(str(sample.key_expr), n_robots=core.model.n_robots)
         present = sample.kind != zenoh.SampleKind.DELETE
         if present and robot_id is not None:
             desk.joined(robot_id)
+            with seen_lock:
+                seen.add(robot_id)
         core.on_robot_token(robot_id, present=present)
 
     def serve_log(payload: bytes) -> tuple[bool, bytes]:
@@ -256,8 +270,11 @@ def run(
         session.declare_queryable(keys.world_config, _serve(_serve_fixed(lambda payload: (True, config)))),
         session.declare_queryable(keys.world_log, _serve(_serve_fixed(serve_log))),
     ]
+    vanished: threading.Timer | None = None
     if resumed:
-        _crash_the_vanished(core, session, keys)
+        vanished = threading.Timer(VANISHED_GRACE_S, _crash_the_vanished, args=(core, session, keys, seen_now))
+        vanished.daemon = True
+        vanished.start()
     scheduler = threading.Thread(target=_scheduler, args=(core,), name="world-scheduler", daemon=True)
     scheduler.start()
     token = session.liveliness().declare_token(keys.world_alive)
@@ -266,6 +283,8 @@ def run(
         while not stop.is_set() and not core.stop_requested.is_set():
             stop.wait(0.2)
     finally:
+        if vanished is not None:
+            vanished.cancel()
         core.shutdown(reason="stopped")  # no-op when a stop command already ended the run
         scheduler.join(timeout=5.0)
         token.undeclare()  # the robots still running see the world go

@@ -510,7 +510,10 @@ def test_acl_is_default_deny_with_one_flow_per_rule_and_robot_rules_on_their_own
     for rule in acl["rules"]:
         assert rule["permission"] == "allow"
         assert len(rule["flows"]) == 1
-        assert not {"liveliness_query", "delete"} & set(rule["messages"])
+        assert "delete" not in rule["messages"]
+        if "liveliness_query" in rule["messages"]:  # only a restarted world listing the robots' tokens
+            assert rule["id"] in {"world/list-robots", "router/in", "router/out"}, rule["id"]
+    assert rules["world/list-robots"]["key_exprs"] == [KEYS.robot_alive_pattern]
     for policy in acl["policies"]:
         user = policy["id"]
         if not user.startswith("robot-"):
