@@ -21,7 +21,6 @@ same, at WARNING when anything was refused or failed) and closes its Zenoh sessi
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import logging
 import os
@@ -44,6 +43,7 @@ from observer.matching import DecisionMatcher
 from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
 from observer.untrusted import Faults
+from observer.web_viewer import viewer_binary
 from transport.lifecycle import add_lifetime_arg, stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
@@ -68,20 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def viewer_executable() -> Path:
-    """The viewer inside the rerun-sdk wheel: ``rr.spawn`` looks for ``rerun`` on PATH, which
-    lacks the venv's ``bin`` when gather3d is run as ``.venv/bin/gather3d``."""
-    spec = importlib.util.find_spec("rerun_cli")
-    path = Path(spec.origin).parent / "rerun" if spec is not None and spec.origin else None
-    if path is None or not path.exists():
-        raise ConfigError("--viewer: the Rerun viewer is not installed (no rerun_cli package): reinstall rerun-sdk")
-    return path
-
-
 def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray) -> None:
     url = args.viewer_url
     if args.viewer:
-        rr.spawn(connect=False, recording=rec, executable_path=str(viewer_executable()))
+        rr.spawn(connect=False, recording=rec, executable_path=str(viewer_binary()))
         url = url or "rerun+http://127.0.0.1:9876/proxy"
     if url:
         rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint(initial))

@@ -27,7 +27,7 @@ from observer_swarm import Swarm, start_observer, stop, wait_ready
 from sim_fixtures import make_config, rrd_entities, simulate
 
 from observer.rebuild import rebuild_recording
-from orchestrator.view_cmd import viewer_binary
+from observer.web_viewer import viewer_binary
 from transport.session import free_loopback_endpoint
 
 LAVAPIPE = Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")

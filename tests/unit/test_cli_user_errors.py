@@ -310,11 +310,11 @@ def test_run_viewer_without_a_display_is_refused_before_anything_starts(tmp_path
 def test_the_observer_spawns_the_wheel_viewer_not_one_looked_up_on_path() -> None:
     # `gather3d run --viewer` from .venv/bin/gather3d, venv not activated: rr.spawn's PATH lookup
     # found no `rerun`, the observer died and the run went on with no live view.
-    from observer.main import viewer_executable
-    from orchestrator.view_cmd import viewer_binary
+    from observer import main as observer_main
+    from observer.web_viewer import viewer_binary
 
-    path = viewer_executable()
-    assert path == viewer_binary()
+    assert observer_main.viewer_binary is viewer_binary  # the one lookup, shared with gather3d view
+    path = viewer_binary()
     assert os.access(path, os.X_OK)
     version = subprocess.run([str(path), "--version"], capture_output=True, text=True, timeout=60, check=True)
     assert "rerun" in version.stdout.lower()
