@@ -11,7 +11,9 @@ skipped and counted, an unexpected exception in handling one (on the
 observer's thread or in a Zenoh callback) is counted in ``internal_errors``;
 neither stops the observer. Streams to
 a Rerun viewer only when asked (``--viewer`` spawns one, ``--viewer-url``
-connects to one): streaming to an absent viewer stalls. Stops at the run's
+connects to one): streaming to an absent viewer stalls. ``--web-viewer [PORT]``
+serves the web viewer (:mod:`observer.web_viewer`) for browsers while it
+records, streaming to it once it listens; it stops with the observer. Stops at the run's
 ``run_end`` event, when the world's token goes away, or on SIGINT/SIGTERM;
 always flushes and closes the recording, writes ``RUN_DIR/observer.json``
 (what it received, dropped, refused and logged; its last log line says the
@@ -21,6 +23,7 @@ same, at WARNING when anything was refused or failed) and closes its Zenoh sessi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -43,7 +46,7 @@ from observer.matching import DecisionMatcher
 from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
 from observer.untrusted import Faults
-from observer.web_viewer import viewer_binary
+from observer.web_viewer import WebAddress, WebViewerServer, add_web_viewer_args, viewer_binary, web_address_of
 from transport.lifecycle import add_lifetime_arg, stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
@@ -51,6 +54,7 @@ log = logging.getLogger("observer")
 
 STATS_FILE = "observer.json"
 READY_LINE = "observer: READY"
+WEB_LINE = "observer: web viewer at"
 WORLD_GONE_GRACE_S = 1.0
 
 
@@ -63,41 +67,59 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--queue", type=int, default=20000, help="inbox capacity before the oldest is dropped")
     p.add_argument("--nice", type=int, default=0, metavar="INCREMENT", help="lower this process's CPU priority")
     p.add_argument("-v", "--verbose", action="count", default=0)
+    add_web_viewer_args(p)
     add_lifetime_arg(p)
     add_session_args(p)
     return p
 
 
-def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray) -> None:
-    url = args.viewer_url
+def _sinks(
+    rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray, *, web: WebAddress | None
+) -> None:
+    urls = [args.viewer_url] if args.viewer_url else []
     if args.viewer:
         rr.spawn(connect=False, recording=rec, executable_path=str(viewer_binary()))
-        url = url or "rerun+http://127.0.0.1:9876/proxy"
-    if url:
-        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint(initial))
+        urls = urls or ["rerun+http://127.0.0.1:9876/proxy"]
+    if web is not None:
+        urls.append(web.grpc_url)
+    if urls:
+        sinks: list[rr.FileSink | rr.GrpcSink] = [rr.FileSink(str(path)), *(rr.GrpcSink(url) for url in urls)]
+        rec.set_sinks(*sinks, default_blueprint=blueprint(initial))
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
     config = RunConfig.load(args.config)
     keys = RunKeys(config.run_id)
     spec = spec_from_args(args)  # bad flags fail here, before anything is written
+    web = web_address_of(args)
     if config.algorithm not in RULES:
         raise ConfigError(f"unknown algorithm {config.algorithm!r} in {args.config}")
-    session = open_session(spec)
-    try:
-        return _observe(args, config, keys, session, stop)
-    finally:
-        session.close()
+    with contextlib.ExitStack() as serving:
+        if web is not None:
+            # Started before the Zenoh session: no thread of ours runs while the child is forked.
+            serving.enter_context(WebViewerServer(web))
+            print(f"{WEB_LINE} {web.page_url}", flush=True)
+        session = open_session(spec)
+        try:
+            return _observe(args, config, keys, session, stop, web=web)
+        finally:
+            session.close()
 
 
 def _observe(
-    args: argparse.Namespace, config: RunConfig, keys: RunKeys, session: zenoh.Session, stop: threading.Event
+    args: argparse.Namespace,
+    config: RunConfig,
+    keys: RunKeys,
+    session: zenoh.Session,
+    stop: threading.Event,
+    *,
+    web: WebAddress | None,
 ) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / RECORDING_FILE
     initial = np.array(config.positions, dtype=np.float64)
     rec = open_recording(path, run_id=config.run_id, initial_positions=initial)
-    _sinks(rec, path, args, initial)
+    _sinks(rec, path, args, initial, web=web)
     recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
     inbox = Inbox(args.queue)
     faults = Faults()

@@ -151,7 +151,7 @@ def check_ports_free(address: WebAddress) -> None:
             except OSError as exc:
                 reason = "in use" if exc.errno == errno.EADDRINUSE else (exc.strerror or str(exc))
                 raise ConfigError(
-                    f"web viewer: port {port} on {address.bind} is {reason}: choose another with --port"
+                    f"web viewer: port {port} on {address.bind} is {reason}: choose another port"
                 ) from None
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import zenoh
 
 from gather3d.keys import RunKeys
+from observer.web_viewer import WebAddress, web_viewer_argv
 from orchestrator.launch import Child, ProcessGroup
 from transport.session import SessionSpec
 
@@ -44,11 +45,22 @@ class ObserverLauncher:
         if sample.kind == zenoh.SampleKind.PUT:
             self._up.set()
 
-    def start(self, group: ProcessGroup, *, config_path: Path, out: Path, child: SessionSpec, viewer: bool) -> Child:
-        """Start ``python -m observer`` as the group's child ``observer``."""
+    def start(
+        self,
+        group: ProcessGroup,
+        *,
+        config_path: Path,
+        out: Path,
+        child: SessionSpec,
+        viewer: bool,
+        web: WebAddress | None = None,
+    ) -> Child:
+        """Start ``python -m observer`` as the group's child ``observer`` (serving the web viewer at ``web``)."""
         args = ["--config", str(config_path), "--out", str(out), "--nice", str(OBSERVER_NICE), *child.to_args()]
         if viewer:
             args.append("--viewer")
+        if web is not None:
+            args += web_viewer_argv(web)
         self.child = group.start("observer", "observer", args)
         return self.child
 

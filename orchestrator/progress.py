@@ -61,9 +61,9 @@ class Progress:
             self._out.flush()
             self._last_s = now
 
-    def message(self, text: str) -> None:
-        """A line of its own (ends a refreshing line first)."""
-        if not self._enabled:
+    def message(self, text: str, *, always: bool = False) -> None:
+        """A line of its own (ends a refreshing line first); with ``always``, even when disabled (--quiet)."""
+        if not self._enabled and not always:
             return
         if self._tty and self._width:
             self._out.write("\n")

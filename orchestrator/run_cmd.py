@@ -24,6 +24,7 @@ from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
+from observer.web_viewer import add_web_viewer_args, check_ports_free, web_address_of
 from orchestrator import sim_run
 from orchestrator.progress import Progress
 from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, resolve
@@ -73,6 +74,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns (--engine zenoh)"
     )
+    add_web_viewer_args(p)
     p.add_argument(
         "--connect",
         action="append",
@@ -268,14 +270,19 @@ def run(args: argparse.Namespace) -> int:
     check_fleet_size(config.n_robots, engine=engine)
     if args.viewer and not has_display():
         raise ConfigError("--viewer: no display (DISPLAY and WAYLAND_DISPLAY unset); gather3d view RUN_DIR later")
+    web = web_address_of(args)
+    if web is not None and args.no_observer:
+        raise ConfigError("--web-viewer: the observer serves it, and --no-observer has none")
     if engine == "sim":
         zenoh_only = [("--until time-limit", args.until == "time-limit"), ("--robot-stats", args.robot_stats)]
-        zenoh_only.append(("--viewer", args.viewer))
+        zenoh_only += [("--viewer", args.viewer), ("--web-viewer", web is not None)]
         wanted = [flag for flag, given in zenoh_only if given]
         if wanted:
             raise ConfigError(f"{', '.join(wanted)}: zenoh engine only (drop --engine sim)")
     if engine == "sim" and args.insecure:
         raise ConfigError("--insecure: zenoh engine only (the sim engine has no network)")
+    if web is not None:
+        check_ports_free(web)  # before anything starts (the observer checks again when it serves)
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     if engine == "sim":
@@ -291,6 +298,7 @@ def run(args: argparse.Namespace) -> int:
         robot_stats=args.robot_stats,
         observer=not args.no_observer,
         viewer=args.viewer,
+        web=web,
         insecure=args.insecure,
         router=router,
     )

@@ -33,6 +33,7 @@ from typing import Any
 from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
 from gather3d.keys import RunKeys
+from observer.web_viewer import WebAddress
 from orchestrator.launch import ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress
@@ -76,6 +77,7 @@ class RunDriver:
         robot_stats: bool = False,
         observer: bool = True,
         viewer: bool = False,
+        web: WebAddress | None = None,
         insecure: bool = False,
         router: SessionSpec | None = None,
     ) -> None:
@@ -87,6 +89,7 @@ class RunDriver:
         self.insecure = insecure
         self.with_observer = observer
         self.viewer = viewer
+        self.web = web
         self.observer: ObserverLauncher | None = None
         self.until_time_limit = until_time_limit
         self.robot_stats = robot_stats
@@ -172,7 +175,7 @@ class RunDriver:
         world = group.start("world", "world", world_args)
         if self.observer is not None:
             self.observer.start(
-                group, config_path=out / CONFIG_FILE, out=out, child=as_("observer"), viewer=self.viewer
+                group, config_path=out / CONFIG_FILE, out=out, child=as_("observer"), viewer=self.viewer, web=self.web
             )
         t_spawn = time.monotonic()
         if not client.wait_for(lambda: client.world_up or not world.running(), timeout_s=30.0, abort=self.abort):
@@ -209,8 +212,8 @@ class RunDriver:
             raise TransportError(f"{exc}" + (f" ({', '.join(dead[:5])} exited: see logs/)" if dead else "")) from None
         if not ready:
             return
-        if self.observer is not None:
-            self.observer.wait_ready(abort=self.abort)
+        if self.observer is not None and self.observer.wait_ready(abort=self.abort) and self.web is not None:
+            self.progress.message(f"web viewer (while the run records): open {self.web.page_url}", always=True)
         self.outcome.ready_s = time.monotonic() - t_spawn
         watch(
             client,

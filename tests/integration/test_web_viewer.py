@@ -89,6 +89,34 @@ def robot_patches(png: bytes) -> tuple[int, int]:
     return patches, colours
 
 
+def see_the_swarm(url: str, *, n_robots: int, shot: Path) -> None:
+    """Open ``url`` in headless Chromium until the 3D view shows at least half the robots apart
+    (the screenshot goes to ``shot``); skip, saying why, when the browser has no WebGL2 here."""
+    chromium = chromium_path()
+    if chromium is None:
+        pytest.skip("no Chromium here (apt install chromium): the web viewer is not tried in a browser")
+    with HeadlessChromium(chromium, log_path=shot.with_suffix(".log")) as browser:
+        if not browser.evaluate("!!document.createElement('canvas').getContext('webgl2')"):
+            pytest.skip("headless Chromium has no WebGL2 here (SwiftShader unavailable): the viewer cannot render")
+        t0 = time.monotonic()
+        browser.navigate(url)
+        while True:
+            png = browser.screenshot()
+            patches, colours = robot_patches(png)
+            if patches >= n_robots // 2 and colours > 200:
+                break
+            if time.monotonic() - t0 > RENDER_TIMEOUT_S:
+                shot.write_bytes(png)
+                text = browser.evaluate("document.body.innerText") or ""
+                pytest.fail(
+                    f"no swarm in the browser after {RENDER_TIMEOUT_S:.0f} s: {patches} robot patches, "
+                    f"{colours} colours (see {shot}); page text: {text[:300]!r}"
+                )
+            time.sleep(0.5)
+        shot.write_bytes(png)
+        print(f"rendered in {time.monotonic() - t0:.1f} s: {patches} robot patches, {colours} colours; {shot}")
+
+
 def serve(spawn: Callable[..., Child], target: Path, *, port: int, grpc_port: int) -> tuple[Child, str]:
     """``gather3d view TARGET --web`` on loopback ports; the child and the address it prints."""
     child = spawn(
@@ -104,9 +132,14 @@ def serve(spawn: Callable[..., Child], target: Path, *, port: int, grpc_port: in
     return child, wait_for(address, timeout_s=90.0, what="gather3d view --web's address")
 
 
+def two_free_ports() -> tuple[int, int]:
+    port = free_port()
+    other = wait_for(lambda: p if (p := free_port()) != port else None, timeout_s=5.0, what="a second free port")
+    return port, other
+
+
 def test_a_browser_draws_the_swarm_that_view_web_serves(spawn: Callable[..., Child], tmp_path: Path) -> None:
-    chromium = chromium_path()
-    if chromium is None:
+    if chromium_path() is None:  # before the run is made: the skip costs nothing
         pytest.skip("no Chromium here (apt install chromium): the web viewer is not tried in a browser")
     n = 10
     # Stopped before gathering (0.15 s of simulated time): the robots stand apart at the end,
@@ -118,27 +151,7 @@ def test_a_browser_draws_the_swarm_that_view_web_serves(spawn: Callable[..., Chi
     grpc_port = wait_for(lambda: p if (p := free_port()) != port else None, timeout_s=5.0, what="a second free port")
     child, url = serve(spawn, sim.run_dir, port=port, grpc_port=grpc_port)
     assert url == f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
-    shot = tmp_path / "web-viewer.png"
-    with HeadlessChromium(chromium, log_path=tmp_path / "chromium.log") as browser:
-        if not browser.evaluate("!!document.createElement('canvas').getContext('webgl2')"):
-            pytest.skip("headless Chromium has no WebGL2 here (SwiftShader unavailable): the viewer cannot render")
-        t0 = time.monotonic()
-        browser.navigate(url)
-        while True:
-            png = browser.screenshot()
-            patches, colours = robot_patches(png)
-            if patches >= n // 2 and colours > 200:
-                break
-            if time.monotonic() - t0 > RENDER_TIMEOUT_S:
-                shot.write_bytes(png)
-                text = browser.evaluate("document.body.innerText") or ""
-                pytest.fail(
-                    f"no swarm in the browser after {RENDER_TIMEOUT_S:.0f} s: {patches} robot patches, "
-                    f"{colours} colours (see {shot}); page text: {text[:300]!r}"
-                )
-            time.sleep(0.5)
-        shot.write_bytes(png)
-        print(f"rendered in {time.monotonic() - t0:.1f} s: {patches} robot patches, {colours} colours; {shot}")
+    see_the_swarm(url, n_robots=n, shot=tmp_path / "web-viewer.png")
     child.signal_group(signal.SIGINT)
     assert child.proc.wait(timeout=30.0) == 0, child.output()
     assert "gather3d view: stopped serving" in child.stdout.read_text()
@@ -158,10 +171,38 @@ def test_view_web_refuses_a_port_in_use_and_a_missing_recording_in_one_line(
         child = spawn(["-m", "orchestrator", "view", str(sim.run_dir), "--web", "--port", str(port)], name="busy")
         assert child.proc.wait(timeout=90.0) == 2
     assert child.stderr.read_text().splitlines() == [
-        f"gather3d view: error: web viewer: port {port} on 127.0.0.1 is in use: choose another with --port"
+        f"gather3d view: error: web viewer: port {port} on 127.0.0.1 is in use: choose another port"
     ]
     assert not (sim.run_dir / "recording.rrd").exists(), "refused, yet it rebuilt the recording"
     missing = tmp_path / "nothing.rrd"
     child = spawn(["-m", "orchestrator", "view", str(missing), "--web", "--port", str(free_port())], name="missing")
     assert child.proc.wait(timeout=90.0) == 2
     assert child.stderr.read_text().splitlines() == [f"gather3d view: error: no recording at {missing}"]
+
+
+def test_a_live_run_serves_the_web_viewer_while_it_records(spawn: Callable[..., Child], tmp_path: Path) -> None:
+    if chromium_path() is None:
+        pytest.skip("no Chromium here (apt install chromium): the web viewer is not tried in a browser")
+    n = 6
+    port, grpc_port = two_free_ports()
+    out = tmp_path / "run"
+    # Slow robots (0.05 units/s, a full move takes a minute): the swarm is still spread out while the browser looks.
+    args = ["-m", "orchestrator", "run", "-n", str(n), "--seed", "4", "--speed", "0.05", "--time-limit", "120"]
+    args += ["--web-viewer", str(port), "--web-grpc-port", str(grpc_port), "--out", str(out)]
+    child = spawn(args, name="live-web")
+
+    def address() -> str | None:
+        assert child.proc.poll() is None, child.output()
+        found = re.search(r"web viewer \(while the run records\): open (http://\S+)", child.stderr.read_text())
+        return found.group(1) if found else None
+
+    url = wait_for(address, timeout_s=90.0, what="the run's web viewer address")
+    assert url == f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+    see_the_swarm(url, n_robots=n, shot=tmp_path / "live-web-viewer.png")
+    assert child.proc.poll() is None, "the run ended before the browser saw it: not a live view"
+    child.signal_group(signal.SIGINT)
+    assert child.proc.wait(timeout=60.0) == 130, child.output()
+    assert "Traceback" not in child.output()
+    assert (out / "recording.rrd").stat().st_size > 0
+    assert not listening(port), "the web viewer's page outlived the run"
+    assert not listening(grpc_port), "the web viewer's data server outlived the run"
