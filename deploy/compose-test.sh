@@ -10,7 +10,8 @@
 # registry is reachable) and tags it with that name, so deploy/Dockerfile stays the standard
 # one; builds the image (pip gets this machine's CA bundle in the build stage only); brings up
 # a run of N_ROBOTS (10) identical robot replicas that claim their ids; checks that the driver
-# exited 0 and summary.json says gathered; and tears everything down: the compose project, the
+# exited 0 and summary.json says gathered, and that the observer's web viewer answered on the
+# host's loopback while the run recorded; and tears everything down: the compose project, the
 # daemon (stopped by its pid), and whatever the engine changed on the host (iptables rules and
 # policies, ip_forward, the docker0 bridge), checked against a snapshot taken before.
 #
@@ -163,8 +164,29 @@ resolve(RunRequest(robots=int(sys.argv[2]), seed=7, run_id=sys.argv[3], time_lim
 PY
 "$REPO/.venv/bin/gather3d" credentials --config "$WORK/given.json" --out "$RUN_DIR" >/dev/null
 chown -R 10001:10001 "$RUN_DIR" "$RESULTS_DIR"
-printf 'RUN_DIR=%s\nRESULTS_DIR=%s\nRUN_ID=%s\nGATHER3D_IMAGE=%s\n' "$RUN_DIR" "$RESULTS_DIR" "$RUN_ID" "$IMAGE" \
-  >"$WORK/compose.env"
+# The observer's web viewer, published on the host's loopback: ports free now (not 9090/9091, which
+# a user's own viewer may hold), polled from the host while the run records.
+read -r WEB_PORT WEB_GRPC_PORT < <("$REPO/.venv/bin/python" -c '
+import socket
+socks = [socket.socket() for _ in range(2)]
+for s in socks:
+    s.bind(("127.0.0.1", 0))
+print(*(s.getsockname()[1] for s in socks))')
+printf 'RUN_DIR=%s\nRESULTS_DIR=%s\nRUN_ID=%s\nGATHER3D_IMAGE=%s\nWEB_VIEWER_PORT=%s\nWEB_VIEWER_GRPC_PORT=%s\n' \
+  "$RUN_DIR" "$RESULTS_DIR" "$RUN_ID" "$IMAGE" "$WEB_PORT" "$WEB_GRPC_PORT" >"$WORK/compose.env"
+"$REPO/.venv/bin/python" - "$WEB_PORT" "$WORK/web.html" <<'PY' &
+import sys, time, urllib.request
+deadline = time.monotonic() + 600
+while time.monotonic() < deadline:
+    try:
+        page = urllib.request.urlopen(f"http://127.0.0.1:{sys.argv[1]}/", timeout=2).read()
+    except OSError:
+        time.sleep(0.2)
+        continue
+    open(sys.argv[2], "wb").write(page)
+    break
+PY
+WEB_POLL_PID=$!
 say "docker-compose up: $N_ROBOTS robot replicas"
 t0=$(date +%s.%N)
 set +e
@@ -174,9 +196,16 @@ env $(cat "$WORK/compose.env") timeout 600 docker-compose -p "$PROJECT" -f deplo
 code=$?
 set -e
 t1=$(date +%s.%N)
+kill "$WEB_POLL_PID" 2>/dev/null || true
+wait "$WEB_POLL_PID" 2>/dev/null || true
 if [ $code -ne 0 ]; then
   say "ERROR: the driver exited $code"; tail -40 "$WORK/compose.log"; exit 1
 fi
+if ! grep -q "Rerun" "$WORK/web.html" 2>/dev/null; then
+  say "ERROR: the observer's web viewer was not reachable at http://127.0.0.1:$WEB_PORT/ during the run"
+  grep -i "web viewer" "$WORK/compose.log" | tail -3; exit 1
+fi
+say "the observer's web viewer answered on the host at http://127.0.0.1:$WEB_PORT/ while the run recorded"
 "$REPO/.venv/bin/python" - "$RESULTS_DIR/run/summary.json" "$N_ROBOTS" "$t0" "$t1" <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1]))

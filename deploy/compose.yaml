@@ -8,7 +8,10 @@
 #     docker compose -f deploy/compose.yaml up --scale robot=10 --exit-code-from driver
 #
 # The driver exits 0 when the swarm gathered; the results (config.json, events.msgpack,
-# summary.json) land in RESULTS_DIR/run and the recording in RESULTS_DIR/recording.
+# summary.json) land in RESULTS_DIR/run and the recording in RESULTS_DIR/recording. While the
+# run records, a browser on the host watches it at http://127.0.0.1:9090/ (the observer's
+# web viewer; WEB_VIEWER_PORT and WEB_VIEWER_GRPC_PORT move it); afterwards
+# `gather3d view RESULTS_DIR/recording/recording.rrd --web` serves the finished recording.
 # The router and the world are the run's authority: they get the run directory (the user
 # dictionary, the router ids, every password: the world hands each claimed robot its own).
 # Every other service gets one credentials file, as a compose secret. (No top-level `name`:
@@ -55,8 +58,16 @@ services:
 
   observer:
     <<: *gather3d
+    # It also serves the Rerun web viewer while it records: the page on WEB_VIEWER_PORT and its data on
+    # WEB_VIEWER_GRPC_PORT, published on the host's loopback under the same numbers (the page names the
+    # data's port, so the two must match): open the address in logs (`docker compose logs observer`).
     command: ["observer", "--run-id", "${RUN_ID}", "--out", "/srv/recording", "--connect", "tcp/router:7447",
-              "--credentials", "/run/secrets/observer"]
+              "--credentials", "/run/secrets/observer",
+              "--web-viewer", "${WEB_VIEWER_PORT:-9090}", "--web-grpc-port", "${WEB_VIEWER_GRPC_PORT:-9091}",
+              "--web-bind", "0.0.0.0"]
+    ports:
+      - "127.0.0.1:${WEB_VIEWER_PORT:-9090}:${WEB_VIEWER_PORT:-9090}"
+      - "127.0.0.1:${WEB_VIEWER_GRPC_PORT:-9091}:${WEB_VIEWER_GRPC_PORT:-9091}"
     secrets: [observer]
     volumes: ["${RESULTS_DIR:?set RESULTS_DIR}/recording:/srv/recording"]
     depends_on:
