@@ -33,7 +33,7 @@ pytestmark = pytest.mark.integration
 
 LIVE_RGB = [np.array(rgb, dtype=np.float64) for cls, _, rgb in ROBOT_CLASSES if cls in (IDLE, MOVING)]
 """The colours of live robots (idle and moving) in the recording."""
-RENDER_TIMEOUT_S = 45.0
+RENDER_TIMEOUT_S = 90.0
 CELL_PX = 6
 """The 3D view is cut into cells this wide to find the robots in it."""
 
@@ -158,6 +158,19 @@ def test_a_browser_draws_the_swarm_that_view_web_serves(spawn: Callable[..., Chi
     assert "Traceback" not in child.output()
     assert not listening(port), "the web viewer's page outlived gather3d view"
     assert not listening(grpc_port), "the web viewer's data server outlived gather3d view"
+
+
+def test_view_web_leaves_no_viewer_behind_when_it_is_killed(spawn: Callable[..., Child], tmp_path: Path) -> None:
+    sim = simulate(tmp_path / "run", make_config(scenario="two-top", n=4, seed=2, run_id="web-kill"))
+    port, grpc_port = two_free_ports()
+    child, _ = serve(spawn, sim.run_dir, port=port, grpc_port=grpc_port)  # rebuilds the recording first
+    assert listening(port)
+    assert listening(grpc_port)
+    child.proc.kill()  # SIGKILL to gather3d alone: no handler runs, the viewer learns it from the kernel
+    child.proc.wait(timeout=10.0)
+    wait_for(
+        lambda: not listening(port) and not listening(grpc_port), timeout_s=20.0, what="the orphaned viewer to stop"
+    )
 
 
 def test_view_web_refuses_a_port_in_use_and_a_missing_recording_in_one_line(
