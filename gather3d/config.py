@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gather3d.chaos import parse_chaos
 from gather3d.errors import ConfigError
 from gather3d.keys import RunKeys
 
@@ -140,6 +141,8 @@ class RunConfig:
     algorithm: str = "gathering3d"
     engine: str = "zenoh"
     scheduler: str = "async"
+    chaos: str = ""
+    """Process faults the orchestrator inflicts on a zenoh run (:mod:`gather3d.chaos`; empty: none)."""
 
     def __post_init__(self) -> None:
         RunKeys(self.run_id)  # validates the id
@@ -162,6 +165,12 @@ class RunConfig:
             raise ConfigError(f"scheduler must be one of {', '.join(SCHEDULERS)}, got {self.scheduler!r}")
         if self.engine == "zenoh" and self.scheduler != "async":
             raise ConfigError(f"scheduler {self.scheduler} needs the sim engine (the zenoh engine is async by nature)")
+        if not isinstance(self.chaos, str):
+            raise ConfigError(f"chaos must be a plan string, got {self.chaos!r}")
+        if self.chaos:
+            if self.engine != "zenoh":
+                raise ConfigError("chaos: process faults need the zenoh engine (the sim engine has no processes)")
+            parse_chaos(self.chaos, n_robots=len(self.positions), seed=self.seed)
         for c in self.crashes:
             if c.robot_id >= len(self.positions):
                 raise ConfigError(f"crash robot_id {c.robot_id} is not a robot (there are {len(self.positions)})")

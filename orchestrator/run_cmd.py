@@ -88,6 +88,14 @@ def add_parser(sub: Any) -> None:
         "--engine", choices=ENGINES, default=None, help="zenoh: real processes; sim: simulated time (default: zenoh)"
     )
     p.add_argument("--scheduler", choices=SCHEDULERS, default=None, help="who acts when (--engine sim; default: async)")
+    p.add_argument(
+        "--chaos",
+        default=None,
+        metavar="PLAN",
+        help="process faults during the run, e.g. kill-world,kill-robot,stop-robot:0.5*2,restart-robot@1.0 "
+        "(KIND[:SECONDS][*COUNT][@AT]; kinds kill-world, kill-robot, restart-robot, stop-robot:S, kill-observer; "
+        "robots and times drawn from --seed; checked after the run: see docs/world.md; --engine zenoh)",
+    )
     p.set_defaults(func=run)
 
 
@@ -169,7 +177,7 @@ DEFAULTS: dict[str, Any] = {
 """What an option left out means (argparse's defaults are None, so that ``--config`` can tell an
 option given from one left out)."""
 RUN_OPTIONS = ("robots", "scenario", "seed", "delta", "truncation", "speed", "crash", "clock_scale", "time_limit",
-               "algorithm")  # fmt: skip
+               "algorithm", "chaos")  # fmt: skip
 """The options that make a run's configuration: refused beside ``--config`` (which reruns one as it is)."""
 
 
@@ -225,6 +233,7 @@ def config_from_args(args: argparse.Namespace, *, rerun: bool = True) -> RunConf
             clock_scale=args.clock_scale,
             engine=args.engine,
             scheduler=args.scheduler,
+            chaos=getattr(args, "chaos", None),
         )
     )
 

@@ -68,6 +68,8 @@ class RunRequest:
     """Multiplies every wait range of the default clock (0: robots never wait between phases)."""
     engine: str = "zenoh"
     scheduler: str = "async"
+    chaos: str | None = None
+    """Process faults for a zenoh run (:mod:`gather3d.chaos`)."""
 
 
 def _float(text: str, what: str) -> float:
@@ -288,6 +290,7 @@ def resolve(req: RunRequest) -> RunConfig:
             algorithm=req.algorithm,
             engine=req.engine,
             scheduler=req.scheduler,
+            chaos=req.chaos or "",
         )
     except ValueError as exc:  # RunKeys rejects a bad run id with ValueError
         raise ConfigError(f"--run-id: {exc}") from None

@@ -93,10 +93,12 @@ def watch(
     progress: Progress,
     world_failure: Callable[[], str | None],
     status_misses: int = STATUS_MISSES,
+    busy: Callable[[], bool] | None = None,
 ) -> None:
     """Start the run, show progress, and return when it gathered, hit ``time_limit_s`` or ``abort`` is set.
 
-    ``status_misses`` consecutive unanswered status queries end it with TransportError.
+    ``status_misses`` consecutive unanswered status queries end it with TransportError. While
+    ``busy()`` holds (faults still to come), a gathered swarm does not end the run.
     """
     reply = client.start()
     outcome.started = True
@@ -134,7 +136,7 @@ def watch(
             outcome.reason = "no_live_robot"  # every robot crashed: nothing can happen any more
             progress.show(status_line(status, n_robots=n_robots, elapsed_s=elapsed_s), force=True)
             return
-        if gathered and not until_time_limit:
+        if gathered and not until_time_limit and not (busy is not None and busy()):
             outcome.reason = "gathered"
             progress.show(status_line(status, n_robots=n_robots, elapsed_s=elapsed_s), force=True)
             return
@@ -153,9 +155,16 @@ def stop_world(client: WorldClient, outcome: Outcome) -> None:
         log.warning("world stop: %s", exc)
 
 
-def write_summary(out: Path, outcome: Outcome, *, wall_s: float, progress: Progress | None = None) -> dict[str, Any]:
+def write_summary(
+    out: Path,
+    outcome: Outcome,
+    *,
+    wall_s: float,
+    progress: Progress | None = None,
+    extra: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """``out/summary.json``: :func:`gather3d.metrics.summarize` of the run's event log (one streaming pass,
-    its progress on ``progress`` when long) and how the run was steered."""
+    its progress on ``progress`` when long), how the run was steered, and ``extra(summary)``'s tables."""
     summary: dict[str, Any]
     try:
         shown = None if progress is None else log_progress(progress, "summarizing")
@@ -172,6 +181,8 @@ def write_summary(out: Path, outcome: Outcome, *, wall_s: float, progress: Progr
         "world_reported_gathered": bool(outcome.last_status.get("gathered")),
         "processes": outcome.shutdown,
     }
+    if extra is not None:
+        summary.update(extra(summary))
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     return summary
 

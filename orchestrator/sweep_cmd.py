@@ -78,6 +78,9 @@ def _flatten(summary: dict[str, Any]) -> dict[str, Any]:
     point = summary.get("gathering_point")
     for axis, i in (("x", 0), ("y", 1), ("z", 2)):
         row[f"gathering_point_{axis}"] = float(point[i]) if point else None
+    chaos = summary.get("chaos")
+    if isinstance(chaos, dict):
+        row["chaos_failed"] = ",".join(name for name, c in chaos.get("checks", {}).items() if not c.get("ok"))
     row.pop("run_id", None)
     return row
 
@@ -92,7 +95,9 @@ def reproduce_command(p: RunParams, run_dir: Path) -> str:
 
 def _run_zenoh(run_dir: Path, p: RunParams) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "orchestrator", "run", "--config", str(run_dir / CONFIG_FILE)]
-    cmd += ["--out", str(run_dir), "--quiet", "--no-observer"]
+    cmd += ["--out", str(run_dir), "--quiet"]
+    if not p.chaos:  # the observer is one of the processes chaos strikes
+        cmd.append("--no-observer")
     with (run_dir / "sweep-run.log").open("wb") as log:
         proc = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
@@ -185,7 +190,8 @@ def expectation_met(row: dict[str, Any], expect: str | None) -> bool | None:
     """Whether the row met the sweep's expectation (None: no expectation)."""
     if expect is None:
         return None
-    return bool(row.get("status") == "ok" and row.get("gathered") and int(row.get("alive") or 0) > 0)
+    gathered = row.get("status") == "ok" and row.get("gathered") and int(row.get("alive") or 0) > 0
+    return bool(gathered and row.get("chaos_ok") is not False)  # a chaos row's checks must hold too
 
 
 # ----------------------------------------------------------------- progress

@@ -19,6 +19,7 @@ A sweep file is TOML::
     scheduler = ["async"]         # sim.SCHEDULERS (zenoh runs are async)
     scenario = ["ball"]           # gather3d.scenarios.SCENARIOS
     seeds = 3                     # a count (0, 1, 2) or a list
+    chaos = ["", "kill-robot"]    # process faults of zenoh runs (gather3d run --chaos; "": none)
 
 Crash kinds, with T the time one crossing of the initial diameter takes at
 the run's speed (so crashes land while robots are moving, often mid-move):
@@ -30,7 +31,8 @@ gathers), or a literal ``gather3d run --crash`` plan (``0@0.1,3@g``).
 Random picks come from the run's seed. Combinations that cannot exist (f
 above n - 1, a plan naming a robot id >= n, ``zenoh`` with a synchronous
 scheduler, a fixed-size scenario with another n, fewer robots than a
-scenario needs) are dropped, and counted, when the grid is expanded.
+scenario needs, a chaos plan on the sim engine or with more robot faults
+than robots) are dropped, and counted, when the grid is expanded.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from gather3d.chaos import ROBOT_KINDS, parse_chaos
 from gather3d.config import SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.geometry import diameter, snapshot_scale, top_plane
@@ -54,7 +57,7 @@ from gather3d.scenarios import SCENARIOS
 from gather3d.tolerance import REL_TOL
 from orchestrator.run_options import MAX_ROBOTS, MAX_ZENOH_ROBOTS, RunRequest, parse_crash_plan, resolve
 
-GRID_KEYS = ("engine", "algorithm", "n", "f", "crash", "delta", "truncation", "scheduler", "scenario", "seeds")
+GRID_KEYS = ("engine", "algorithm", "n", "f", "crash", "delta", "truncation", "scheduler", "scenario", "seeds", "chaos")
 TOP_KEYS = ("name", "workers", "zenoh_workers", "time_limit_s", "expect", "grid", "description")
 EXPECTATIONS = ("gathered",)
 CAMPAIGN_DIR = Path(__file__).parent / "campaigns"
@@ -70,6 +73,7 @@ _DEFAULTS: dict[str, list[Any]] = {
     "truncation": ["rigid"],
     "scheduler": ["async"],
     "scenario": ["ball"],
+    "chaos": [""],
 }
 
 
@@ -89,11 +93,16 @@ class RunParams:
     scenario: str
     seed: int
     time_limit_s: float
+    chaos: str = ""
+    """Process faults (``gather3d run --chaos``), zenoh rows only; "" none."""
 
     @property
     def key(self) -> str:
         """A stable name for the run: the same parameters give the same key (resumption relies on it)."""
-        text = json.dumps(asdict(self), sort_keys=True)
+        params = asdict(self)
+        if not params["chaos"]:
+            del params["chaos"]  # rows without chaos keep the keys they had before chaos existed
+        text = json.dumps(params, sort_keys=True)
         return "sw-" + hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def to_dict(self) -> dict[str, Any]:
@@ -211,6 +220,14 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     for v in deltas:
         if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
             raise ConfigError(f"grid.delta: {v!r} is not a number > 0 (a share of the initial diameter)")
+    chaos_plans = _list(grid, "chaos")
+    for v in chaos_plans:
+        if not isinstance(v, str):
+            raise ConfigError(f'grid.chaos: {v!r} is not a plan string (gather3d run --chaos; "" for none)')
+        try:
+            parse_chaos(v, n_robots=MAX_ROBOTS, seed=0)
+        except ConfigError as exc:
+            raise ConfigError(f"grid.chaos: {exc}") from None
     seeds_raw = grid.get("seeds", 1)
     if isinstance(seeds_raw, int) and not isinstance(seeds_raw, bool) and seeds_raw >= 1:
         seeds = list(range(seeds_raw))
@@ -222,8 +239,8 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     runs: list[RunParams] = []
     dropped = 0
     seen: set[str] = set()
-    for engine, alg, n, f, crash, delta, trunc, sched, scen, seed in itertools.product(
-        engines, algorithms, ns, fs, crashes, deltas, truncations, schedulers, scenarios, seeds
+    for engine, alg, n, f, crash, delta, trunc, sched, scen, seed, chaos in itertools.product(
+        engines, algorithms, ns, fs, crashes, deltas, truncations, schedulers, scenarios, seeds, chaos_plans
     ):
         scenario = SCENARIOS[scen]
         f_int = n - 1 if f == "n-1" else int(f)
@@ -233,6 +250,7 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
         ok = ok and not ("@" in crash and _plan_robots(crash) > n - 1)
         ok = ok and not (engine == "zenoh" and sched != "async")
         ok = ok and (scenario.fixed_n is None or scenario.fixed_n == n) and n >= scenario.min_n
+        ok = ok and not (chaos and (engine != "zenoh" or _chaos_robots(chaos) > n))
         if not ok:
             dropped += 1
             continue
@@ -248,6 +266,7 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
             scenario=scen,
             seed=int(seed),
             time_limit_s=float(time_limit_s),
+            chaos=chaos,
         )
         if p.key in seen:
             continue
@@ -260,6 +279,11 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
         # The default output is sweeps/NAME: it must be one directory of its own.
         raise ConfigError(f"name must be a non-empty directory name without / (it names sweeps/NAME), got {name!r}")
     return SweepSpec(name=name, workers=workers, zenoh_workers=zenoh_workers, expect=expect, runs=runs, dropped=dropped)
+
+
+def _chaos_robots(plan: str) -> int:
+    """How many robots a chaos plan's faults pick."""
+    return sum(1 for f in parse_chaos(plan, n_robots=MAX_ROBOTS, seed=0) if f.kind in ROBOT_KINDS)
 
 
 def _plan_robots(plan: str) -> int:
@@ -312,4 +336,5 @@ def resolve_run(p: RunParams) -> RunConfig:
     data = base.to_dict()
     data["delta"] = p.delta * size
     data["crashes"] = [asdict(c) for c in crashes]
+    data["chaos"] = p.chaos
     return RunConfig.from_dict(data)

@@ -30,10 +30,15 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import numpy as np
+
+from gather3d.chaos import parse_chaos
 from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
+from gather3d.geometry import diameter
 from gather3d.keys import RunKeys
-from orchestrator.launch import ProcessGroup
+from orchestrator.chaos import UNREACHABLE_S, ChaosMonkey, verify
+from orchestrator.launch import Child, ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress
 from orchestrator.steering import Outcome, report, stop_world, wait_for_robots, watch, write_summary
@@ -95,6 +100,8 @@ class RunDriver:
         self.progress = progress
         self.abort = threading.Event()
         self.outcome = Outcome()
+        self.chaos: ChaosMonkey | None = None
+        self._pids: list[int] = []
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.outcome.interrupted = True
@@ -212,6 +219,18 @@ class RunDriver:
         if self.observer is not None:
             self.observer.wait_ready(abort=self.abort)
         self.outcome.ready_s = time.monotonic() - t_spawn
+        if config.chaos:
+
+            def restart_robot(robot_id: int) -> Child:
+                name = f"robot-{robot_id}"
+                child = group.start(name, "robot_agent", [*as_(name).to_args(), *self._robot_args(robot_id)])
+                group.write_pids()
+                return child
+
+            size = diameter(np.array(config.positions, dtype=np.float64))
+            faults = parse_chaos(config.chaos, n_robots=n, seed=config.seed, crossing_s=(size or 1.0) / config.speed)
+            self.chaos = ChaosMonkey(faults, group=group, restart_robot=restart_robot)
+            self.chaos.start()
         watch(
             client,
             self.outcome,
@@ -221,6 +240,7 @@ class RunDriver:
             abort=self.abort,
             progress=self.progress,
             world_failure=world_failure,
+            busy=None if self.chaos is None else self.chaos.busy,
         )
 
     def _robot_args(self, robot_id: int) -> list[str]:
@@ -236,11 +256,14 @@ class RunDriver:
         Robots also stop by themselves when the world's token goes; any that do
         not are SIGTERMed, then SIGKILLed.
         """
-        world = next((c for c in group.children if c.name == "world"), None)
+        if self.chaos is not None:
+            self.chaos.close()  # no fault from now on, and no robot left stopped (it could not stop)
+        world = next((c for c in reversed(group.children) if c.name == "world"), None)
         if world is not None and world.running() and client.world_up:
             stop_world(client, self.outcome)
         grace_s = 5.0 + 0.02 * self.config.n_robots
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
+        self._pids = [c.pid for c in group.children]
 
     # -- results ----------------------------------------------------------------------
     def _rebuild_recording(self, returncode: int) -> None:
@@ -268,8 +291,33 @@ class RunDriver:
         print(f"gather3d run: rebuilt {stats.path} from {stats.events} events", file=sys.stderr)
 
     def _report(self, wall_s: float) -> int:
-        summary = write_summary(self.out, self.outcome, wall_s=wall_s, progress=self.progress)
+        chaos = None if self.chaos is None else self._chaos_checks
+        summary = write_summary(self.out, self.outcome, wall_s=wall_s, progress=self.progress, extra=chaos)
         observer = self.observer.child if self.observer is not None else None
         if observer is not None and observer.popen.returncode not in (None, 0):
             self._rebuild_recording(observer.popen.returncode)
-        return report(self.out, self.outcome, summary, prog="gather3d run")
+        status = report(self.out, self.outcome, summary, prog="gather3d run")
+        if "chaos" in summary:
+            failed = {name: c for name, c in summary["chaos"]["checks"].items() if not c["ok"]}
+            for name, c in failed.items():
+                print(f"gather3d run: chaos check {name} failed: {c['detail']}", file=sys.stderr)
+            applied = sum(1 for f in summary["chaos"]["faults"] if f.get("applied"))
+            print(f"chaos: {applied} of {len(summary['chaos']['faults'])} fault(s) applied; "
+                  + ("every check held" if not failed else f"{len(failed)} check(s) failed"))  # fmt: skip
+            if failed and status == 0:
+                return 1
+        return status
+
+    def _chaos_checks(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """The summary's ``chaos`` table: the faults applied and :func:`orchestrator.chaos.verify`."""
+        assert self.chaos is not None
+        planned = {c.robot_id for c in self.config.crashes}
+        checks = verify(
+            self.out,
+            self.chaos.record,
+            summary=summary,
+            pids=self._pids,
+            unreachable_s=UNREACHABLE_S,
+            planned_crashes=planned,
+        )
+        return {"chaos": {"plan": self.config.chaos, **checks}}
