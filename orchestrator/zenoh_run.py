@@ -68,6 +68,10 @@ def fleet_settings(n_robots: int) -> dict[str, Any]:
     }
 
 
+STARTUP_GRACE_S = 1.0
+"""How long children may take to leave by themselves when the run ends before it started."""
+
+
 class RunDriver:
     """One run of ``config`` in ``out``; :meth:`execute` returns the exit status."""
 
@@ -261,7 +265,9 @@ class RunDriver:
         world = next((c for c in reversed(group.children) if c.name == "world"), None)
         if world is not None and world.running() and client.world_up:
             stop_world(client, self.outcome)
-        grace_s = 5.0 + 0.02 * self.config.n_robots
+        # Robots leave by themselves once the world tells them the run is over, but before the start
+        # (a Ctrl-C while they are still importing) most cannot hear it yet: SIGTERM them soon.
+        grace_s = 5.0 + 0.02 * self.config.n_robots if self.outcome.started else STARTUP_GRACE_S
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
         self._pids = [c.pid for c in group.children]
 

@@ -135,3 +135,23 @@ def test_ctrl_c_while_the_command_is_still_importing_is_one_line_not_a_traceback
     assert "Traceback" not in text
     assert "gather3d: interrupted" in text
     assert not (tmp_path / "r").exists()
+
+
+def test_ctrl_c_while_the_robots_are_still_starting_ends_them_without_waiting_for_them(
+    spawn: Callable[..., Child], tmp_path: Path
+) -> None:
+    # Robots still importing cannot hear the world's stop: they are SIGTERMed after a short grace,
+    # not waited for as robots of a started run are (that took ~9 s at 50 robots).
+    out = tmp_path / "run"
+    child = spawn(["-m", "orchestrator", "run", "-n", "30", "--no-observer", "--out", str(out)], name="run")
+    wait_for(lambda: (out / "processes.json").exists(), timeout_s=60.0, what="the robots' processes")
+    pids = json.loads((out / "processes.json").read_text())
+    os.killpg(child.proc.pid, signal.SIGINT)
+    assert child.proc.wait(timeout=60.0) == 130, child.output()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["orchestrator"]["interrupted"] is True
+    procs = summary["orchestrator"]["processes"]
+    assert procs["killed"] == 0, procs
+    for name, pid in pids.items():
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text(), name
+    assert "Traceback" not in child.output()

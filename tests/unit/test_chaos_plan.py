@@ -16,9 +16,9 @@ def test_a_plan_is_drawn_from_the_seed_and_in_time_order() -> None:
     assert a != parse_chaos(plan, n_robots=10, seed=8, crossing_s=0.5)
     assert [f.at_s for f in a] == sorted(f.at_s for f in a)
     robots = [f.robot_id for f in a if f.robot_id is not None]
-    assert len(robots) == 4 and len(set(robots)) == 4  # one fault per robot
+    assert len(set(robots)) == len(robots) == 4  # one fault per robot
     assert all(0 <= k < 10 for k in robots)
-    assert [f.kind for f in a if f.robot_id is None] in (["kill-world", "kill-observer"], ["kill-observer", "kill-world"])
+    assert sorted(f.kind for f in a if f.robot_id is None) == ["kill-observer", "kill-world"]
     fixed = [f for f in a if f.kind == "kill-observer"]
     assert fixed[0].at_s == 0.3
     for f in a:
