@@ -33,6 +33,10 @@ EVENT, TELEMETRY = "event", "telemetry"
 """Inbox channels: the world's events, and telemetry from a sender the caller does not know. Live
 telemetry goes in on the channel of its key expression instead (``keys.telemetry(k)``), which names its robot."""
 _RUN_END = b"run_end"  # as the msgpack of an event's kind holds it
+STOP_DRAIN_S = 1.0
+"""After a stop (SIGINT, SIGTERM, the world gone) the observer logs what is still queued for at most
+this long and counts the rest as ``skipped_at_stop``: a run's orchestrator SIGKILLs it 2 s after SIGTERM,
+and a killed observer leaves a recording without its footer."""
 MAX_KEPT = 16
 """Payloads that may be ``run_end`` kept past the inbox's bounds; more (a flood of payloads that merely
 contain the bytes ``run_end``) queue with the rest and may be dropped."""
@@ -120,6 +124,7 @@ class LiveObserver:
         self.events = 0
         self.telemetry = 0
         self.logging_s = 0.0
+        self.skipped_at_stop = 0
 
     @property
     def n_robots(self) -> int:
@@ -151,7 +156,7 @@ class LiveObserver:
                 self.handle(channel, payload, now_s=time.monotonic())
             self._expire(time.monotonic())
             self.logging_s += time.perf_counter() - t0
-        self.finish()
+        self.finish(budget_s=STOP_DRAIN_S if stop.is_set() else None)
 
     def handle(self, channel: str, payload: bytes, *, now_s: float = 0.0) -> None:
         """Check one item and log it. Never raises: a malformed item is counted (``malformed_events``
@@ -202,9 +207,17 @@ class LiveObserver:
         except Exception as exc:  # the matcher counts its own per-decision failures: this is any other
             self.faults.internal_error("expiring decisions", exc)
 
-    def finish(self) -> None:
-        """Drain what is still queued, then log decisions whose telemetry never came."""
-        for channel, payload in self.inbox.take(timeout_s=0.0):
+    def finish(self, *, budget_s: float | None = None) -> None:
+        """Drain what is still queued (for at most ``budget_s``, the rest counted in ``skipped_at_stop``),
+        then log decisions whose telemetry never came."""
+        deadline = None if budget_s is None else time.monotonic() + budget_s
+        batch = self.inbox.take(timeout_s=0.0)
+        for i, (channel, payload) in enumerate(batch):
+            if deadline is not None and time.monotonic() >= deadline:
+                self.skipped_at_stop = len(batch) - i
+                log.warning("stopped with %d message(s) still queued: skipped (the observer was behind)",
+                            self.skipped_at_stop)  # fmt: skip
+                break
             self.handle(channel, payload)
         try:
             self._log(self.matcher.flush())
@@ -218,6 +231,7 @@ class LiveObserver:
         return {
             "received": self.inbox.received,
             "dropped": self.inbox.dropped,
+            "skipped_at_stop": self.skipped_at_stop,
             "events": self.events,
             "telemetry": self.telemetry,
             **self.faults.counts(),

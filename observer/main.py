@@ -35,13 +35,12 @@ import numpy as np
 import rerun as rr
 import zenoh
 
-from gather3d.config import RunConfig
+from gather3d.config import OBSERVER_STATS_FILE, RECORDING_FILE, RunConfig
 from gather3d.errors import ConfigError, Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
 from observer.live import EVENT, Inbox, LiveObserver
 from observer.matching import DecisionMatcher
-from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
 from observer.untrusted import Faults
 from transport.lifecycle import add_lifetime_arg, stop_event
@@ -49,7 +48,7 @@ from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("observer")
 
-STATS_FILE = "observer.json"
+STATS_FILE = OBSERVER_STATS_FILE
 READY_LINE = "observer: READY"
 WORLD_GONE_GRACE_S = 1.0
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gather3d.config import RunConfig
+from gather3d.config import RECORDING_FILE, RunConfig
 from gather3d.errors import ConfigError, ProtocolError
 from gather3d.eventlog import Progress, Unreadable, events_path, scan_events
 from gather3d.events import Event
@@ -36,8 +36,6 @@ from observer.run_config import config_of_run
 from observer.untrusted import Faults, check_event, message_limit
 
 log = logging.getLogger(__name__)
-
-RECORDING_FILE = "recording.rrd"
 
 
 @dataclass(frozen=True)

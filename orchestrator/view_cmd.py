@@ -44,7 +44,8 @@ def viewer_binary() -> Path:
 
 def recording_of(target: Path) -> Path:
     """The recording to open for ``target``, rebuilding it from the event log when it is missing."""
-    from observer.rebuild import RECORDING_FILE, rebuild_recording
+    from gather3d.config import RECORDING_FILE
+    from observer.rebuild import rebuild_recording
 
     if target.suffix == ".rrd":
         if not target.exists():

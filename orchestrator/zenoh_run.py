@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from gather3d.chaos import parse_chaos
-from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
+from gather3d.config import CONFIG_FILE, OBSERVER_STATS_FILE, RECORDING_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
 from gather3d.geometry import diameter
 from gather3d.keys import RunKeys
@@ -48,7 +48,6 @@ from transport.session import SessionSpec, free_loopback_endpoint, open_session,
 
 log = logging.getLogger(__name__)
 
-RECORDING_FILE = "recording.rrd"
 ZENOH_FILE = "zenoh.json"
 INSECURE_WARNING = (
     "gather3d run: WARNING: --insecure: no authentication and no access control. Any process that reaches "
@@ -296,12 +295,30 @@ class RunDriver:
             return
         print(f"gather3d run: rebuilt {stats.path} from {stats.events} events", file=sys.stderr)
 
+    def _observer_losses(self) -> None:
+        """Say so when the observer fell behind (it drops the oldest messages rather than slow the run)."""
+        try:
+            stats = json.loads((self.out / OBSERVER_STATS_FILE).read_text(encoding="utf-8"))
+            dropped, skipped, received = int(stats["dropped"]), int(stats["skipped_at_stop"]), int(stats["received"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            print(f"gather3d run: warning: no usable {OBSERVER_STATS_FILE} from the observer ({exc})", file=sys.stderr)
+            return
+        if dropped or skipped:
+            print(
+                f"gather3d run: warning: the observer fell behind: of {received} messages it dropped {dropped} "
+                f"and skipped {skipped} at the stop, so {RECORDING_FILE} lacks them "
+                f"(gather3d record {self.out} rebuilds it whole from the event log)",
+                file=sys.stderr,
+            )
+
     def _report(self, wall_s: float) -> int:
         chaos = None if self.chaos is None else self._chaos_checks
         summary = write_summary(self.out, self.outcome, wall_s=wall_s, progress=self.progress, extra=chaos)
         observer = self.observer.child if self.observer is not None else None
         if observer is not None and observer.popen.returncode not in (None, 0):
             self._rebuild_recording(observer.popen.returncode)
+        elif observer is not None:
+            self._observer_losses()
         status = report(self.out, self.outcome, summary, prog="gather3d run")
         if "chaos" in summary:
             failed = {name: c for name, c in summary["chaos"]["checks"].items() if not c["ok"]}

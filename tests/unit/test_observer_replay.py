@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -254,3 +255,32 @@ def test_matcher_waits_for_telemetry_wait_s_then_recomputes(crash_run: SimRun) -
     # Its telemetry, arriving after all, is not logged twice.
     msg = next(m for m in crash_run.telemetry if m["msg_id"] == first["msg_id"] and m["robot_id"] == first["robot_id"])
     assert matcher.on_telemetry(msg) == []
+
+
+def test_a_stopped_observer_drains_within_its_budget_and_counts_what_it_skipped(
+    tmp_path: Path, crash_run: SimRun
+) -> None:
+    from observer.live import LiveObserver
+    from observer.recording import SwarmRecorder, open_recording
+
+    def observer_with_queue() -> tuple[LiveObserver, Any]:
+        rec = open_recording(tmp_path / f"r{len(list(tmp_path.iterdir()))}.rrd", run_id="behind")
+        recorder = SwarmRecorder(rec, initial_positions=np.array(crash_run.config.positions), robot_radius=0.05)
+        inbox = Inbox(len(crash_run.events) + 1)
+        for e in crash_run.events:
+            inbox.put("event", messages.encode("event", event=e))
+        matcher = DecisionMatcher(RULES["gathering3d"], use_telemetry=False)
+        live = LiveObserver(recorder=recorder, matcher=matcher, inbox=inbox)
+        return live, rec
+
+    behind, rec = observer_with_queue()
+    behind.finish(budget_s=0.0)  # stopped (SIGTERM) before it caught up, its budget spent
+    assert behind.skipped_at_stop == len(crash_run.events)
+    assert behind.stats()["skipped_at_stop"] == len(crash_run.events)
+    assert behind.events == 0
+    caught_up, rec2 = observer_with_queue()
+    caught_up.finish()
+    assert (caught_up.skipped_at_stop, caught_up.events) == (0, len(crash_run.events))
+    for r in (rec, rec2):
+        r.flush()
+        r.disconnect()
