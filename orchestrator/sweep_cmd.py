@@ -38,7 +38,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from pathlib import Path
 from types import FrameType
@@ -116,17 +116,24 @@ def _run_zenoh(run_dir: Path, p: RunParams) -> dict[str, Any]:
     return data
 
 
+def row_head(p: RunParams, run_dir: Path) -> dict[str, Any]:
+    """The first fields of row ``p``'s results row: its parameters, where its files are, how to rerun it."""
+    return {**p.to_dict(), "run_dir": str(run_dir), "command": reproduce_command(p, run_dir)}
+
+
 def execute_row(p: RunParams, runs_dir: Path) -> dict[str, Any]:
-    """Run row ``p`` into ``runs_dir/KEY`` (from scratch) and return its results row."""
+    """Run row ``p`` into ``runs_dir/KEY`` (from scratch) and return its results row.
+
+    The one run function of a sweep: the local pool calls it, and so does a Dask worker
+    (:func:`orchestrator.sweep_dask.run_row_remotely`, into a scratch directory of its own).
+    """
     from sim.run import run_sim
 
     run_dir = runs_dir / p.key
     if run_dir.exists():
         shutil.rmtree(run_dir)  # left by a sweep killed half-way through this run
     run_dir.mkdir(parents=True)
-    row: dict[str, Any] = p.to_dict()
-    row["run_dir"] = str(run_dir)
-    row["command"] = reproduce_command(p, run_dir)
+    row = row_head(p, run_dir)
     t0 = time.perf_counter()
     try:
         config = resolve_run(p)
@@ -305,10 +312,23 @@ def _submit_all(spec: SweepSpec, todo: list[RunParams], runs_dir: Path) -> Itera
             ex.shutdown(wait=True, cancel_futures=True)
 
 
+RowsOf = Callable[[list[RunParams], Path], Iterator[dict[str, Any]]]
+"""An executor of a sweep: ``rows_of(todo, runs_dir)`` yields each row's results row as it finishes,
+its files under ``runs_dir/KEY``."""
+
+
 def run_sweep(
-    spec: SweepSpec, out: Path, *, progress: bool = True, stream: IO[str] = sys.stderr
+    spec: SweepSpec,
+    out: Path,
+    *,
+    progress: bool = True,
+    stream: IO[str] = sys.stderr,
+    rows_of: RowsOf | None = None,
 ) -> list[dict[str, Any]]:
     """Run every row of ``spec`` not already in ``out/results.jsonl``; returns the rows of the grid.
+
+    The rows run on ``rows_of`` (default: the local pool of ``spec.workers`` processes, zenoh rows
+    ``spec.zenoh_workers`` at a time); this function alone records them, whichever ran them.
 
     Raises :class:`ConfigError`, before anything is written, when the grid is empty or when
     ``out`` holds rows of another grid (the tables would lose them): a grid may only grow.
@@ -345,7 +365,8 @@ def run_sweep(
         stream.write(f"resuming: {len(done)} of {len(spec.runs)} runs already done in {out}\n")
     try:
         with results.open("a", encoding="utf-8") as f:
-            for row in _submit_all(spec, todo, runs_dir):
+            execute = rows_of or (lambda todo, runs_dir: _submit_all(spec, todo, runs_dir))
+            for row in execute(todo, runs_dir):
                 met = expectation_met(row, spec.expect)
                 row["expected_ok"] = met
                 f.write(json.dumps(row, allow_nan=False) + "\n")
@@ -380,7 +401,41 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--workers", type=int, default=None, help="sim runs in parallel (default: the file's, or 2)")
     p.add_argument("--list", action="store_true", help="list the built-in campaigns and exit")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--executor",
+        choices=("local", "dask"),
+        default="local",
+        help="where the rows run: a local process pool (default) or a Dask distributed cluster "
+        "(sim rows only; needs gather3d[dask] and --scheduler-address)",
+    )
+    p.add_argument("--scheduler-address", metavar="ADDR", help="the Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds to wait for the Dask scheduler and a first worker (default 10)",
+    )
     p.set_defaults(func=run)
+
+
+def _check_executor_args(args: argparse.Namespace) -> None:
+    """The executor's options make sense together (else :class:`ConfigError`)."""
+    if args.executor != "dask":
+        for flag, value in (
+            ("--scheduler-address", args.scheduler_address),
+            ("--scheduler-timeout", args.scheduler_timeout),
+        ):
+            if value is not None:
+                raise ConfigError(f"{flag} is for --executor dask")
+        return
+    if not args.scheduler_address:
+        raise ConfigError("--executor dask needs --scheduler-address ADDR (the Dask scheduler, e.g. tcp://HOST:8786)")
+    if args.workers is not None:
+        raise ConfigError("--workers sizes the local pool; with --executor dask the cluster's workers run the rows")
+    timeout_s = args.scheduler_timeout
+    if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0):
+        raise ConfigError(f"--scheduler-timeout must be a number of seconds > 0, got {timeout_s}")
 
 
 def _on_term(signum: int, frame: FrameType | None) -> None:
@@ -400,13 +455,24 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--workers must be >= 0, got {args.workers}")
         spec = SweepSpec(spec.name, args.workers, spec.zenoh_workers, spec.expect, spec.runs, spec.dropped)
     out: Path = args.out if args.out is not None else Path("sweeps") / spec.name
+    _check_executor_args(args)
     if not args.quiet:
         sys.stderr.write(
             f"sweep {spec.name}: {len(spec.runs)} runs ({spec.dropped} impossible grid points dropped) into {out}\n"
         )
     previous = signal.signal(signal.SIGTERM, _on_term)
     try:
-        rows = run_sweep(spec, out, progress=not args.quiet)
+        if args.executor == "dask":
+            from orchestrator.sweep_dask import CONNECT_TIMEOUT_S, DaskRows, refuse_zenoh
+
+            refuse_zenoh(spec.runs)
+            timeout_s = CONNECT_TIMEOUT_S if args.scheduler_timeout is None else args.scheduler_timeout
+            with DaskRows.connect(args.scheduler_address, timeout_s=timeout_s) as cluster:
+                if not args.quiet:
+                    sys.stderr.write(f"rows run on the Dask cluster at {cluster.address}\n")
+                rows = run_sweep(spec, out, progress=not args.quiet, rows_of=cluster.rows)
+        else:
+            rows = run_sweep(spec, out, progress=not args.quiet)
     finally:
         signal.signal(signal.SIGTERM, previous)
     errors = [r for r in rows if r.get("status") != "ok"]
