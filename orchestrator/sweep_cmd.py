@@ -9,7 +9,9 @@ and flushed as it finishes, and ``OUT/results.csv`` and
 ``OUT/results.parquet`` hold the same rows as tables (every parameter and
 every scalar summary metric). Sim runs go to a pool of ``workers`` processes;
 zenoh runs (``gather3d run`` subprocesses, 1 + n processes each) at most
-``zenoh_workers`` at a time. Progress and an ETA go to stderr.
+``zenoh_workers`` at a time. With ``--executor dask`` the (sim) rows go to the
+workers of a Dask cluster instead (:mod:`orchestrator.sweep_dask`), recorded
+here alike. Progress and an ETA go to stderr.
 
 An OUT holding rows of another grid is refused (its tables would lose
 them); a grid may grow (more seeds, more n), its finished rows kept.

@@ -1,0 +1,234 @@
+"""``gather3d sweep --executor dask`` on a real local Dask cluster: a scheduler and two worker
+processes (``dask scheduler`` / ``dask worker``, loopback only, each in its own process group,
+ended with the module even when a test fails), against the same grid on the local pool."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+from distributed import Client, LocalCluster
+from proc_helpers import Child, start_child, stop_group, wait_for
+
+from orchestrator.cli import main
+from transport.session import free_loopback_endpoint
+
+pytestmark = pytest.mark.integration
+
+SWEEP = """
+name = "on-dask"
+workers = 1
+time_limit_s = 60
+[grid]
+n = [30]
+truncation = ["min"]
+scheduler = ["midmove", "async"]
+scenario = ["ball"]
+seeds = 4
+"""
+ROWS = 8
+WALL_CLOCK_FIELDS = {"wall_s", "sweep_wall_s", "sim_rule_cpu_s", "sim_cycles_per_wall_s"}
+"""Timings of this machine's run, not results of the run: they differ from one run to the next."""
+WHERE_FIELDS = {"run_dir", "command"}
+"""They name the sweep's own OUT."""
+_LIST_DASK = (
+    "import sys; print('imported:', sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))"
+)
+
+
+def _dask_cli(command: str, *args: str) -> list[str]:
+    """``dask COMMAND ARGS`` with this interpreter (the ``dask`` script beside it runs the same module)."""
+    return [sys.executable, "-m", f"distributed.cli.dask_{command}", *args]
+
+
+def _start_scheduler(out_dir: Path, *, name: str) -> tuple[Child, str]:
+    """A scheduler on a loopback port the system picks, and its address once it listens."""
+    info = out_dir / f"{name}.json"
+    child = start_child(
+        # --idle-timeout: should this test process die unannounced, the cluster still ends by itself.
+        _dask_cli(
+            "scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--no-dashboard",
+            "--scheduler-file",
+            str(info),
+            "--idle-timeout",
+            "180",
+        ),
+        out_dir=out_dir,
+        name=name,
+    )
+
+    def address() -> str | None:
+        if child.proc.poll() is not None:
+            pytest.fail(f"the scheduler exited with {child.proc.returncode}\n{child.output()}")
+        try:
+            return str(json.loads(info.read_text())["address"])
+        except (OSError, ValueError, KeyError):
+            return None  # not written yet, or half-written
+
+    return child, wait_for(address, timeout_s=60.0, what="the Dask scheduler")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """The address of a scheduler with two single-threaded worker processes registered."""
+    out_dir = tmp_path_factory.mktemp("dask-cluster")
+    children: list[Child] = []
+    try:
+        scheduler, address = _start_scheduler(out_dir, name="scheduler")
+        children.append(scheduler)
+        for i in range(2):
+            worker_args = ["--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+            worker_args += ["--name", f"w{i}", "--local-directory", str(out_dir / f"w{i}"), "--death-timeout", "60"]
+            children.append(start_child(_dask_cli("worker", address, *worker_args), out_dir=out_dir, name=f"w{i}"))
+        with Client(address, timeout=60, set_as_default=False) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address
+    finally:
+        for child in reversed(children):
+            stop_group(child)
+
+
+def _table(out: Path) -> list[dict[str, Any]]:
+    return pq.read_table(out / "results.parquet").to_pylist()
+
+
+def _comparable(rows: list[dict[str, Any]], out: Path) -> dict[str, dict[str, Any]]:
+    """Rows by key without their timings, after checking that their files are under ``out``."""
+    by_key = {}
+    for r in rows:
+        assert r["run_dir"] == str(out / "runs" / r["key"])
+        assert (out / "runs" / r["key"] / "events.msgpack").stat().st_size > 0
+        by_key[r["key"]] = {k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS | WHERE_FIELDS}
+    return by_key
+
+
+@pytest.fixture(scope="module")
+def local_table(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict[str, Any]], str]:
+    """The grid on the default local pool, by the entry point ``gather3d`` runs, and what that imported of Dask."""
+    out_dir = tmp_path_factory.mktemp("local-pool")
+    sweep = out_dir / "sweep.toml"
+    sweep.write_text(SWEEP)
+    script = (
+        "import sys; from orchestrator.entry import main; "
+        f"rc = main(['sweep', {str(sweep)!r}, '--out', {str(out_dir / 'out')!r}, '-q']); {_LIST_DASK}; sys.exit(rc)"
+    )
+    child = start_child([sys.executable, "-c", script], out_dir=out_dir, name="local")
+    try:
+        assert child.proc.wait(timeout=180.0) == 0, child.output()
+    finally:
+        stop_group(child)
+    return _table(out_dir / "out"), child.stdout.read_text()
+
+
+def test_the_local_pool_does_not_import_dask(local_table: tuple[list[dict[str, Any]], str]) -> None:
+    assert "imported: []" in local_table[1]
+
+
+def _dask_argv(sweep: Path, out: Path, address: str, *more: str) -> list[str]:
+    """``gather3d``'s arguments for a sweep of ``sweep`` into ``out`` on the scheduler at ``address``."""
+    return ["sweep", str(sweep), "--out", str(out), "--executor", "dask", "--scheduler-address", address, *more]
+
+
+def _sweep_args(sweep: Path, out: Path, address: str) -> list[str]:
+    return ["-m", "orchestrator", *_dask_argv(sweep, out, address)]
+
+
+def test_a_dask_sweep_gives_the_local_pools_table_row_for_row(
+    cluster: str,
+    local_table: tuple[list[dict[str, Any]], str],
+    spawn: Callable[..., Child],
+    tmp_path: Path,
+) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    out = tmp_path / "out"
+    child = spawn(_sweep_args(sweep, out, cluster), name="dask-sweep")
+    assert child.proc.wait(timeout=180.0) == 0, child.output()
+    err = child.stderr.read_text()
+    assert f"rows run on the Dask cluster at {cluster}" in err
+    assert f"{ROWS}/{ROWS} runs, 0 failed" in err  # the local pool's progress line
+    rows = _table(out)
+    assert [r["key"] for r in rows] == [r["key"] for r in local_table[0]]  # the grid's order
+    assert _comparable(rows, out) == _comparable(local_table[0], Path(local_table[0][0]["run_dir"]).parents[1])
+    assert all(r["gathered"] for r in rows)
+    assert len((out / "results.jsonl").read_text().splitlines()) == ROWS
+
+
+def test_a_killed_dask_driver_resumes_without_redoing_or_losing_rows(
+    cluster: str,
+    local_table: tuple[list[dict[str, Any]], str],
+    spawn: Callable[..., Child],
+    tmp_path: Path,
+) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    out = tmp_path / "out"
+    results = out / "results.jsonl"
+
+    def lines() -> list[str]:
+        return results.read_text().splitlines() if results.exists() else []
+
+    first = spawn(_sweep_args(sweep, out, cluster), name="first")
+    wait_for(lambda: len(lines()) >= 2 or first.proc.poll() is not None, timeout_s=120.0, what="2 rows")
+    first.signal_group(signal.SIGKILL)  # the driver alone: no clean-up, its client vanishes
+    first.proc.wait(timeout=10.0)
+    finished = [json.loads(line)["key"] for line in lines() if line.endswith("}")]
+    assert 2 <= len(finished) < ROWS, "the kill should land half-way"
+    stamps = {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
+    assert not (out / "results.parquet").exists()
+
+    second = spawn(_sweep_args(sweep, out, cluster), name="second")
+    assert second.proc.wait(timeout=180.0) == 0, second.output()
+    assert f"resuming: {len(finished)} of {ROWS} runs already done" in second.stderr.read_text()
+    keys = [json.loads(line)["key"] for line in lines()]
+    assert len(keys) == len(set(keys)) == ROWS  # none lost, none twice
+    assert keys[: len(finished)] == finished  # kept, in order, not redone
+    assert stamps == {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
+    assert _comparable(_table(out), out) == _comparable(local_table[0], Path(local_table[0][0]["run_dir"]).parents[1])
+
+
+def test_no_scheduler_or_no_worker_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    nobody = "tcp://" + free_loopback_endpoint().removeprefix("tcp/")  # a port nothing listens on
+    assert main(_dask_argv(sweep, tmp_path / "out", nobody, "--scheduler-timeout", "2", "-q")) == 2
+    [line] = capsys.readouterr().err.splitlines()
+    assert line.startswith(
+        f"gather3d sweep: error: --scheduler-address {nobody}: no Dask scheduler answered within 2 s"
+    )
+    # A real scheduler on loopback (in this process, so that it is quick to start) that no worker joined.
+    with LocalCluster(
+        n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address="127.0.0.1:0"
+    ) as lonely:
+        address = lonely.scheduler_address
+        assert main(_dask_argv(sweep, tmp_path / "out", address, "--scheduler-timeout", "2", "-q")) == 2
+    [line] = capsys.readouterr().err.splitlines()
+    assert line.startswith(
+        f"gather3d sweep: error: --scheduler-address {address}: the scheduler has no worker after 2 s"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_without_dask_installed_the_executor_is_a_one_line_error(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    monkeypatch.setitem(sys.modules, "distributed", None)  # every ``import distributed`` fails, as without it
+    assert main(_dask_argv(sweep, tmp_path / "out", "tcp://127.0.0.1:8786", "-q")) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "gather3d sweep: error: --executor dask needs Dask distributed, which is not installed "
+        "(pip install 'gather3d[dask]')"
+    ]
+    assert not (tmp_path / "out").exists()
