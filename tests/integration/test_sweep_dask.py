@@ -47,46 +47,33 @@ def _dask_cli(command: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"distributed.cli.dask_{command}", *args]
 
 
-def _start_scheduler(out_dir: Path, *, name: str) -> tuple[Child, str]:
-    """A scheduler on a loopback port the system picks, and its address once it listens."""
-    info = out_dir / f"{name}.json"
-    child = start_child(
-        # --idle-timeout: should this test process die unannounced, the cluster still ends by itself.
-        _dask_cli(
-            "scheduler",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            "0",
-            "--no-dashboard",
-            "--scheduler-file",
-            str(info),
-            "--idle-timeout",
-            "180",
-        ),
-        out_dir=out_dir,
-        name=name,
-    )
+def _scheduler_address(scheduler: Child, info: Path) -> str:
+    """The address the scheduler wrote to ``info`` (its ``--scheduler-file``) once it listens."""
 
     def address() -> str | None:
-        if child.proc.poll() is not None:
-            pytest.fail(f"the scheduler exited with {child.proc.returncode}\n{child.output()}")
+        if scheduler.proc.poll() is not None:
+            pytest.fail(f"the scheduler exited with {scheduler.proc.returncode}\n{scheduler.output()}")
         try:
             return str(json.loads(info.read_text())["address"])
         except (OSError, ValueError, KeyError):
             return None  # not written yet, or half-written
 
-    return child, wait_for(address, timeout_s=60.0, what="the Dask scheduler")
+    return str(wait_for(address, timeout_s=60.0, what="the Dask scheduler"))
 
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """The address of a scheduler with two single-threaded worker processes registered."""
+    """The address of a scheduler (on a loopback port the system picks) with two single-threaded
+    worker processes registered. Every process is stopped by its group, whatever happened."""
     out_dir = tmp_path_factory.mktemp("dask-cluster")
-    children: list[Child] = []
+    info = out_dir / "scheduler.json"
+    # --idle-timeout and --death-timeout: should this test process die unannounced, the cluster ends by itself.
+    scheduler_args = ["--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(info)]
+    children = [
+        start_child(_dask_cli("scheduler", *scheduler_args, "--idle-timeout", "180"), out_dir=out_dir, name="scheduler")
+    ]
     try:
-        scheduler, address = _start_scheduler(out_dir, name="scheduler")
-        children.append(scheduler)
+        address = _scheduler_address(children[0], info)
         for i in range(2):
             worker_args = ["--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
             worker_args += ["--name", f"w{i}", "--local-directory", str(out_dir / f"w{i}"), "--death-timeout", "60"]
