@@ -8,6 +8,7 @@ import json
 import signal
 import sys
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +31,9 @@ n = [30]
 truncation = ["min"]
 scheduler = ["midmove", "async"]
 scenario = ["ball"]
-seeds = 4
+seeds = 5
 """
-ROWS = 8
+ROWS = 10
 WALL_CLOCK_FIELDS = {"wall_s", "sweep_wall_s", "sim_rule_cpu_s", "sim_cycles_per_wall_s"}
 """Timings of this machine's run, not results of the run: they differ from one run to the next."""
 WHERE_FIELDS = {"run_dir", "command"}
@@ -100,9 +101,18 @@ def _comparable(rows: list[dict[str, Any]], out: Path) -> dict[str, dict[str, An
     return by_key
 
 
+@dataclass(frozen=True)
+class LocalRun:
+    """The grid on the local pool: its rows as :func:`_comparable` has them, and what it imported of Dask."""
+
+    rows: dict[str, dict[str, Any]]
+    keys: list[str]
+    imported: str
+
+
 @pytest.fixture(scope="module")
-def local_table(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict[str, Any]], str]:
-    """The grid on the default local pool, by the entry point ``gather3d`` runs, and what that imported of Dask."""
+def local_run(tmp_path_factory: pytest.TempPathFactory) -> LocalRun:
+    """The grid on the default local pool, by the entry point ``gather3d`` runs."""
     out_dir = tmp_path_factory.mktemp("local-pool")
     sweep = out_dir / "sweep.toml"
     sweep.write_text(SWEEP)
@@ -115,11 +125,12 @@ def local_table(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict[str
         assert child.proc.wait(timeout=180.0) == 0, child.output()
     finally:
         stop_group(child)
-    return _table(out_dir / "out"), child.stdout.read_text()
+    rows = _table(out_dir / "out")
+    return LocalRun(_comparable(rows, out_dir / "out"), [r["key"] for r in rows], child.stdout.read_text())
 
 
-def test_the_local_pool_does_not_import_dask(local_table: tuple[list[dict[str, Any]], str]) -> None:
-    assert "imported: []" in local_table[1]
+def test_the_local_pool_does_not_import_dask(local_run: LocalRun) -> None:
+    assert "imported: []" in local_run.imported
 
 
 def _dask_argv(sweep: Path, out: Path, address: str, *more: str) -> list[str]:
@@ -127,46 +138,39 @@ def _dask_argv(sweep: Path, out: Path, address: str, *more: str) -> list[str]:
     return ["sweep", str(sweep), "--out", str(out), "--executor", "dask", "--scheduler-address", address, *more]
 
 
-def _sweep_args(sweep: Path, out: Path, address: str) -> list[str]:
-    return ["-m", "orchestrator", *_dask_argv(sweep, out, address)]
+def _sweep_args(tmp_path: Path, address: str) -> list[str]:
+    """A ``gather3d sweep`` child's arguments: the grid into ``tmp_path/out`` on the scheduler at ``address``."""
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    return ["-m", "orchestrator", *_dask_argv(sweep, tmp_path / "out", address)]
 
 
 def test_a_dask_sweep_gives_the_local_pools_table_row_for_row(
-    cluster: str,
-    local_table: tuple[list[dict[str, Any]], str],
-    spawn: Callable[..., Child],
-    tmp_path: Path,
+    cluster: str, local_run: LocalRun, spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
     out = tmp_path / "out"
-    child = spawn(_sweep_args(sweep, out, cluster), name="dask-sweep")
+    child = spawn(_sweep_args(tmp_path, cluster), name="dask-sweep")
     assert child.proc.wait(timeout=180.0) == 0, child.output()
     err = child.stderr.read_text()
     assert f"rows run on the Dask cluster at {cluster}" in err
     assert f"{ROWS}/{ROWS} runs, 0 failed" in err  # the local pool's progress line
     rows = _table(out)
-    assert [r["key"] for r in rows] == [r["key"] for r in local_table[0]]  # the grid's order
-    assert _comparable(rows, out) == _comparable(local_table[0], Path(local_table[0][0]["run_dir"]).parents[1])
+    assert [r["key"] for r in rows] == local_run.keys  # the grid's order
+    assert _comparable(rows, out) == local_run.rows
     assert all(r["gathered"] for r in rows)
     assert len((out / "results.jsonl").read_text().splitlines()) == ROWS
 
 
 def test_a_killed_dask_driver_resumes_without_redoing_or_losing_rows(
-    cluster: str,
-    local_table: tuple[list[dict[str, Any]], str],
-    spawn: Callable[..., Child],
-    tmp_path: Path,
+    cluster: str, local_run: LocalRun, spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
     out = tmp_path / "out"
     results = out / "results.jsonl"
 
     def lines() -> list[str]:
         return results.read_text().splitlines() if results.exists() else []
 
-    first = spawn(_sweep_args(sweep, out, cluster), name="first")
+    first = spawn(_sweep_args(tmp_path, cluster), name="first")
     wait_for(lambda: len(lines()) >= 2 or first.proc.poll() is not None, timeout_s=120.0, what="2 rows")
     first.signal_group(signal.SIGKILL)  # the driver alone: no clean-up, its client vanishes
     first.proc.wait(timeout=10.0)
@@ -175,14 +179,14 @@ def test_a_killed_dask_driver_resumes_without_redoing_or_losing_rows(
     stamps = {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
     assert not (out / "results.parquet").exists()
 
-    second = spawn(_sweep_args(sweep, out, cluster), name="second")
+    second = spawn(_sweep_args(tmp_path, cluster), name="second")
     assert second.proc.wait(timeout=180.0) == 0, second.output()
     assert f"resuming: {len(finished)} of {ROWS} runs already done" in second.stderr.read_text()
     keys = [json.loads(line)["key"] for line in lines()]
     assert len(keys) == len(set(keys)) == ROWS  # none lost, none twice
     assert keys[: len(finished)] == finished  # kept, in order, not redone
     assert stamps == {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
-    assert _comparable(_table(out), out) == _comparable(local_table[0], Path(local_table[0][0]["run_dir"]).parents[1])
+    assert _comparable(_table(out), out) == local_run.rows
 
 
 def test_no_scheduler_or_no_worker_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
