@@ -55,6 +55,8 @@ from orchestrator.sweep_grid import RunParams, SweepSpec, builtin_campaigns, loa
 RESULTS_JSONL = "results.jsonl"
 RESULTS_CSV = "results.csv"
 RESULTS_PARQUET = "results.parquet"
+DASK_CONNECT_TIMEOUT_S = 10.0
+"""``--executor dask``: how long the driver waits for the scheduler to answer, then for a first worker."""
 ZENOH_GRACE_S = 120.0
 """A zenoh run is given its time limit plus this long (start-up, shutdown) before it is killed."""
 
@@ -416,7 +418,7 @@ def add_parser(sub: Any) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="seconds to wait for the Dask scheduler and a first worker (default 10)",
+        help=f"seconds to wait for the Dask scheduler and a first worker (default {DASK_CONNECT_TIMEOUT_S:g})",
     )
     p.set_defaults(func=run)
 
@@ -465,10 +467,10 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _on_term)
     try:
         if args.executor == "dask":
-            from orchestrator.sweep_dask import CONNECT_TIMEOUT_S, DaskRows, refuse_zenoh
+            from orchestrator.sweep_dask import DaskRows, refuse_zenoh
 
             refuse_zenoh(spec.runs)
-            timeout_s = CONNECT_TIMEOUT_S if args.scheduler_timeout is None else args.scheduler_timeout
+            timeout_s = DASK_CONNECT_TIMEOUT_S if args.scheduler_timeout is None else args.scheduler_timeout
             with DaskRows.connect(args.scheduler_address, timeout_s=timeout_s) as cluster:
                 if not args.quiet:
                     sys.stderr.write(f"rows run on the Dask cluster at {cluster.address}\n")

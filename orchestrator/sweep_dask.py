@@ -28,14 +28,12 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 from gather3d.errors import ConfigError
-from orchestrator.sweep_cmd import execute_row, row_head
+from orchestrator.sweep_cmd import DASK_CONNECT_TIMEOUT_S, execute_row, row_head
 from orchestrator.sweep_grid import RunParams
 
 if TYPE_CHECKING:
     from distributed import Client
 
-CONNECT_TIMEOUT_S = 10.0
-"""How long the driver waits for the scheduler to answer, then for a first worker."""
 MAX_RUN_FILES = 64
 """A run directory holds a handful of files (config, event log, summary): more is not a run's."""
 _FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
@@ -137,7 +135,7 @@ class DaskRows:
         self.address = address
 
     @classmethod
-    def connect(cls, address: str, *, timeout_s: float = CONNECT_TIMEOUT_S) -> DaskRows:
+    def connect(cls, address: str, *, timeout_s: float = DASK_CONNECT_TIMEOUT_S) -> DaskRows:
         """Connected to the scheduler at ``address`` with at least one worker.
 
         Raises :class:`ConfigError` (one line for the user) when Dask is not installed, or the
