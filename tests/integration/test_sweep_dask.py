@@ -27,7 +27,7 @@ name = "on-dask"
 workers = 1
 time_limit_s = 60
 [grid]
-n = [30]
+n = [24]
 truncation = ["min"]
 scheduler = ["midmove", "async"]
 scenario = ["ball"]
@@ -83,8 +83,12 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             client.wait_for_workers(2, timeout=120)
         yield address
     finally:
-        for child in reversed(children):
-            stop_group(child)
+        # SIGKILL at once: nothing of the cluster's is kept, and a worker told to stop while its
+        # scheduler closes was seen hanging in its own close (so a SIGTERM would cost a timeout).
+        for child in children:
+            child.signal_group(signal.SIGKILL)
+        for child in children:
+            stop_group(child)  # reaps it
 
 
 def _table(out: Path) -> list[dict[str, Any]]:
@@ -103,10 +107,11 @@ def _comparable(rows: list[dict[str, Any]], out: Path) -> dict[str, dict[str, An
 
 @dataclass(frozen=True)
 class LocalRun:
-    """The grid on the local pool: its rows as :func:`_comparable` has them, and what it imported of Dask."""
+    """The grid on the local pool: its rows as :func:`_comparable` has them, its OUT, and what it imported of Dask."""
 
     rows: dict[str, dict[str, Any]]
     keys: list[str]
+    out: Path
     imported: str
 
 
@@ -126,7 +131,8 @@ def local_run(tmp_path_factory: pytest.TempPathFactory) -> LocalRun:
     finally:
         stop_group(child)
     rows = _table(out_dir / "out")
-    return LocalRun(_comparable(rows, out_dir / "out"), [r["key"] for r in rows], child.stdout.read_text())
+    keys = [r["key"] for r in rows]
+    return LocalRun(_comparable(rows, out_dir / "out"), keys, out_dir / "out", child.stdout.read_text())
 
 
 def test_the_local_pool_does_not_import_dask(local_run: LocalRun) -> None:
@@ -158,6 +164,9 @@ def test_a_dask_sweep_gives_the_local_pools_table_row_for_row(
     assert [r["key"] for r in rows] == local_run.keys  # the grid's order
     assert _comparable(rows, out) == local_run.rows
     assert all(r["gathered"] for r in rows)
+    for key in local_run.keys:  # the sim engine is deterministic: the run's files came back whole
+        for name in ("config.json", "events.msgpack"):
+            assert (out / "runs" / key / name).read_bytes() == (local_run.out / "runs" / key / name).read_bytes()
     assert len((out / "results.jsonl").read_text().splitlines()) == ROWS
 
 
