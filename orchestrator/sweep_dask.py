@@ -18,16 +18,18 @@ clock, and a worker's threads would run as many side by side as it has, which no
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import shutil
 import tempfile
 from collections.abc import Iterator
+from concurrent.futures import CancelledError
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-from gather3d.errors import ConfigError
+from gather3d.errors import ConfigError, TransportError
 from orchestrator.sweep_cmd import DASK_CONNECT_TIMEOUT_S, execute_row, row_head
 from orchestrator.sweep_grid import RunParams
 
@@ -127,6 +129,18 @@ def refuse_zenoh(runs: list[RunParams]) -> None:
         )
 
 
+def _one_line(record: logging.LogRecord) -> bool:
+    """A log filter: a record's traceback folded into one line (its exception's type and first line)."""
+    if record.exc_info and record.exc_info[1] is not None:
+        exc = record.exc_info[1]
+        first = (str(exc).splitlines() or [""])[0]
+        record.msg = f"{record.getMessage() or 'error'}: {type(exc).__name__}: {first}".replace("%", "%%")
+        record.args = ()
+        record.exc_info = None
+        record.exc_text = None
+    return True
+
+
 class DaskRows:
     """A driver's connection to a Dask scheduler that runs a sweep's rows (:meth:`rows`)."""
 
@@ -168,6 +182,9 @@ class DaskRows:
                 f"--scheduler-address {address}: the scheduler has no worker after {timeout_s:g} s "
                 f"({type(exc).__name__})"
             ) from None
+        # The client logs a full traceback for each failed attempt to reach a lost scheduler; the
+        # sweep says what happened in one line of its own (see rows), so one line each is enough.
+        logging.getLogger("distributed.client").addFilter(_one_line)
         return cls(client, address=address)
 
     def __enter__(self) -> DaskRows:
@@ -180,20 +197,29 @@ class DaskRows:
 
     def rows(self, todo: list[RunParams], runs_dir: Path) -> Iterator[dict[str, Any]]:
         """Rows of ``todo`` as the cluster finishes them, their files under ``runs_dir``; a row the
-        cluster failed to run, or whose result is refused, comes back as an ``error`` row."""
+        cluster failed to run, or whose result is refused, comes back as an ``error`` row.
+
+        Raises :class:`TransportError` at the end when the scheduler was lost: the rows it had not
+        finished get no row at all (they never ran), so running the sweep again resumes them.
+        """
         from distributed import as_completed
 
         refuse_zenoh(todo)
         # pure=False: a row rerun after a driver was killed must not meet the dead driver's task.
         futures = {self._client.submit(run_row_remotely, p, pure=False): p for p in todo}
+        not_run = 0
         try:
             for fut in as_completed(list(futures), loop=self._client.loop):
                 p = futures[fut]
                 try:
                     result = fut.result()
-                except Exception as exc:  # the worker died, the scheduler went away, ...
+                except CancelledError:  # the scheduler went away: the row never ran, so it gets no row
+                    not_run += 1
+                    continue
+                except Exception as exc:  # the worker died (more often than Dask retries), ...
+                    why = (str(exc).splitlines() or [""])[0]
                     yield failed_row(
-                        p, runs_dir=runs_dir, why=f"the Dask cluster failed it: {type(exc).__name__}: {exc}"
+                        p, runs_dir=runs_dir, why=f"the Dask cluster failed it: {type(exc).__name__}: {why}"
                     )
                     continue
                 finally:
@@ -205,3 +231,8 @@ class DaskRows:
                 yield row
         finally:
             self._client.cancel(list(futures))
+        if not_run:
+            raise TransportError(
+                f"lost the Dask scheduler at {self.address}: {not_run} row(s) not run "
+                "(the finished ones are kept: run the same command again to resume)"
+            )

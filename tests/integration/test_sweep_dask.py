@@ -75,20 +75,35 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     ]
     try:
         address = _scheduler_address(children[0], info)
-        for i in range(2):
-            worker_args = ["--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
-            worker_args += ["--name", f"w{i}", "--local-directory", str(out_dir / f"w{i}"), "--death-timeout", "60"]
-            children.append(start_child(_dask_cli("worker", address, *worker_args), out_dir=out_dir, name=f"w{i}"))
+        _start_workers(address, out_dir=out_dir, children=children, count=2)
         with Client(address, timeout=60, set_as_default=False) as client:
             client.wait_for_workers(2, timeout=120)
         yield address
     finally:
-        # SIGKILL at once: nothing of the cluster's is kept, and a worker told to stop while its
-        # scheduler closes was seen hanging in its own close (so a SIGTERM would cost a timeout).
-        for child in children:
-            child.signal_group(signal.SIGKILL)
-        for child in children:
-            stop_group(child)  # reaps it
+        _kill(children)
+
+
+def _start_workers(address: str, *, out_dir: Path, children: list[Child], count: int) -> None:
+    """``count`` single-threaded worker processes of the scheduler at ``address``, added to ``children``."""
+    for i in range(count):
+        worker_args = ["--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+        worker_args += ["--name", f"w{i}", "--local-directory", str(out_dir / f"w{i}"), "--death-timeout", "60"]
+        children.append(start_child(_dask_cli("worker", address, *worker_args), out_dir=out_dir, name=f"w{i}"))
+
+
+def _kill(children: list[Child]) -> None:
+    """SIGKILL at once: nothing of a test cluster's is kept, and a worker told to stop while its
+    scheduler closes was seen hanging in its own close (so a SIGTERM would cost a timeout)."""
+    for child in children:
+        child.signal_group(signal.SIGKILL)
+    for child in children:
+        stop_group(child)  # reaps it
+
+
+def _lines(out: Path) -> list[str]:
+    """The lines of ``out/results.jsonl`` so far."""
+    results = out / "results.jsonl"
+    return results.read_text().splitlines() if results.exists() else []
 
 
 def _table(out: Path) -> list[dict[str, Any]]:
@@ -174,16 +189,11 @@ def test_a_killed_dask_driver_resumes_without_redoing_or_losing_rows(
     cluster: str, local_run: LocalRun, spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
     out = tmp_path / "out"
-    results = out / "results.jsonl"
-
-    def lines() -> list[str]:
-        return results.read_text().splitlines() if results.exists() else []
-
     first = spawn(_sweep_args(tmp_path, cluster), name="first")
-    wait_for(lambda: len(lines()) >= 2 or first.proc.poll() is not None, timeout_s=120.0, what="2 rows")
+    wait_for(lambda: len(_lines(out)) >= 2 or first.proc.poll() is not None, timeout_s=120.0, what="2 rows")
     first.signal_group(signal.SIGKILL)  # the driver alone: no clean-up, its client vanishes
     first.proc.wait(timeout=10.0)
-    finished = [json.loads(line)["key"] for line in lines() if line.endswith("}")]
+    finished = [json.loads(line)["key"] for line in _lines(out) if line.endswith("}")]
     assert 2 <= len(finished) < ROWS, "the kill should land half-way"
     stamps = {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
     assert not (out / "results.parquet").exists()
@@ -191,11 +201,41 @@ def test_a_killed_dask_driver_resumes_without_redoing_or_losing_rows(
     second = spawn(_sweep_args(tmp_path, cluster), name="second")
     assert second.proc.wait(timeout=180.0) == 0, second.output()
     assert f"resuming: {len(finished)} of {ROWS} runs already done" in second.stderr.read_text()
-    keys = [json.loads(line)["key"] for line in lines()]
+    keys = [json.loads(line)["key"] for line in _lines(out)]
     assert len(keys) == len(set(keys)) == ROWS  # none lost, none twice
     assert keys[: len(finished)] == finished  # kept, in order, not redone
     assert stamps == {k: (out / "runs" / k / "events.msgpack").stat().st_mtime_ns for k in finished}
     assert _comparable(_table(out), out) == local_run.rows
+
+
+def test_a_lost_scheduler_ends_the_sweep_in_one_line_keeping_the_finished_rows(
+    spawn: Callable[..., Child], tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    # A scheduler in this process (it can be closed at will, and it is quick to start), one worker process.
+    lost = LocalCluster(
+        n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address="127.0.0.1:0"
+    )
+    workers: list[Child] = []
+    try:
+        _start_workers(lost.scheduler_address, out_dir=tmp_path, children=workers, count=1)
+        lost.wait_for_workers(1, timeout=120)
+        driver = spawn(_sweep_args(tmp_path, lost.scheduler_address), name="driver")
+        wait_for(lambda: len(_lines(out)) >= 2 or driver.proc.poll() is not None, timeout_s=120.0, what="2 rows")
+        lost.close()
+        assert driver.proc.wait(timeout=120.0) == 2, driver.output()
+    finally:
+        lost.close()
+        _kill(workers)
+    rows = [json.loads(line) for line in _lines(out)]
+    assert 2 <= len(rows) < ROWS, "the scheduler should be lost half-way"
+    assert all(r["status"] == "ok" for r in rows)  # the rows it did not run got no row
+    assert "Traceback" not in driver.stderr.read_text()
+    assert driver.stderr.read_text().splitlines()[-1] == (
+        f"gather3d sweep: error: lost the Dask scheduler at {lost.scheduler_address}: {ROWS - len(rows)} row(s) "
+        "not run (the finished ones are kept: run the same command again to resume)"
+    )
+    assert [r["key"] for r in _table(out)] == [r["key"] for r in rows]  # the tables hold what finished
 
 
 def test_no_scheduler_or_no_worker_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
