@@ -1,7 +1,7 @@
 """``gather3d sweep --executor dask``: a sweep's rows on the workers of a Dask distributed cluster.
 
-Only this module imports Dask, and only :func:`connect` does, so the default local pool runs
-without it (``pip install 'gather3d[dask]'`` brings it in).
+Only this module imports Dask, and only inside its functions, which only ``--executor dask``
+calls: the default local pool runs without it (``pip install 'gather3d[dask]'`` brings it in).
 
 Each row runs on a worker through :func:`orchestrator.sweep_cmd.execute_row`, the local pool's
 own run function, into a scratch directory of the worker's (its Dask local directory); the
@@ -9,7 +9,9 @@ worker returns the results row together with the bytes of the run directory's fi
 driver checks both before it writes the files under ``OUT/runs/KEY`` and the row into
 ``results.jsonl``. So workers need no shared file system with the driver (they may be on other
 hosts), and the driver's ``OUT`` is the only place a sweep's results end up, exactly as with
-the local pool. The price is that every run's event log crosses the network once.
+the local pool. The price is that every run's event log crosses the network once. A row the
+cluster fails, or whose result is refused, is an ``error`` row (tried again by the next run); a
+lost scheduler ends the sweep, the rows it had not finished left for the next run.
 
 Zenoh rows are refused: a zenoh run is 1 + n processes on a loopback router, paced by the wall
 clock, and a worker's threads would run as many side by side as it has, which no sweep file's
