@@ -154,6 +154,8 @@ def test_the_builtin_campaigns_load_and_their_first_rows_meet_the_expectation(tm
     for name in names:
         spec = load_sweep(name)
         assert spec.expect == "gathered"
+        if name == "chaos":
+            continue  # real processes and real signals: tests/integration/test_chaos.py
         assert len(spec.runs) >= 30
         first = dataclasses.replace(spec, workers=0, runs=spec.runs[:2])
         rows = run_sweep(first, tmp_path / name, progress=False)
