@@ -11,7 +11,9 @@ skipped and counted, an unexpected exception in handling one (on the
 observer's thread or in a Zenoh callback) is counted in ``internal_errors``;
 neither stops the observer. Streams to
 a Rerun viewer only when asked (``--viewer`` spawns one, ``--viewer-url``
-connects to one): streaming to an absent viewer stalls. Stops at the run's
+connects to one): streaming to an absent viewer stalls. ``--web-viewer [PORT]``
+serves the web viewer (:mod:`observer.web_viewer`) for browsers while it
+records, streaming to it once it listens; it stops with the observer. Stops at the run's
 ``run_end`` event, when the world's token has been gone for ``--world-gone-s``
 (default :data:`WORLD_GONE_GRACE_S`: a world that died may be restarted from its log
 and carry on: the observer goes on with it), or on SIGINT/SIGTERM;
@@ -23,7 +25,7 @@ same, at WARNING when anything was refused or failed) and closes its Zenoh sessi
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import contextlib
 import json
 import logging
 import os
@@ -37,22 +39,23 @@ import numpy as np
 import rerun as rr
 import zenoh
 
-from gather3d.config import RunConfig
+from gather3d.config import OBSERVER_STATS_FILE, RECORDING_FILE, RunConfig
 from gather3d.errors import ConfigError, Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
 from observer.live import EVENT, Inbox, LiveObserver
 from observer.matching import DecisionMatcher
-from observer.rebuild import RECORDING_FILE
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
 from observer.untrusted import Faults
+from observer.web_viewer import WebAddress, WebViewerServer, add_web_viewer_args, viewer_binary, web_address_of
 from transport.lifecycle import add_lifetime_arg, stop_event
 from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("observer")
 
-STATS_FILE = "observer.json"
+STATS_FILE = OBSERVER_STATS_FILE
 READY_LINE = "observer: READY"
+WEB_LINE = "observer: web viewer at"
 WORLD_GONE_GRACE_S = 60.0
 """How long the observer waits for a world whose token vanished (and whose ``run_end`` it has not seen) to come
 back: ``gather3d run`` restarts a world that dies, which takes a few seconds."""
@@ -74,51 +77,59 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop when the world's token has been gone this long (default: %(default)s)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0)
+    add_web_viewer_args(p)
     add_lifetime_arg(p)
     add_session_args(p)
     return p
 
 
-def viewer_executable() -> Path:
-    """The viewer inside the rerun-sdk wheel: ``rr.spawn`` looks for ``rerun`` on PATH, which
-    lacks the venv's ``bin`` when gather3d is run as ``.venv/bin/gather3d``."""
-    spec = importlib.util.find_spec("rerun_cli")
-    path = Path(spec.origin).parent / "rerun" if spec is not None and spec.origin else None
-    if path is None or not path.exists():
-        raise ConfigError("--viewer: the Rerun viewer is not installed (no rerun_cli package): reinstall rerun-sdk")
-    return path
-
-
-def _sinks(rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray) -> None:
-    url = args.viewer_url
+def _sinks(
+    rec: rr.RecordingStream, path: Path, args: argparse.Namespace, initial: np.ndarray, *, web: WebAddress | None
+) -> None:
+    urls = [args.viewer_url] if args.viewer_url else []
     if args.viewer:
-        rr.spawn(connect=False, recording=rec, executable_path=str(viewer_executable()))
-        url = url or "rerun+http://127.0.0.1:9876/proxy"
-    if url:
-        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint(initial))
+        rr.spawn(connect=False, recording=rec, executable_path=str(viewer_binary()))
+        urls = urls or ["rerun+http://127.0.0.1:9876/proxy"]
+    if web is not None:
+        urls.append(web.grpc_url)
+    if urls:
+        sinks: list[rr.FileSink | rr.GrpcSink] = [rr.FileSink(str(path)), *(rr.GrpcSink(url) for url in urls)]
+        rec.set_sinks(*sinks, default_blueprint=blueprint(initial))
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
     config = RunConfig.load(args.config)
     keys = RunKeys(config.run_id)
     spec = spec_from_args(args)  # bad flags fail here, before anything is written
+    web = web_address_of(args)
     if config.algorithm not in RULES:
         raise ConfigError(f"unknown algorithm {config.algorithm!r} in {args.config}")
-    session = open_session(spec)
-    try:
-        return _observe(args, config, keys, session, stop)
-    finally:
-        session.close()
+    with contextlib.ExitStack() as serving:
+        if web is not None:
+            # Started before the Zenoh session: no thread of ours runs while the child is forked.
+            serving.enter_context(WebViewerServer(web))
+            print(f"{WEB_LINE} {web.page_url}", flush=True)
+        session = open_session(spec)
+        try:
+            return _observe(args, config, keys, session, stop, web=web)
+        finally:
+            session.close()
 
 
 def _observe(
-    args: argparse.Namespace, config: RunConfig, keys: RunKeys, session: zenoh.Session, stop: threading.Event
+    args: argparse.Namespace,
+    config: RunConfig,
+    keys: RunKeys,
+    session: zenoh.Session,
+    stop: threading.Event,
+    *,
+    web: WebAddress | None,
 ) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / RECORDING_FILE
     initial = np.array(config.positions, dtype=np.float64)
     rec = open_recording(path, run_id=config.run_id, initial_positions=initial)
-    _sinks(rec, path, args, initial)
+    _sinks(rec, path, args, initial, web=web)
     recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
     inbox = Inbox(args.queue)
     faults = Faults()

@@ -49,10 +49,11 @@ class ProcessGroup:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.children: list[Child] = []
 
-    def start(self, name: str, module: str, args: Sequence[str]) -> Child:
-        """Run ``python -m module args`` as child ``name``, output to ``logs/<name>.log``."""
+    def start(self, name: str, module: str, args: Sequence[str], *, log_name: str | None = None) -> Child:
+        """Run ``python -m module args`` as child ``name``, output to ``logs/<log_name or name>.log``
+        (a process started again under its name, a restarted world, keeps the first one's log)."""
         cmd = [sys.executable, "-m", module, *args]
-        with (self.log_dir / f"{name}.log").open("wb") as out:
+        with (self.log_dir / f"{log_name or name}.log").open("wb") as out:
             popen = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
             )

@@ -24,6 +24,7 @@ from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.rule import RULES
 from gather3d.scenarios import SCENARIOS
+from observer.web_viewer import add_web_viewer_args, check_ports_free, web_address_of
 from orchestrator import sim_run
 from orchestrator.progress import Progress
 from orchestrator.run_options import RunRequest, check_fleet_size, new_run_id, resolve
@@ -82,6 +83,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--viewer", action="store_true", help="the observer also streams to a Rerun viewer it spawns (--engine zenoh)"
     )
+    add_web_viewer_args(p)
     p.add_argument(
         "--connect",
         action="append",
@@ -97,6 +99,14 @@ def add_parser(sub: Any) -> None:
         "--engine", choices=ENGINES, default=None, help="zenoh: real processes; sim: simulated time (default: zenoh)"
     )
     p.add_argument("--scheduler", choices=SCHEDULERS, default=None, help="who acts when (--engine sim; default: async)")
+    p.add_argument(
+        "--chaos",
+        default=None,
+        metavar="PLAN",
+        help="process faults during the run, e.g. kill-world,kill-robot,stop-robot:0.5*2,restart-robot@1.0 "
+        "(KIND[:SECONDS][*COUNT][@AT]; kinds kill-world, kill-robot, restart-robot, stop-robot:S, kill-observer; "
+        "robots and times drawn from --seed; checked after the run: see docs/world.md; --engine zenoh)",
+    )
     p.set_defaults(func=run)
 
 
@@ -178,7 +188,7 @@ DEFAULTS: dict[str, Any] = {
 """What an option left out means (argparse's defaults are None, so that ``--config`` can tell an
 option given from one left out)."""
 RUN_OPTIONS = ("robots", "scenario", "seed", "delta", "truncation", "speed", "crash", "clock_scale", "time_limit",
-               "algorithm")  # fmt: skip
+               "algorithm", "chaos")  # fmt: skip
 """The options that make a run's configuration: refused beside ``--config`` (which reruns one as it is)."""
 
 
@@ -239,6 +249,7 @@ def config_from_args(args: argparse.Namespace, *, rerun: bool = True) -> RunConf
             clock_scale=args.clock_scale,
             engine=args.engine,
             scheduler=args.scheduler,
+            chaos=getattr(args, "chaos", None),
         )
     )
 
@@ -282,9 +293,13 @@ def run(args: argparse.Namespace) -> int:
     check_fleet_size(config.n_robots, engine=engine)
     if args.viewer and not has_display():
         raise ConfigError("--viewer: no display (DISPLAY and WAYLAND_DISPLAY unset); gather3d view RUN_DIR later")
+    web = web_address_of(args)
+    if web is not None and args.no_observer:
+        raise ConfigError("--web-viewer: the observer serves it, and --no-observer has none")
     if engine == "sim":
         zenoh_only = [("--until time-limit", args.until == "time-limit"), ("--robot-stats", args.robot_stats)]
-        zenoh_only += [("--viewer", args.viewer), ("--world-restarts", args.world_restarts is not None)]
+        zenoh_only += [("--viewer", args.viewer), ("--web-viewer", web is not None)]
+        zenoh_only.append(("--world-restarts", args.world_restarts is not None))
         wanted = [flag for flag, given in zenoh_only if given]
         if wanted:
             raise ConfigError(f"{', '.join(wanted)}: zenoh engine only (drop --engine sim)")
@@ -293,6 +308,8 @@ def run(args: argparse.Namespace) -> int:
     world_restarts = DEFAULT_WORLD_RESTARTS if args.world_restarts is None else args.world_restarts
     if not 0 <= world_restarts <= MAX_WORLD_RESTARTS:
         raise ConfigError(f"--world-restarts must be in 0..{MAX_WORLD_RESTARTS}, got {world_restarts}")
+    if web is not None:
+        check_ports_free(web)  # before anything starts (the observer checks again when it serves)
     prepare_out(out)
     config.save(out / CONFIG_FILE)
     if engine == "sim":
@@ -308,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
         robot_stats=args.robot_stats,
         observer=not args.no_observer,
         viewer=args.viewer,
+        web=web,
         insecure=args.insecure,
         router=router,
         world_restarts=world_restarts,

@@ -81,7 +81,7 @@ class WorldKeeper:
                 log.warning("the world is back after %.2f s (restart %d)", pending.down_s, len(self.restarts))
             return None
         status = self.child.popen.returncode
-        where = f"logs/{self.child.name}.log"
+        where = "logs/world.log" if not self.restarts else f"logs/world-restart-{len(self.restarts)}.log"
         if not self.resumable or status in (0, REFUSED):
             return f"the world exited with status {status} (see {where})"
         if len(self.restarts) >= self.max_restarts:
@@ -91,8 +91,8 @@ class WorldKeeper:
             )
         self.restarts.append(Restart(exit_status=status, noticed_s=time.monotonic() - self._t0))
         self._ups_before = self._client.world_ups
-        name = f"world-restart-{len(self.restarts)}"
-        log.warning("the world died (status %s): restarting it from its log (%s)", status, name)
-        self.child = self._group.start(name, "world", [*self._args, "--resume"])
+        log_name = f"world-restart-{len(self.restarts)}"
+        log.warning("the world died (status %s): restarting it from its log (logs/%s.log)", status, log_name)
+        self.child = self._group.start("world", "world", [*self._args, "--resume"], log_name=log_name)
         self._group.write_pids()
         return None

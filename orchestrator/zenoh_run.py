@@ -30,10 +30,16 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from gather3d.config import CONFIG_FILE, RobotSpec, RunConfig
+import numpy as np
+
+from gather3d.chaos import parse_chaos
+from gather3d.config import CONFIG_FILE, OBSERVER_STATS_FILE, RECORDING_FILE, RobotSpec, RunConfig
 from gather3d.errors import ConfigError, TransportError
+from gather3d.geometry import diameter
 from gather3d.keys import RunKeys
-from orchestrator.launch import ProcessGroup
+from observer.web_viewer import WebAddress
+from orchestrator.chaos import UNREACHABLE_S, ChaosMonkey, verify
+from orchestrator.launch import Child, ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress
 from orchestrator.steering import Outcome, report, stop_world, wait_for_robots, watch, write_summary
@@ -44,7 +50,6 @@ from transport.session import SessionSpec, free_loopback_endpoint, open_session,
 
 log = logging.getLogger(__name__)
 
-RECORDING_FILE = "recording.rrd"
 ZENOH_FILE = "zenoh.json"
 INSECURE_WARNING = (
     "gather3d run: WARNING: --insecure: no authentication and no access control. Any process that reaches "
@@ -64,6 +69,10 @@ def fleet_settings(n_robots: int) -> dict[str, Any]:
     }
 
 
+STARTUP_GRACE_S = 1.0
+"""How long children may take to leave by themselves when the run ends before it started."""
+
+
 class RunDriver:
     """One run of ``config`` in ``out``; :meth:`execute` returns the exit status."""
 
@@ -77,6 +86,7 @@ class RunDriver:
         robot_stats: bool = False,
         observer: bool = True,
         viewer: bool = False,
+        web: WebAddress | None = None,
         insecure: bool = False,
         router: SessionSpec | None = None,
         world_restarts: int = DEFAULT_WORLD_RESTARTS,
@@ -90,6 +100,7 @@ class RunDriver:
         self.insecure = insecure
         self.with_observer = observer
         self.viewer = viewer
+        self.web = web
         self.observer: ObserverLauncher | None = None
         self.until_time_limit = until_time_limit
         self.robot_stats = robot_stats
@@ -100,6 +111,8 @@ class RunDriver:
         self.outcome = Outcome()
         self.world_restarts = world_restarts
         self.keeper: WorldKeeper | None = None
+        self.chaos: ChaosMonkey | None = None
+        self._pids: list[int] = []
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.outcome.interrupted = True
@@ -178,7 +191,7 @@ class RunDriver:
         world = keeper.child
         if self.observer is not None:
             self.observer.start(
-                group, config_path=out / CONFIG_FILE, out=out, child=as_("observer"), viewer=self.viewer
+                group, config_path=out / CONFIG_FILE, out=out, child=as_("observer"), viewer=self.viewer, web=self.web
             )
         t_spawn = time.monotonic()
         if not client.wait_for(lambda: client.world_up or not world.running(), timeout_s=30.0, abort=self.abort):
@@ -212,10 +225,22 @@ class RunDriver:
             raise TransportError(f"{exc}" + (f" ({', '.join(dead[:5])} exited: see logs/)" if dead else "")) from None
         if not ready:
             return
-        if self.observer is not None:
-            self.observer.wait_ready(abort=self.abort)
+        if self.observer is not None and self.observer.wait_ready(abort=self.abort) and self.web is not None:
+            self.progress.message(f"web viewer (while the run records): open {self.web.page_url}", always=True)
         self.outcome.ready_s = time.monotonic() - t_spawn
         keeper.resumable = True  # the run starts in watch: from then on a dead world is restarted from its log
+        if config.chaos:
+
+            def restart_robot(robot_id: int) -> Child:
+                name = f"robot-{robot_id}"
+                child = group.start(name, "robot_agent", [*as_(name).to_args(), *self._robot_args(robot_id)])
+                group.write_pids()
+                return child
+
+            size = diameter(np.array(config.positions, dtype=np.float64))
+            faults = parse_chaos(config.chaos, n_robots=n, seed=config.seed, crossing_s=(size or 1.0) / config.speed)
+            self.chaos = ChaosMonkey(faults, group=group, restart_robot=restart_robot)
+            self.chaos.start()
         watch(
             client,
             self.outcome,
@@ -225,6 +250,7 @@ class RunDriver:
             abort=self.abort,
             progress=self.progress,
             world_failure=world_failure,
+            busy=None if self.chaos is None else self.chaos.busy,
             world_restarting=lambda: keeper.restarting,
         )
 
@@ -241,13 +267,18 @@ class RunDriver:
         Robots also stop by themselves when the world's token goes; any that do
         not are SIGTERMed, then SIGKILLed.
         """
+        if self.chaos is not None:
+            self.chaos.close()  # no fault from now on, and no robot left stopped (it could not stop)
         world = None if self.keeper is None else self.keeper.child
         if world is not None and world.running() and client.world_up:
             stop_world(client, self.outcome)
         if self.keeper is not None:
             self.outcome.world_restarts = [r.as_dict() for r in self.keeper.restarts]
-        grace_s = 5.0 + 0.02 * self.config.n_robots
+        # Robots leave by themselves once the world tells them the run is over, but before the start
+        # (a Ctrl-C while they are still importing) most cannot hear it yet: SIGTERM them soon.
+        grace_s = 5.0 + 0.02 * self.config.n_robots if self.outcome.started else STARTUP_GRACE_S
         self.outcome.shutdown = group.shutdown(grace_s=grace_s)
+        self._pids = [c.pid for c in group.children]
 
     # -- results ----------------------------------------------------------------------
     def _rebuild_recording(self, returncode: int) -> None:
@@ -274,9 +305,52 @@ class RunDriver:
             return
         print(f"gather3d run: rebuilt {stats.path} from {stats.events} events", file=sys.stderr)
 
+    def _observer_losses(self) -> None:
+        """Say so when the observer fell behind (it drops the oldest messages rather than slow the run)."""
+        try:
+            stats = json.loads((self.out / OBSERVER_STATS_FILE).read_text(encoding="utf-8"))
+            dropped, skipped, received = int(stats["dropped"]), int(stats["skipped_at_stop"]), int(stats["received"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            print(f"gather3d run: warning: no usable {OBSERVER_STATS_FILE} from the observer ({exc})", file=sys.stderr)
+            return
+        if dropped or skipped:
+            print(
+                f"gather3d run: warning: the observer fell behind: of {received} messages it dropped {dropped} "
+                f"and skipped {skipped} at the stop, so {RECORDING_FILE} lacks them "
+                f"(gather3d record {self.out} rebuilds it whole from the event log)",
+                file=sys.stderr,
+            )
+
     def _report(self, wall_s: float) -> int:
-        summary = write_summary(self.out, self.outcome, wall_s=wall_s, progress=self.progress)
+        chaos = None if self.chaos is None else self._chaos_checks
+        summary = write_summary(self.out, self.outcome, wall_s=wall_s, progress=self.progress, extra=chaos)
         observer = self.observer.child if self.observer is not None else None
         if observer is not None and observer.popen.returncode not in (None, 0):
             self._rebuild_recording(observer.popen.returncode)
-        return report(self.out, self.outcome, summary, prog="gather3d run")
+        elif observer is not None:
+            self._observer_losses()
+        status = report(self.out, self.outcome, summary, prog="gather3d run")
+        if "chaos" in summary:
+            failed = {name: c for name, c in summary["chaos"]["checks"].items() if not c["ok"]}
+            for name, c in failed.items():
+                print(f"gather3d run: chaos check {name} failed: {c['detail']}", file=sys.stderr)
+            applied = sum(1 for f in summary["chaos"]["faults"] if f.get("applied"))
+            print(f"chaos: {applied} of {len(summary['chaos']['faults'])} fault(s) applied; "
+                  + ("every check held" if not failed else f"{len(failed)} check(s) failed"))  # fmt: skip
+            if failed and status == 0:
+                return 1
+        return status
+
+    def _chaos_checks(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """The summary's ``chaos`` table: the faults applied and :func:`orchestrator.chaos.verify`."""
+        assert self.chaos is not None
+        planned = {c.robot_id for c in self.config.crashes}
+        checks = verify(
+            self.out,
+            self.chaos.record,
+            summary=summary,
+            pids=self._pids,
+            unreachable_s=UNREACHABLE_S,
+            planned_crashes=planned,
+        )
+        return {"chaos": {"plan": self.config.chaos, **checks}}

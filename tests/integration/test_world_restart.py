@@ -58,21 +58,22 @@ def _check_restarted_log(events: list[Event], config: RunConfig) -> Event:
     return restarted
 
 
-def _kill_mid_run(spawn: Callable[..., Child], tmp_path: Path, *names: str) -> Run:
-    """A slow run, its processes ``names`` killed with SIGKILL (in this order) after a few moves."""
+def _kill_mid_run(spawn: Callable[..., Child], tmp_path: Path, *names: str) -> tuple[Run, dict[str, int]]:
+    """A slow run, its processes ``names`` killed with SIGKILL (in this order) after a few moves; the
+    run and the pids it had."""
     run = start_run(spawn, tmp_path, SLOW)
     run.wait_started(timeout_s=120.0)
     wait_for(lambda: len(run.kinds("move_end")) >= 4, timeout_s=120.0, what="some moves before the kill")
     pids = run.pids()
     for name in names:
         os.kill(pids[name], signal.SIGKILL)
-    return run
+    return run, pids
 
 
 def test_a_world_killed_mid_run_is_restarted_from_its_log_and_the_run_gathers(
     spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
-    run = _kill_mid_run(spawn, tmp_path, "world")
+    run, killed = _kill_mid_run(spawn, tmp_path, "world")
     assert run.wait(timeout_s=300.0) == 0, run.child.output()
     events = run.events()
     restarted = _check_restarted_log(events, run.config)
@@ -85,7 +86,8 @@ def test_a_world_killed_mid_run_is_restarted_from_its_log_and_the_run_gathers(
     assert seen["down_s"] is not None
     assert seen["down_s"] > 0.0
     assert events[-1]["kind"] == "run_end"
-    assert "world-restart-1" in run.pids()
+    assert (run.out / "logs" / "world-restart-1.log").exists()
+    assert run.pids()["world"] != killed["world"]  # processes.json names the world now running
     assert processes_mentioning(str(run.out)) == []
 
 
@@ -93,7 +95,7 @@ def test_a_robot_killed_while_no_world_is_up_is_crashed_by_the_restarted_world(
     spawn: Callable[..., Child], tmp_path: Path
 ) -> None:
     # Robot 3's token vanishes with nobody to see it but the router.
-    run = _kill_mid_run(spawn, tmp_path, "world", "robot-3")
+    run, _ = _kill_mid_run(spawn, tmp_path, "world", "robot-3")
     code = run.wait(timeout_s=300.0)
     assert code == 0, run.child.output() + (run.out / "logs" / "world-restart-1.log").read_text()
     events = run.events()
