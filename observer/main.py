@@ -108,7 +108,7 @@ def _observe(
     initial = np.array(config.positions, dtype=np.float64)
     rec = open_recording(path, run_id=config.run_id, initial_positions=initial)
     _sinks(rec, path, args, initial)
-    recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
+    recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial), config=config)
     inbox = Inbox(args.queue)
     faults = Faults()
     matcher = DecisionMatcher(RULES[config.algorithm], use_telemetry=True, faults=faults)

@@ -105,7 +105,7 @@ def rebuild_recording(
         raise ConfigError(f"cannot write {partial}: {exc.strerror}") from None
     rec = open_recording(partial, run_id=config.run_id, initial_positions=initial)
     try:
-        recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial))
+        recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial), config=config)
         for event in events:
             count += 1
             try:

@@ -6,16 +6,22 @@ and ``seq`` (the event's ``seq`` in the event log); the figures under ``metrics/
 are on ``time`` alone, so their plots are against seconds whatever the active timeline. Entities, all in the world
 frame with Z up:
 
-    world/robots             every robot, one batched Points3D (alive, moving, crashed), labelled
+    world/robots             every robot, one batched Points3D (alive, moving, crashed); instance k is
+                             robot k, labelled "robot k" (written beside it up to MAX_SHOWN_IDS robots,
+                             one label per point where several share it; on hover only beyond)
     world/trails             one segment per finished or cut-short move; the blueprint accumulates them
     world/gathering_point    where the swarm gathered
     world/decision/top_plane the latest decision's top plane
-    world/decision/points    its robot, top positions, V, T, tied candidates and target (labelled)
+    world/decision/points    its robot, top positions, V, T, tied candidates and target (labelled),
+                             and the top plane's label at a corner of it (not on the swarm)
     world/decision/lines     its circle S (co-circle or minimum enclosing, by colour and label),
                              the 45-degree cone, the equilateral triangle, the move
     metrics/...              diameter, distinct positions, positions on the top plane,
                              top height, cycles done, live robots
     events                   a text log of starts, crashes, rejections, gatherings and ends
+    event_list               the same events up to now, newest first, as one text document: a
+                             text log view lists every row whatever the time cursor, future ones too
+    parameters               what was run (static Markdown: :func:`observer.run_config.parameters_markdown`)
 
 Every call must come from one thread: Rerun's time is per thread.
 """
@@ -23,14 +29,19 @@ Every call must come from one thread: Rerun's time is per thread.
 from __future__ import annotations
 
 import math
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from gather3d.config import RunConfig
 from gather3d.events import Event
+from gather3d.geometry import Array
 from observer.decisions import DecisionGeometry, circle_polyline, cone_lines, triangle_polyline
+from observer.legibility import MAX_SHOWN_IDS, id_labels
+from observer.run_config import parameters_markdown
 from observer.state import Change, SwarmState
 
 APP_ID = "gather3d"
@@ -39,6 +50,8 @@ METRICS_PERIOD_S = 0.05
 TIMELINES = ("time", "seq")
 MAX_TEXT_CHARS = 300
 """A line of the ``events`` text log is cut to this many characters."""
+MAX_LISTED_EVENTS = 40
+"""The ``event_list`` document lists this many of the latest events (and counts the earlier ones)."""
 
 IDLE, MOVING, CRASHED = 0, 1, 2
 ROBOT_CLASSES = [
@@ -110,13 +123,21 @@ def blueprint(initial_positions: np.ndarray | None = None) -> rrb.Blueprint:
                     overrides={"/world/trails": trail_ranges},
                     eye_controls=None if initial_positions is None else eye_for(initial_positions),
                 ),
-                rrb.TextLogView(origin="/events", name="events"),
-                row_shares=[5, 1],
+                rrb.Horizontal(
+                    rrb.TextDocumentView(origin="/event_list", name="events up to the cursor"),
+                    rrb.Tabs(
+                        rrb.TextDocumentView(origin="/parameters", name="parameters"),
+                        rrb.TextLogView(origin="/events", name="event log (the whole run)"),
+                    ),
+                    column_shares=[3, 2],
+                ),
+                row_shares=[3, 1],
             ),
             rrb.Vertical(*plots),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(timeline="time"),
+        # Seconds since the start; the streams' tree folded away (the views need the room).
+        rrb.TimePanel(timeline="time", state="collapsed"),
         # The 3D view and the plots get the room; the panels are a click away.
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
@@ -130,10 +151,6 @@ def open_recording(path: Path, *, run_id: str, initial_positions: np.ndarray | N
     return rec
 
 
-MAX_SHOWN_IDS = 20
-"""Robots' ids are drawn beside them up to this many robots (beyond, in the hover text only)."""
-
-
 class SwarmRecorder:
     """Logs one run into ``rec`` as its events are replayed (see module docstring).
 
@@ -141,7 +158,15 @@ class SwarmRecorder:
     ``seq`` order (gaps allowed) and each decision to :meth:`log_decision`.
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, initial_positions: np.ndarray, robot_radius: float) -> None:
+    def __init__(
+        self,
+        rec: rr.RecordingStream,
+        *,
+        initial_positions: np.ndarray,
+        robot_radius: float,
+        config: RunConfig | None = None,
+    ) -> None:
+        """``config``: the run's, written into the recording as its ``parameters`` document when given."""
         self.rec = rec
         self.state = SwarmState.initial(initial_positions)
         self.robot_radius = robot_radius
@@ -149,11 +174,18 @@ class SwarmRecorder:
         self.decisions = 0
         n = self.state.n_robots
         self._labels = [f"robot {k}" for k in range(n)]
+        self._shows_ids = n <= MAX_SHOWN_IDS
+        self._decision_points: list[Array] = []  # where the shown decision writes its labels
+        self._listed: deque[str] = deque(maxlen=MAX_LISTED_EVENTS)  # the event_list's lines, oldest first
+        self._listed_total = 0
         self._last_metrics: dict[str, float] = {}
         self._figures_stale = False
         self._figures_t_s = -math.inf
         self._seq = 0
         self._log_static()
+        if config is not None:
+            rec.log("parameters", rr.TextDocument(parameters_markdown(config), media_type=rr.MediaType.MARKDOWN),
+                    static=True)  # fmt: skip
 
     def _log_static(self) -> None:
         rec = self.rec
@@ -188,37 +220,70 @@ class SwarmRecorder:
         kind = event.get("kind")
         self._log_metrics(change, t_s=t_s, now=kind in ("run_start", "crash", "gathered", "run_end"))
         if kind == "gathered" and self.state.gathering_point is not None:
+            point = self.state.gathering_point
+            there = int(np.all(self.state.positions == point, axis=1).sum())
             self.rec.log(
                 "world/gathering_point",
                 rr.Points3D(
-                    [self.state.gathering_point],
+                    [point],
                     radii=[self.robot_radius * 2.5],
                     colors=[(255, 190, 0)],
-                    labels=["gathering point"],
+                    labels=[f"gathering point ({there} robots)"],
                 ),
             )
             # The last decision's parts (robot, top plane, target) sit on the gathering point too:
             # cleared, so that one label is left there, not several written over each other.
             self.rec.log("world/decision", rr.Clear(recursive=True))
+            self._decision_points = []
+            if self._shows_ids:
+                self._log_id_labels()
         if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
             text = _describe(event)
             if len(text) > MAX_TEXT_CHARS:  # a rejection's reason quotes what was refused
                 text = f"{text[: MAX_TEXT_CHARS - 3]}..."
             self.rec.log("events", rr.TextLog(text, level="WARN" if kind in ("crash", "rejected") else "INFO"))
+            self._list_event(f"{t_s:.3f} s: {text}")
         return change
+
+    def _list_event(self, line: str) -> None:
+        """Log the ``event_list`` document again with ``line`` added: found by latest-at, it holds
+        exactly the events up to the time cursor (newest first, the latest :data:`MAX_LISTED_EVENTS`)."""
+        self._listed.append(line)
+        self._listed_total += 1
+        shown = list(reversed(self._listed))
+        earlier = self._listed_total - len(shown)
+        # Markdown: a reason quoting "*" or "_" must not turn the rest of the list into emphasis.
+        text = "\n".join("- " + item.replace("\\", "\\\\").replace("*", "\\*").replace("_", "\\_") for item in shown)
+        if earlier:
+            text += f"\n\n*and {earlier} earlier event(s): the event log tab lists them all*"
+        self.rec.log("event_list", rr.TextDocument(text + "\n", media_type=rr.MediaType.MARKDOWN))
+
+    def _id_labels(self) -> list[str]:
+        """The robots' labels now: one per point, none where the gathering point or the shown
+        decision already writes one (its robot, its target)."""
+        taken = list(self._decision_points)
+        if self.state.gathering_point is not None:
+            taken.append(self.state.gathering_point)
+        return id_labels(self.state.positions, taken=taken, near=self.robot_radius)
+
+    def _log_id_labels(self) -> None:
+        self.rec.log("world/robots", rr.Points3D.from_fields(labels=self._id_labels()))
 
     def _log_robots(self) -> None:
         s = self.state
         classes = np.where(~s.alive, CRASHED, np.where(s.moving, MOVING, IDLE)).astype(np.uint16)
         if self.frames == 0:
-            # Labels and radii never change: logged once, found by latest-at afterwards.
+            # Radii never change, nor (in a large swarm) the labels: logged once, found by latest-at afterwards.
             points = rr.Points3D(
                 s.positions,
                 class_ids=classes,
-                labels=self._labels,
-                show_labels=s.n_robots <= MAX_SHOWN_IDS,  # ids on screen while they stay readable
+                labels=self._id_labels() if self._shows_ids else self._labels,
+                show_labels=self._shows_ids,  # ids on screen while they stay readable, on hover beyond
                 radii=self.robot_radius,
             )
+        elif self._shows_ids:
+            # Robots meet: their labels are rewritten so that one point carries one label.
+            points = rr.Points3D.from_fields(positions=s.positions, class_ids=classes, labels=self._id_labels())
         else:
             points = rr.Points3D.from_fields(positions=s.positions, class_ids=classes)
         self.rec.log("world/robots", points)
@@ -284,15 +349,16 @@ class SwarmRecorder:
                 half_sizes=[[half, half, 0.0]],
                 colors=[(250, 220, 120, 60)],
                 fill_mode="TransparentFillMajorWireframe",
-                labels=[f"top plane z = {g.top_height:.4g}"],
             ),
         )
-        points: list[np.ndarray] = [g.pos[None, :], g.top_positions]
-        colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * len(g.top_positions)
-        radii = [r * 1.6] + [r * 1.2] * len(g.top_positions)
+        # The plane's label at a corner of the square: at its centre it was written over the top robots.
+        corner = np.array([[cx - half, cy - half, g.top_height]])
+        points: list[np.ndarray] = [g.pos[None, :], g.top_positions, corner]
+        colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * (len(g.top_positions) + 1)
+        radii = [r * 1.6] + [r * 1.2] * len(g.top_positions) + [r * 0.5]
         # Only the robot, V, T, the tied and the target are named: the top positions
         # are told by their colour (names on every one of them hide the view).
-        labels = [f"robot {g.robot_id}: {g.case}"] + [""] * len(g.top_positions)
+        labels = [f"robot {g.robot_id}: {g.case}"] + [""] * len(g.top_positions) + [f"top plane z = {g.top_height:.4g}"]
         strips: list[np.ndarray] = []
         strip_colours: list[tuple[int, int, int]] = []
         strip_labels: list[str] = []
@@ -349,6 +415,10 @@ class SwarmRecorder:
             ),
         )
         self.decisions += 1
+        if self._shows_ids:
+            # The robot's and the target's ids give way to the decision's own labels there.
+            self._decision_points = [g.pos.copy(), g.destination.copy()]
+            self._log_id_labels()
 
     def _plane_extent(self) -> tuple[float, float, float]:
         """Centre (x, y) and half side of a square covering the swarm seen from above."""

@@ -36,7 +36,7 @@ from gather3d.eventlog import events_path, read_events
 from gather3d.events import Event
 from gather3d.geometry import Array
 from gather3d.metrics import summarize
-from observer.run_config import config_of_run
+from observer.run_config import config_of_run, run_parameters
 from observer.state import SwarmState
 
 REPORT_FILE = "report.md"
@@ -264,21 +264,6 @@ def _run_config(run_dir: Path, path: Path) -> RunConfig | None:
         return None
 
 
-def run_parameters(config: RunConfig | None, summary: dict[str, Any]) -> str:
-    """What was run, in one line for a figure's title: scenario, seed, delta, truncation, speed,
-    algorithm, engine and scheduler, and the crash plan (what a reader needs to judge the figure)."""
-    if config is None:
-        return "configuration unknown (no config.json and no readable run_start)"
-    d0 = summary.get("initial_diameter")
-    share = f" = {config.delta / d0:.3g} x d0" if isinstance(d0, int | float) and d0 > 0 else ""
-    engine = "sim engine, " + config.scheduler + " scheduler" if config.engine == "sim" else "zenoh engine (processes)"
-    crashes = f"{len(config.crashes)} crash(es) planned" if config.crashes else "no crash planned"
-    return (
-        f"scenario {config.scenario}, seed {config.seed}, delta {config.delta:.3g}{share}, "
-        f"{config.truncation} truncation, speed {config.speed:.3g}/s, {config.algorithm}, {engine}, {crashes}"
-    )
-
-
 def summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     cycles = summary.get("cycles_per_robot") or [0]
     rows = [
@@ -335,7 +320,7 @@ def write_report(run_dir: Path, *, progress: LogProgress | None = None) -> Repor
     r = replay(read_events(path, progress=progress), span_s=float(span) if isinstance(span, int | float) else None)
     verdict = "gathered" if summary.get("gathered") else "did not gather"
     config = _run_config(run_dir, path)
-    params = run_parameters(config, summary)
+    params = run_parameters(config)
     title = f"run {summary.get('run_id')}: {summary.get('n_robots')} robots, {verdict}"
     files = ReportFiles(run_dir / REPORT_FILE, run_dir / TRAJECTORIES_PNG, run_dir / METRICS_PNG, run_dir / HTML_FILE)
     simulated = (config is not None and config.engine == "sim") or summary.get("engine") == "sim"

@@ -39,7 +39,9 @@ pytestmark = [
 
 EXPECTED_VIEWS = {
     "swarm",
-    "events",
+    "events up to the cursor",
+    "parameters",
+    "event log (the whole run)",
     "configuration diameter",
     "distinct positions",
     "positions on the top plane",

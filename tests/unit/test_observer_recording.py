@@ -132,7 +132,7 @@ def test_the_figures_are_plotted_against_seconds_not_event_numbers(tmp_path: Pat
 
 
 def test_at_the_gathering_the_last_decision_is_cleared_so_one_label_is_left_there(tmp_path: Path) -> None:
-    from observer.recording import MAX_SHOWN_IDS
+    from observer.legibility import MAX_SHOWN_IDS
 
     sim = simulate(tmp_path / "run", make_config(n=6, scenario="ball", seed=2))
     rebuild_recording(sim.run_dir)
@@ -142,3 +142,112 @@ def test_at_the_gathering_the_last_decision_is_cleared_so_one_label_is_left_ther
     assert sim.config.n_robots <= MAX_SHOWN_IDS
     shown = rrd_rows(sim.run_dir / "recording.rrd", "/world/robots", "Points3D:show_labels")
     assert [v for _, v in shown] == [[True]]
+
+
+def _static_text(path: Path, entity: str) -> list[str]:
+    """The static ``TextDocument:text`` values logged at ``entity``."""
+    from rerun.chunk import RrdReader
+
+    out: list[str] = []
+    for chunk in RrdReader(path).stream().filter(content=entity, is_static=True).to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == entity and "TextDocument:text" in batch.schema.names:
+            out += [v[0] for v in batch.column("TextDocument:text").to_pylist() if v]
+    return out
+
+
+def test_the_recording_holds_the_runs_parameters_as_a_document(run: SimRun) -> None:
+    from observer.run_config import run_parameters
+
+    texts = _static_text(run.run_dir / "recording.rrd", "/parameters")
+    assert len(texts) == 1
+    text = texts[0]
+    assert run_parameters(run.config) in text  # the report's line, one implementation
+    rows = ["| scenario | cocircular-top |", "| robots | 9 |", "| seed | 11 |", "| truncation | random |"]
+    rows += ["| algorithm | gathering3d |", "| scheduler | async |", "| crash plan | 1 crash(es): 1@0.2s |"]
+    for row in rows:
+        assert row in text, (row, text)
+
+
+def test_the_event_list_holds_exactly_the_events_up_to_each_instant(run: SimRun) -> None:
+    path = run.run_dir / "recording.rrd"
+    told = [e for e in run.events if e["kind"] in ("run_start", "crash", "rejected", "gathered", "run_end")]
+    docs = rrd_rows(path, "/event_list", "TextDocument:text", timeline="time")
+    rows = rrd_rows(path, "/events", "TextLog:text", timeline="time")
+    assert [t for t, _ in docs] == [t for t, _ in rows] == [round(e["t_s"] * 1e9) for e in told]
+    for k, (_, value) in enumerate(docs):
+        items = value[0].splitlines()
+        assert len(items) == k + 1, items  # every event so far, none to come
+        assert items[0].startswith(f"- {told[k]['t_s']:.3f} s: ")  # the newest first
+    first = docs[0][1][0]
+    assert "started with 9 robots" in first
+    assert "gathered" not in first
+    last = docs[-1][1][0]
+    for told_here in ("started", "crashed", "gathered at", "run ended"):
+        assert told_here in last
+
+
+def test_the_event_list_keeps_the_latest_events_and_counts_the_rest(tmp_path: Path) -> None:
+    import rerun as rr
+
+    from observer.recording import MAX_LISTED_EVENTS, SwarmRecorder
+
+    config = make_config(n=4, scenario="ball", seed=1)
+    rec = rr.RecordingStream("gather3d-test", recording_id="listed")
+    rec.save(tmp_path / "r.rrd")
+    recorder = SwarmRecorder(rec, initial_positions=np.array(config.positions), robot_radius=0.05)
+    recorder.log_event({"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "listed", "positions": config.positions})
+    for k in range(MAX_LISTED_EVENTS + 5):
+        bad = {
+            "seq": k + 1,
+            "t_s": 0.01 * (k + 1),
+            "kind": "rejected",
+            "robot_id": 1,
+            "code": "bad",
+            "reason": f"*x_{k}",
+        }
+        recorder.log_event(bad)
+    rec.flush()
+    rec.disconnect()
+    last = rrd_rows(tmp_path / "r.rrd", "/event_list", "TextDocument:text", timeline="time")[-1][1][0]
+    items = [line for line in last.splitlines() if line.startswith("- ")]
+    assert len(items) == MAX_LISTED_EVENTS
+    assert items[0].endswith(f"\\*x\\_{MAX_LISTED_EVENTS + 4}")  # newest first, Markdown escaped
+    assert "and 6 earlier event(s)" in last
+
+
+def test_robot_ids_do_not_pile_up_where_robots_meet(tmp_path: Path) -> None:
+    sim = simulate(tmp_path / "run", make_config(n=6, scenario="ball", seed=2))
+    rebuild_recording(sim.run_dir)
+    path = sim.run_dir / "recording.rrd"
+    labels = rrd_rows(path, "/world/robots", "Points3D:labels")
+    assert labels[0][1] == [f"robot {k}" for k in range(6)]
+    # Gathered: the gathering point's label says how many robots are there, theirs are gone.
+    assert labels[-1][1] == [""] * 6
+    gathered = rrd_rows(path, "/world/gathering_point", "Points3D:labels")
+    assert gathered == [(next(e["seq"] for e in sim.events if e["kind"] == "gathered"), ["gathering point (6 robots)"])]
+    # While a decision is shown, its robot's id gives way to the decision's own label.
+    decisions = [e for e in sim.events if e["kind"] == "decision"]
+    by_seq = dict(labels)
+    for e in decisions:
+        assert by_seq[e["seq"]][e["robot_id"]] == "", (e["seq"], by_seq[e["seq"]])
+
+
+def test_a_large_swarm_keeps_its_ids_for_hover_only(tmp_path: Path) -> None:
+    from observer.legibility import MAX_SHOWN_IDS
+
+    n = MAX_SHOWN_IDS + 5
+    sim = simulate(tmp_path / "run", make_config(n=n, scenario="ball", seed=2), max_events=2000)
+    rebuild_recording(sim.run_dir)
+    path = sim.run_dir / "recording.rrd"
+    assert [v for _, v in rrd_rows(path, "/world/robots", "Points3D:labels")] == [[f"robot {k}" for k in range(n)]]
+    assert [v for _, v in rrd_rows(path, "/world/robots", "Points3D:show_labels")] == [[False]]
+
+
+def test_id_labels_give_one_label_per_point() -> None:
+    from observer.legibility import id_labels
+
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 0], [2, 0, 0], [2, 0, 0], [2, 0, 0], [2, 0, 0], [5, 5, 5.0]])
+    assert id_labels(pts) == ["robots 0, 2", "robot 1", "", "4 robots", "", "", "", "robot 7"]
+    assert id_labels(pts, taken=[np.array([1.0, 0.0, 0.01])], near=0.05)[1] == ""
+    assert id_labels(pts, taken=[np.array([1.0, 0.0, 0.1])], near=0.05)[1] == "robot 1"

@@ -71,7 +71,7 @@ def test_paths_are_thinned_evenly_and_keep_their_ends() -> None:
 def test_the_report_says_what_was_run(tmp_path: Path) -> None:
     from dataclasses import replace
 
-    from observer.report import run_parameters
+    from observer.run_config import run_parameters
 
     config = replace(make_config(scenario="two-top", n=6, seed=4, crashes=(CrashSpec(robot_id=2, at_s=0.05),)),
                      engine="sim", scheduler="midmove")  # fmt: skip
@@ -83,4 +83,4 @@ def test_the_report_says_what_was_run(tmp_path: Path) -> None:
                  "sim engine, midmove scheduler", "1 crash(es) planned"):  # fmt: skip
         assert part in params, (part, params)
     zenoh = replace(config, engine="zenoh", scheduler="async", crashes=())
-    assert "zenoh engine (processes), no crash planned" in run_parameters(zenoh, {"initial_diameter": 2.0})
+    assert "zenoh engine (processes), no crash planned" in run_parameters(zenoh)
