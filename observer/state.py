@@ -62,10 +62,10 @@ def configuration_metrics(positions: Array, alive: np.ndarray[Any, np.dtype[np.b
     """:class:`Metrics` of robots at ``positions`` (crashed ones included: robots see them),
     with the core's own tolerance for "same point" and "same plane"."""
     distinct, top = distinct_and_top(positions)
-    live = positions[alive]
+    whole = diameter(positions)
     return Metrics(
-        diameter=diameter(positions),
-        diameter_live=diameter(live),
+        diameter=whole,
+        diameter_live=whole if alive.all() else diameter(positions[alive]),  # O(n^2): once when none crashed
         distinct_positions=distinct,
         top_plane_positions=top,
         top_height=float(positions[:, 2].max()),
