@@ -246,7 +246,7 @@ def _draw_ends(ax: Any, r: Replay, dims: tuple[int, ...]) -> None:
     """A large swarm's starts (small grey dots), ends (blue dots, red crosses for crashed robots), gathering point."""
     starts = np.array([p[0] for p in r.paths])
     ends = np.array([p[-1] for p in r.paths])
-    ax.scatter(*[starts[:, d] for d in dims], color="#888888", s=3, alpha=0.5, linewidths=0)
+    ax.scatter(*[starts[:, d] for d in dims], color="#777777", s=4, alpha=0.6, linewidths=0)
     alive = r.alive
     ax.scatter(*[ends[alive][:, d] for d in dims], color=ALIVE_COLOUR, s=6, zorder=6)
     if not alive.all():
