@@ -395,7 +395,7 @@ class SwarmRecorder:
         if not np.array_equal(g.destination, g.pos):
             strips.append(np.vstack([g.pos, g.destination]))
             strip_colours.append(PART_COLOURS["target"])
-            strip_labels.append("move")
+            strip_labels.append("")  # the yellow line from the robot to "target": a label here sat on the robot's
         rec.log(
             f"{base}/points",
             rr.Points3D(

@@ -141,3 +141,31 @@ def test_the_observer_streams_a_run_to_a_live_viewer_and_still_writes_the_file(v
             break
         assert time.monotonic() < deadline, f"the viewer shows {viewer.client.get_state().recordings}"
         time.sleep(0.2)
+
+
+def test_the_blueprint_opens_on_seconds_with_the_events_to_the_cursor_and_the_parameters(
+    viewer: Viewer, tmp_path: Path
+) -> None:
+    sim = simulate(tmp_path / "run", make_config(scenario="ball", n=6, seed=2, run_id="viewer-blueprint"))
+    rebuild_recording(sim.run_dir)
+    client = viewer.client
+    client.open(str(sim.run_dir / "recording.rrd"))
+    deadline = time.monotonic() + 60.0
+    state = client.get_state()
+    while state.loading or not state.recordings or state.recordings[0].current_timeline is None:
+        assert time.monotonic() < deadline, f"the viewer shows {state.recordings}"
+        time.sleep(0.2)
+        state = client.get_state()
+    recording = state.recordings[0]
+    assert recording.current_timeline == "time"  # not seq: the plots and the cursor in seconds
+    assert {t.name: t.time_type for t in recording.timelines}["time"] == "duration"
+    views = {v.name: v for v in state.views}
+    assert views["events up to the cursor"].origin == "/event_list"
+    assert views["parameters"].origin == "/parameters"
+    # An early instant, then the end: each view draws without a report (screenshots kept for a person).
+    for label, at_s in (("early", 0.01), ("end", max(e["t_s"] for e in sim.events))):
+        client.set_time("time", duration=at_s, play_state="paused")
+        (tmp_path / f"events-{label}.png").write_bytes(client.take_screenshot(views["events up to the cursor"].view_id))
+        (tmp_path / f"whole-{label}.png").write_bytes(client.take_screenshot())
+        reports = {v.name: v.reports for v in client.get_state().views if v.reports}
+        assert reports == {}, label
