@@ -9,6 +9,7 @@ and the recording keeps the ids for hover only. Light to import (numpy only).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -51,3 +52,10 @@ def id_labels(positions: Array, *, taken: Sequence[Array] = (), near: float = 0.
         else:
             labels[head] = f"{len(ids)} robots"
     return labels
+
+
+def point_text(point: Any, *, scale: float, digits: int = 6) -> str:
+    """``(x, y, z)`` for people: ``digits`` significant digits, and rounding noise (below 1e-12 of the
+    configuration's ``scale``, e.g. 1.11022e-16 where the point is at 0) shown as 0."""
+    noise = 1e-12 * scale
+    return "(" + ", ".join(f"{(0.0 if abs(float(v)) <= noise else float(v)):.{digits}g}" for v in point) + ")"

@@ -40,7 +40,7 @@ from gather3d.config import RunConfig
 from gather3d.events import Event
 from gather3d.geometry import Array
 from observer.decisions import DecisionGeometry, circle_polyline, cone_lines, triangle_polyline
-from observer.legibility import MAX_SHOWN_IDS, id_labels
+from observer.legibility import MAX_SHOWN_IDS, id_labels, point_text
 from observer.run_config import parameters_markdown
 from observer.state import Change, SwarmState
 
@@ -175,6 +175,7 @@ class SwarmRecorder:
         n = self.state.n_robots
         self._labels = [f"robot {k}" for k in range(n)]
         self._shows_ids = n <= MAX_SHOWN_IDS
+        self._scale = float(np.ptp(self.state.positions, axis=0).max()) or 1.0  # what rounding noise is relative to
         self._decision_points: list[Array] = []  # where the shown decision writes its labels
         self._listed: deque[str] = deque(maxlen=MAX_LISTED_EVENTS)  # the event_list's lines, oldest first
         self._listed_total = 0
@@ -238,7 +239,7 @@ class SwarmRecorder:
             if self._shows_ids:
                 self._log_id_labels()
         if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
-            text = _describe(event)
+            text = _describe(event, scale=self._scale)
             if len(text) > MAX_TEXT_CHARS:  # a rejection's reason quotes what was refused
                 text = f"{text[: MAX_TEXT_CHARS - 3]}..."
             self.rec.log("events", rr.TextLog(text, level="WARN" if kind in ("crash", "rejected") else "INFO"))
@@ -436,23 +437,24 @@ def robot_radius_for(positions: np.ndarray) -> float:
     return max(span, 1e-6) * 0.025
 
 
-def _describe(event: Event) -> str:
+def _describe(event: Event, *, scale: float) -> str:
     kind = event.get("kind")
     if kind == "run_start":
         return f"run {event.get('run_id')} started with {len(event.get('positions') or [])} robots"
     if kind == "crash":
         where = " in mid-move" if event.get("mid_move") else ""
-        return f"robot {event.get('robot_id')} crashed{where} ({event.get('cause')}) at {_fmt(event.get('pos'))}"
+        at = _fmt(event.get("pos"), scale=scale)
+        return f"robot {event.get('robot_id')} crashed{where} ({event.get('cause')}) at {at}"
     if kind == "rejected":
         return f"rejected a message from robot {event.get('robot_id')}: {event.get('code')}: {event.get('reason')}"
     if kind == "gathered":
-        return f"gathered at {_fmt(event.get('point'))}"
+        return f"gathered at {_fmt(event.get('point'), scale=scale)}"
     if kind == "run_end":
         return f"run ended: {event.get('reason')}"
     return str(kind)
 
 
-def _fmt(p: object) -> str:
+def _fmt(p: object, *, scale: float) -> str:
     if isinstance(p, list) and len(p) == 3:
-        return "(" + ", ".join(f"{float(v):.4g}" for v in p) + ")"
+        return point_text(p, scale=scale, digits=4)
     return "?"

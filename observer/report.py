@@ -42,7 +42,7 @@ from gather3d.eventlog import events_path, read_events
 from gather3d.events import Event
 from gather3d.geometry import Array
 from gather3d.metrics import summarize
-from observer.legibility import MAX_DRAWN_PATHS, MAX_SHOWN_IDS
+from observer.legibility import MAX_DRAWN_PATHS, MAX_SHOWN_IDS, point_text
 from observer.run_config import config_of_run, run_parameters
 from observer.state import SwarmState
 
@@ -464,8 +464,8 @@ def draw_metrics(
     plt.close(fig)
 
 
-def _fmt_point(p: Any) -> str:
-    return "—" if p is None else "(" + ", ".join(f"{float(v):.4g}" for v in p) + ")"
+def _fmt_point(p: Any, *, scale: float) -> str:
+    return "—" if p is None else point_text(p, scale=scale, digits=4)
 
 
 def _run_config(run_dir: Path, path: Path) -> RunConfig | None:
@@ -482,7 +482,10 @@ def summary_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
         ("run", str(summary.get("run_id"))),
         ("robots", str(summary.get("n_robots"))),
         ("gathered", "yes" if summary.get("gathered") else "no"),
-        ("gathering point", _fmt_point(summary.get("gathering_point"))),
+        (
+            "gathering point",
+            _fmt_point(summary.get("gathering_point"), scale=float(summary.get("initial_diameter") or 1.0)),
+        ),
         ("end", str(summary.get("end_reason"))),
         ("run time (s, the log's clock)", f"{float(summary.get('run_t_s') or 0.0):.3g}"),
         ("wall time (s)", f"{float(summary.get('wall_s') or 0.0):.3g}"),

@@ -90,10 +90,3 @@ def log_progress(bar: Progress, doing: str, *, after_s: float = 1.0) -> Callable
             bar.show(f"gather3d: {doing}: {mb} ({100 * done // max(total, 1)} %)")
 
     return show
-
-
-def point_text(point: Any, *, scale: float) -> str:
-    """``(x, y, z)`` for people: 6 significant digits, and rounding noise (below 1e-12 of the
-    configuration's ``scale``, e.g. 1.11022e-16 where the point is at 0) shown as 0."""
-    noise = 1e-12 * scale
-    return "(" + ", ".join(f"{(0.0 if abs(float(v)) <= noise else float(v)):.6g}" for v in point) + ")"

@@ -18,7 +18,7 @@ from gather3d.compiled import warm
 from gather3d.config import ENGINES, SCHEDULERS, SUMMARY_FILE, RunConfig
 from gather3d.errors import ConfigError, LogError
 from gather3d.geometry import diameter
-from orchestrator.progress import point_text
+from observer.legibility import point_text
 from sim.engine import SimEngine
 from sim.run import run_sim
 

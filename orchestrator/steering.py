@@ -23,7 +23,8 @@ from gather3d.config import SUMMARY_FILE
 from gather3d.errors import ConfigError, TransportError
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.metrics import summarize
-from orchestrator.progress import Progress, log_progress, point_text, status_line
+from observer.legibility import point_text
+from orchestrator.progress import Progress, log_progress, status_line
 from orchestrator.world_client import WorldClient
 
 log = logging.getLogger(__name__)

@@ -54,7 +54,7 @@ def test_a_sweep_file_without_a_grid_is_refused_not_run_as_one_default_row(tmp_p
 
 
 def test_printed_points_show_rounding_noise_as_zero_and_sim_runs_say_they_have_no_recording() -> None:
-    from orchestrator.progress import point_text
+    from observer.legibility import point_text
 
     assert point_text([1.11022e-16, -2.5, 3.0], scale=4.0) == "(0, -2.5, 3)"
     assert point_text([1e-9, 0.0, -0.0], scale=4.0) == "(1e-09, 0, 0)"  # real, not noise, at this scale

@@ -251,3 +251,20 @@ def test_id_labels_give_one_label_per_point() -> None:
     assert id_labels(pts) == ["robots 0, 2", "robot 1", "", "4 robots", "", "", "", "robot 7"]
     assert id_labels(pts, taken=[np.array([1.0, 0.0, 0.01])], near=0.05)[1] == ""
     assert id_labels(pts, taken=[np.array([1.0, 0.0, 0.1])], near=0.05)[1] == "robot 1"
+
+
+def test_points_in_the_event_list_carry_no_rounding_noise(tmp_path: Path) -> None:
+    import rerun as rr
+
+    from observer.recording import SwarmRecorder
+
+    config = make_config(n=3, scenario="ball", seed=1)
+    rec = rr.RecordingStream("gather3d-test", recording_id="noise")
+    rec.save(tmp_path / "r.rrd")
+    recorder = SwarmRecorder(rec, initial_positions=np.array(config.positions), robot_radius=0.05)
+    recorder.log_event({"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "noise", "positions": config.positions})
+    recorder.log_event({"seq": 1, "t_s": 0.5, "kind": "gathered", "point": [-8.881784197001252e-16, 2.5e-17, 3.0]})
+    rec.flush()
+    rec.disconnect()
+    last = rrd_rows(tmp_path / "r.rrd", "/event_list", "TextDocument:text", timeline="time")[-1][1][0]
+    assert last.splitlines()[0] == "- 0.500 s: gathered at (0, 0, 3)"
