@@ -187,29 +187,32 @@ def test_the_event_list_holds_exactly_the_events_up_to_each_instant(run: SimRun)
         assert told_here in last
 
 
-def test_the_event_list_keeps_the_latest_events_and_counts_the_rest(tmp_path: Path) -> None:
+def _last_event_list(tmp_path: Path, events: list[dict[str, object]], *, n: int) -> str:
+    """The ``event_list`` document after a recorder of ``n`` robots (ball) logged a run_start and ``events``."""
     import rerun as rr
 
-    from observer.recording import MAX_LISTED_EVENTS, SwarmRecorder
+    from observer.recording import SwarmRecorder
 
-    config = make_config(n=4, scenario="ball", seed=1)
-    rec = rr.RecordingStream("gather3d-test", recording_id="listed")
+    config = make_config(n=n, scenario="ball", seed=1)
+    rec = rr.RecordingStream("gather3d-test", recording_id=tmp_path.name)
     rec.save(tmp_path / "r.rrd")
     recorder = SwarmRecorder(rec, initial_positions=np.array(config.positions), robot_radius=0.05)
-    recorder.log_event({"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "listed", "positions": config.positions})
-    for k in range(MAX_LISTED_EVENTS + 5):
-        bad = {
-            "seq": k + 1,
-            "t_s": 0.01 * (k + 1),
-            "kind": "rejected",
-            "robot_id": 1,
-            "code": "bad",
-            "reason": f"*x_{k}",
-        }
-        recorder.log_event(bad)
+    recorder.log_event({"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "r", "positions": config.positions})
+    for event in events:
+        recorder.log_event(event)
     rec.flush()
     rec.disconnect()
-    last = rrd_rows(tmp_path / "r.rrd", "/event_list", "TextDocument:text", timeline="time")[-1][1][0]
+    return str(rrd_rows(tmp_path / "r.rrd", "/event_list", "TextDocument:text", timeline="time")[-1][1][0])
+
+
+def test_the_event_list_keeps_the_latest_events_and_counts_the_rest(tmp_path: Path) -> None:
+    from observer.recording import MAX_LISTED_EVENTS
+
+    bad = [
+        {"seq": k + 1, "t_s": 0.01 * (k + 1), "kind": "rejected", "robot_id": 1, "code": "bad", "reason": f"*x_{k}"}
+        for k in range(MAX_LISTED_EVENTS + 5)
+    ]
+    last = _last_event_list(tmp_path, bad, n=4)
     items = [line for line in last.splitlines() if line.startswith("- ")]
     assert len(items) == MAX_LISTED_EVENTS
     assert items[0].endswith(f"\\*x\\_{MAX_LISTED_EVENTS + 4}")  # newest first, Markdown escaped
@@ -254,17 +257,6 @@ def test_id_labels_give_one_label_per_point() -> None:
 
 
 def test_points_in_the_event_list_carry_no_rounding_noise(tmp_path: Path) -> None:
-    import rerun as rr
-
-    from observer.recording import SwarmRecorder
-
-    config = make_config(n=3, scenario="ball", seed=1)
-    rec = rr.RecordingStream("gather3d-test", recording_id="noise")
-    rec.save(tmp_path / "r.rrd")
-    recorder = SwarmRecorder(rec, initial_positions=np.array(config.positions), robot_radius=0.05)
-    recorder.log_event({"seq": 0, "t_s": 0.0, "kind": "run_start", "run_id": "noise", "positions": config.positions})
-    recorder.log_event({"seq": 1, "t_s": 0.5, "kind": "gathered", "point": [-8.881784197001252e-16, 2.5e-17, 3.0]})
-    rec.flush()
-    rec.disconnect()
-    last = rrd_rows(tmp_path / "r.rrd", "/event_list", "TextDocument:text", timeline="time")[-1][1][0]
+    gathered = {"seq": 1, "t_s": 0.5, "kind": "gathered", "point": [-8.881784197001252e-16, 2.5e-17, 3.0]}
+    last = _last_event_list(tmp_path, [gathered], n=3)
     assert last.splitlines()[0] == "- 0.500 s: gathered at (0, 0, 3)"
