@@ -12,8 +12,8 @@ frame with Z up:
     world/trails             one segment per finished or cut-short move; the blueprint accumulates them
     world/gathering_point    where the swarm gathered
     world/decision/top_plane the latest decision's top plane
-    world/decision/points    its robot, top positions, V, T, tied candidates and target (labelled),
-                             and the top plane's label at a corner of it (not on the swarm)
+    world/decision/plane_label the top plane's label, at a corner of its square (not on the swarm)
+    world/decision/points    its robot, top positions, V, T, tied candidates and target (labelled)
     world/decision/lines     its circle S (co-circle or minimum enclosing, by colour and label),
                              the 45-degree cone, the equilateral triangle, the move
     metrics/...              diameter, distinct positions, positions on the top plane,
@@ -333,9 +333,10 @@ class SwarmRecorder:
     def log_decision(self, geometry: DecisionGeometry, *, seq: int, t_s: float) -> None:
         """Log one decision's geometry at the time of its ``decision`` event.
 
-        Three entities, each logged whole every time (so a part that this decision
+        Four entities, each logged whole every time (so a part that this decision
         lacks disappears, even when decisions arrive out of time order):
-        ``top_plane`` (a square at the top height), ``points`` (the robot, the top
+        ``top_plane`` (a square at the top height), ``plane_label`` (its height, at
+        a corner of the square), ``points`` (the robot, the top
         positions, V, T, the tied candidates and the target, each labelled) and
         ``lines`` (the circle S, the cone's generators, the triangle, the move).
         """
@@ -352,14 +353,23 @@ class SwarmRecorder:
                 fill_mode="TransparentFillMajorWireframe",
             ),
         )
-        # The plane's label at a corner of the square: at its centre it was written over the top robots.
-        corner = np.array([[cx - half, cy - half, g.top_height]])
-        points: list[np.ndarray] = [g.pos[None, :], g.top_positions, corner]
-        colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * (len(g.top_positions) + 1)
-        radii = [r * 1.6] + [r * 1.2] * len(g.top_positions) + [r * 0.5]
+        # The plane's label at a corner of the square (at its centre it was written over the top robots);
+        # an entity of its own, like the square it names (both follow the swarm the observer sees).
+        rec.log(
+            f"{base}/plane_label",
+            rr.Points3D(
+                [[cx - half, cy - half, g.top_height]],
+                colors=[PART_COLOURS["top"]],
+                radii=[r * 0.5],
+                labels=[f"top plane z = {g.top_height:.4g}"],
+            ),
+        )
+        points: list[np.ndarray] = [g.pos[None, :], g.top_positions]
+        colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * len(g.top_positions)
+        radii = [r * 1.6] + [r * 1.2] * len(g.top_positions)
         # Only the robot, V, T, the tied and the target are named: the top positions
         # are told by their colour (names on every one of them hide the view).
-        labels = [f"robot {g.robot_id}: {g.case}"] + [""] * len(g.top_positions) + [f"top plane z = {g.top_height:.4g}"]
+        labels = [f"robot {g.robot_id}: {g.case}"] + [""] * len(g.top_positions)
         strips: list[np.ndarray] = []
         strip_colours: list[tuple[int, int, int]] = []
         strip_labels: list[str] = []

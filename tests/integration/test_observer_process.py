@@ -116,14 +116,17 @@ def test_live_recording_equals_the_rebuilt_one(swarm: Swarm, observer_dir: Path,
 
 
 def _frames_on_disk(path: Path) -> int:
-    """Rows of /world/robots in a recording that may still lack its footer."""
+    """Rows of /world/robots holding positions (frames; a small swarm's labels are also rewritten
+    alone, when a decision is shown) in a recording that may still lack its footer."""
     from rerun.chunk import RrdReader
     from rerun.error_utils import RerunWarning
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RerunWarning)  # "no footer": expected while it is written
         chunks = RrdReader(path).stream().filter(content="/world/robots", is_static=False).to_chunks()
-        return sum(c.num_rows for c in chunks)
+        batches = [c.to_record_batch() for c in chunks]
+        column = "Points3D:positions"
+        return sum(b.num_rows - b.column(column).null_count for b in batches if column in b.schema.names)
 
 
 @pytest.mark.integration
