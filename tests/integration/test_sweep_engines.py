@@ -10,6 +10,7 @@ import pytest
 from proc_helpers import Child
 
 from gather3d.eventlog import events_path, read_events
+from gather3d.events import BY_NAME
 from orchestrator.replay_cmd import replay_run
 
 pytestmark = pytest.mark.integration
@@ -57,4 +58,6 @@ def test_a_sweep_over_both_engines_gives_comparable_rows(spawn: Callable[..., Ch
         assert report.checked > 5
         assert report.mismatches == []
     for kind in ("run_start", "look", "decision", "move_start", "move_end", "gathered", "run_end", "crash"):
-        assert fields["sim"][kind] == fields["zenoh"][kind], kind
+        # Optional fields may differ: the zenoh world's wall clock and model times (for its restarts).
+        optional = {name for name, _ in BY_NAME[kind].optional}
+        assert fields["sim"][kind] - optional == fields["zenoh"][kind] - optional, kind
