@@ -23,6 +23,41 @@ SUMMARY_FILE = "summary.json"
 """A run directory's summary (:func:`gather3d.metrics.summarize` of its event log, plus the engine's figures)."""
 ROBOTS_DIR = "robots"
 """A run directory's robot specs: ``robots/robot-K.json`` (:class:`RobotSpec`)."""
+DEFAULT_UNREACHABLE_S = 10.0
+"""How long a robot may be unreachable before it counts as crashed, by default (``RunConfig.unreachable_s``):
+Zenoh's own default lease, the threshold runs had before it was a run option."""
+MIN_UNREACHABLE_S = 1.0
+"""The shortest threshold a run accepts: its lease (a quarter of it) stays at 250 ms or more, which a
+loaded machine's Zenoh threads still keep alive."""
+MAX_UNREACHABLE_S = 3600.0
+LEASE_SHARE = 0.25
+"""A robot's Zenoh lease is this share of the run's ``unreachable_s`` (:func:`lease_s_for`)."""
+KEEP_ALIVES_PER_LEASE = 4
+"""Keep-alive messages a robot's session sends per lease (Zenoh's ``transport/link/tx/keep_alive``)."""
+
+
+def lease_s_for(unreachable_s: float) -> float:
+    """The Zenoh lease of a robot's session in a run whose robots may be unreachable ``unreachable_s``.
+
+    A frozen robot's token vanishes when its router has heard nothing from it for
+    one lease; the world then waits ``unreachable_s - lease`` more
+    (:func:`crash_grace_s`) before it declares the crash, so a robot silent for
+    longer than ``unreachable_s`` is a crash and one back well within it is not
+    (docs/world.md, Crashes).
+    """
+    return LEASE_SHARE * unreachable_s
+
+
+def crash_grace_s(unreachable_s: float) -> float:
+    """How long the world waits, after a robot's token vanished, for it to come back before the crash."""
+    return unreachable_s - lease_s_for(unreachable_s)
+
+
+def _unreachable(name: str, value: Any) -> None:
+    value = _number(name, value)
+    if not (math.isfinite(value) and MIN_UNREACHABLE_S <= value <= MAX_UNREACHABLE_S):
+        raise ConfigError(f"{name} must be a number of seconds in [{MIN_UNREACHABLE_S:g}, {MAX_UNREACHABLE_S:g}], "
+                          f"got {value!r}")  # fmt: skip
 
 
 def _number(name: str, value: Any) -> float:
@@ -140,6 +175,9 @@ class RunConfig:
     algorithm: str = "gathering3d"
     engine: str = "zenoh"
     scheduler: str = "async"
+    unreachable_s: float = DEFAULT_UNREACHABLE_S
+    """How long a robot may be unreachable (its process frozen, killed, cut off) before it counts as
+    crashed: its Zenoh lease and the world's rule together (:func:`lease_s_for`, :func:`crash_grace_s`)."""
 
     def __post_init__(self) -> None:
         RunKeys(self.run_id)  # validates the id
@@ -162,6 +200,7 @@ class RunConfig:
             raise ConfigError(f"scheduler must be one of {', '.join(SCHEDULERS)}, got {self.scheduler!r}")
         if self.engine == "zenoh" and self.scheduler != "async":
             raise ConfigError(f"scheduler {self.scheduler} needs the sim engine (the zenoh engine is async by nature)")
+        _unreachable("unreachable_s", self.unreachable_s)
         for c in self.crashes:
             if c.robot_id >= len(self.positions):
                 raise ConfigError(f"crash robot_id {c.robot_id} is not a robot (there are {len(self.positions)})")
@@ -233,6 +272,8 @@ class RobotSpec:
     algorithm: str = "gathering3d"
     unit_range: tuple[float, float] = (0.1, 10.0)
     clock: ClockSpec = field(default_factory=ClockSpec)
+    lease_s: float = lease_s_for(DEFAULT_UNREACHABLE_S)
+    """The Zenoh lease of the robot's session (:func:`lease_s_for` of the run's ``unreachable_s``)."""
 
     def __post_init__(self) -> None:
         RunKeys(self.run_id)
@@ -246,6 +287,10 @@ class RobotSpec:
         ):
             raise ConfigError(f"rng_seed must be [seed, robot_id] (ints >= 0), got {seed!r}")
         _range("unit_range", self.unit_range, allow_zero=False)
+        lease = _number("lease_s", self.lease_s)
+        low, high = lease_s_for(MIN_UNREACHABLE_S), lease_s_for(MAX_UNREACHABLE_S)
+        if not (math.isfinite(lease) and low <= lease <= high):
+            raise ConfigError(f"lease_s must be a number of seconds in [{low:g}, {high:g}], got {self.lease_s!r}")
 
     @classmethod
     def for_robot(cls, config: RunConfig, robot_id: int) -> RobotSpec:
@@ -259,6 +304,7 @@ class RobotSpec:
             algorithm=config.algorithm,
             unit_range=config.unit_range,
             clock=config.clock,
+            lease_s=lease_s_for(config.unreachable_s),
         )
 
     def to_dict(self) -> dict[str, Any]:

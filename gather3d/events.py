@@ -131,10 +131,14 @@ KINDS: tuple[Kind, ...] = (
             ("internal_errors", "int"),
         ),
     ),
+    # 11 is left for the world's restart (another change adds ``world_restarted``).
+    Kind("rejoin", 12, (("robot_id", "robot"), ("away_s", "time"), ("crashed", "bool"))),
 )
-"""Every kind. ``run_end.reason``: ``gathered``, ``time_limit``, ``stopped``, ...; ``crash.cause``:
-``plan`` or ``killed``; ``move_start.to`` is the requested destination, ``stop_at`` where the
-truncation policy stops it (a null move: both equal ``from``, ``duration_s`` 0)."""
+"""Every kind. ``run_end.reason``: ``gathered``, ``time_limit``, ``stopped``, ``orchestrator_lost``, ...;
+``crash.cause``: ``plan`` or ``killed`` (unreachable for longer than the run's ``unreachable_s``);
+``rejoin``: a robot's token back after ``away_s`` (``crashed``: it had been declared crashed, and stays so);
+``move_start.to`` is the requested destination, ``stop_at`` where the truncation policy stops it
+(a null move: both equal ``from``, ``duration_s`` 0)."""
 
 BY_NAME: dict[str, Kind] = {k.name: k for k in KINDS}
 BY_CODE: dict[int, Kind] = {k.code: k for k in KINDS}

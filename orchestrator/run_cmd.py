@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gather3d.config import CONFIG_FILE, ENGINES, SCHEDULERS, RunConfig
+from gather3d.config import CONFIG_FILE, DEFAULT_UNREACHABLE_S, ENGINES, SCHEDULERS, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.rule import RULES
@@ -140,6 +140,14 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seconds before giving up (simulated on --engine sim; default: 60)",
     )
+    p.add_argument(
+        "--unreachable-s",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="how long a robot may be unreachable (frozen, killed, cut off) before it counts as crashed; one "
+        f"back within it just goes on (--engine zenoh; default: {DEFAULT_UNREACHABLE_S:g})",
+    )
     p.add_argument("--algorithm", choices=sorted(RULES), default=None, help="robot rule (default: gathering3d)")
     p.add_argument("--run-id", default=None, help="run id (letters, digits, _ . -; default: run-SEED-RANDOM)")
 
@@ -165,11 +173,12 @@ DEFAULTS: dict[str, Any] = {
     "algorithm": "gathering3d",
     "engine": "zenoh",
     "scheduler": "async",
+    "unreachable_s": DEFAULT_UNREACHABLE_S,
 }
 """What an option left out means (argparse's defaults are None, so that ``--config`` can tell an
 option given from one left out)."""
 RUN_OPTIONS = ("robots", "scenario", "seed", "delta", "truncation", "speed", "crash", "clock_scale", "time_limit",
-               "algorithm")  # fmt: skip
+               "algorithm", "unreachable_s")  # fmt: skip
 """The options that make a run's configuration: refused beside ``--config`` (which reruns one as it is)."""
 
 
@@ -225,6 +234,7 @@ def config_from_args(args: argparse.Namespace, *, rerun: bool = True) -> RunConf
             clock_scale=args.clock_scale,
             engine=args.engine,
             scheduler=args.scheduler,
+            unreachable_s=args.unreachable_s,
         )
     )
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import ClockSpec, CrashSpec, RunConfig
+from gather3d.config import DEFAULT_UNREACHABLE_S, ClockSpec, CrashSpec, RunConfig
 from gather3d.errors import ConfigError
 from gather3d.geometry import Array, diameter
 from gather3d.messages import MAX_COORDINATE
@@ -68,6 +68,8 @@ class RunRequest:
     """Multiplies every wait range of the default clock (0: robots never wait between phases)."""
     engine: str = "zenoh"
     scheduler: str = "async"
+    unreachable_s: float = DEFAULT_UNREACHABLE_S
+    """How long a robot may be unreachable before it counts as crashed (``RunConfig.unreachable_s``)."""
 
 
 def _float(text: str, what: str) -> float:
@@ -288,6 +290,7 @@ def resolve(req: RunRequest) -> RunConfig:
             algorithm=req.algorithm,
             engine=req.engine,
             scheduler=req.scheduler,
+            unreachable_s=req.unreachable_s,
         )
     except ValueError as exc:  # RunKeys rejects a bad run id with ValueError
         raise ConfigError(f"--run-id: {exc}") from None

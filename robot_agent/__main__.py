@@ -12,10 +12,10 @@ import logging
 import os
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
-from gather3d.config import RobotSpec
+from gather3d.config import KEEP_ALIVES_PER_LEASE, RobotSpec
 from gather3d.errors import Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
@@ -23,7 +23,7 @@ from robot_agent.agent import AgentStats, RobotAgent
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.zenoh_link import ZenohWorldLink
 from transport.lifecycle import add_lifetime_arg, stop_event
-from transport.session import add_session_args, open_session, spec_from_args
+from transport.session import add_session_args, lease_settings, open_session, spec_from_args
 
 log = logging.getLogger("robot_agent")
 
@@ -88,7 +88,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if spec.algorithm not in RULES:
             raise Gather3dError(f"unknown algorithm {spec.algorithm!r} (known: {', '.join(sorted(RULES))})")
         frame, clock = robot_frame_and_clock(spec)
-        session = open_session(spec_from_args(args))
+        given = spec_from_args(args)
+        # The run's lease: a frozen robot's token vanishes after it, the world's rule does the rest.
+        lease = lease_settings(spec.lease_s, keep_alives=KEEP_ALIVES_PER_LEASE)
+        session = open_session(replace(given, extra={**given.extra, **lease}))
     except Gather3dError as exc:
         print(f"robot_agent: error: {exc}", file=sys.stderr)
         return 2

@@ -127,6 +127,13 @@ def spec_from_args(args: argparse.Namespace) -> SessionSpec:
     )
 
 
+def lease_settings(lease_s: float, *, keep_alives: int) -> dict[str, Any]:
+    """``insert_json5`` settings that announce a lease of ``lease_s`` seconds with ``keep_alives`` keep-alive
+    messages per lease: the router closes the session, and its liveliness tokens vanish, after one lease
+    without a word from this process (a frozen process; measured in the shared notes)."""
+    return {"transport/link/tx/lease": max(1, round(lease_s * 1000.0)), "transport/link/tx/keep_alive": keep_alives}
+
+
 def open_session(spec: SessionSpec) -> zenoh.Session:
     """Open a session; raises TransportError with the endpoints when Zenoh refuses."""
     conf = spec.to_config()

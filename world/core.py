@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from gather3d import messages
-from gather3d.config import RunConfig
+from gather3d.config import RunConfig, crash_grace_s
 from gather3d.errors import LogError, ProtocolError
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.geometry import diameter, distinct_and_top
@@ -43,15 +43,18 @@ from gather3d.messages import Refusal
 from world import events
 from world.logwriter import AsyncEventLog
 from world.model import MAX_MSG_ID, Crash, Gathered, Look, MoveEnd, MoveStart, Outcome, Refused, WorldModel
+from world.outbox import Outbox
 
 log = logging.getLogger(__name__)
 _T = TypeVar("_T")
 
 MAX_WAIT_S = 0.5
 """The scheduler re-checks at least this often, so a stop is never waited on for long."""
-STOP_REASONS = ("gathered", "time_limit", "stopped", "no_live_robot")
+STOP_REASONS = ("gathered", "time_limit", "stopped", "no_live_robot", "orchestrator_lost")
 """Why a run ended (``run_end.reason``): ``no_live_robot`` when every robot has crashed and no planned
-crash is pending (nothing can happen any more: the run ends at once, not at its time limit)."""
+crash is pending (nothing can happen any more: the run ends at once, not at its time limit);
+``orchestrator_lost`` when the orchestrator that steered the run vanished (``gather3d run`` killed:
+its token, or the world's parent, gone), robots leaving then being no crashes."""
 MAX_REQUEST_BYTES = 4096
 """Looks, Moves and control commands are a few dozen bytes: anything larger is refused unread."""
 MAX_CASE_CHARS = 64
@@ -147,12 +150,17 @@ class WorldCore:
         self.closed = False
         self.stop_requested = threading.Event()
         """Set once ``run_end`` is written (a ``stop`` command, or :meth:`shutdown`)."""
-        self._sink = sink
         self._clock = clock
         self._origin = clock()
         self._start_t: float | None = None
         self._early: list[tuple[float, str, dict[str, Any]]] = []
         self._stopping = False  # a stop was announced: robot tokens vanishing are not crashes
+        self._grace_s = crash_grace_s(config.unreachable_s)
+        self._vanished_at: dict[int, float] = {}
+        """Robot id -> model time its token vanished (not back yet). A live one among them crashes when
+        :attr:`_grace_s` has passed since; a crashed one coming back is logged as trying (``rejoin``)."""
+        self._outbox = Outbox(sink, n_robots=self.model.n_robots, threaded=log_in_thread)
+        self._sink: Sink = self._outbox  # publications leave the lock (world/outbox.py)
         self._log = AsyncEventLog(
             out_dir / EVENTS_FILE, publish=sink.event if sink.live else None, threaded=log_in_thread
         )
@@ -262,7 +270,17 @@ class WorldCore:
                 respond(True, messages.encode("control", **got))
 
     def on_robot_token(self, robot_id: int | None, *, present: bool) -> None:
-        """A robot's liveliness token appeared (join) or vanished (a crash, cause ``killed``, unless stopping)."""
+        """A robot's liveliness token appeared or vanished.
+
+        The first appearance is a ``join``. A live robot whose token vanishes
+        (unless the run is stopping) is unreachable: if its token is not back
+        within the crash grace (``unreachable_s`` less the robots' lease, see
+        :func:`gather3d.config.crash_grace_s`) it crashes then, cause
+        ``killed``; if it is back in time it simply goes on. A token coming
+        back is logged as ``rejoin`` with how long it was away and whether the
+        robot had been declared crashed meanwhile (it stays crashed: its
+        requests are refused ``crashed``).
+        """
         with self.lock:
             if self.closed:
                 return
@@ -276,8 +294,14 @@ class WorldCore:
             if present:
                 if self.model.join(robot_id):
                     self._emit(now, ("join", {"robot_id": robot_id}))
-            elif not self._stopping:
-                self._apply(self.model.crash(robot_id, t_s=now, cause="killed"))
+                elif robot_id in self._vanished_at:
+                    away_s = now - self._vanished_at.pop(robot_id)
+                    crashed = not self.model.alive[robot_id]
+                    self._emit(now, events.rejoin(robot_id=robot_id, away_s=away_s, crashed=crashed))
+                    log.info("robot %d is back after %.3f s%s", robot_id, away_s, " (crashed)" if crashed else "")
+            elif not self._stopping and robot_id not in self._vanished_at:
+                self._vanished_at[robot_id] = now
+                self.wake.notify_all()  # the scheduler wakes when the grace runs out
 
     def tick(self) -> float:
         """Scheduler step (lock held by the caller): process what fell due.
@@ -288,9 +312,9 @@ class WorldCore:
             return MAX_WAIT_S
         now = self._now()
         wait = MAX_WAIT_S
-        due = self.model.next_due_s()
-        if due is not None:
-            wait = min(wait, due - now)
+        for due in (self.model.next_due_s(), self._next_unreachable()[0]):
+            if due is not None:
+                wait = min(wait, due - now)
         return max(wait, 0.0)
 
     @property
@@ -302,11 +326,22 @@ class WorldCore:
         """Wait until every event so far is written to the log (it is written by its own thread)."""
         self._log.flush()
 
+    def flush_publications(self) -> None:
+        """Wait until every publication so far is sent (they are sent by their own thread, in order)."""
+        self._outbox.flush()
+
+    @property
+    def publications_dropped(self) -> int:
+        """Publications dropped because their queue was full (a sender stalled on a congested link)."""
+        return self._outbox.dropped
+
     def shutdown(self, *, reason: str = "stopped") -> None:
-        """Write ``run_end`` (if not yet written) and close the log; safe to call twice."""
+        """Write ``run_end`` (if not yet written), close the log and send what is left to publish
+        (waiting a few seconds at most for a stalled link); safe to call twice."""
         with self.lock:
             if not self.closed:
                 self._end(self._now(), reason=reason)
+        self._outbox.close()
 
     # ------------------------------------------------------------ internals
 
@@ -366,11 +401,29 @@ class WorldCore:
         raise ProtocolError(f"unknown control command {command!r}"[:200])
 
     def _now(self) -> float:
-        """Model time now, with everything due by then done (lock held)."""
+        """Model time now, with everything due by then done (lock held): move ends, planned crashes and
+        robots unreachable for longer than the grace, each at its own time, in time order."""
         now = max(self._clock() - self._origin, self.model.now_s)
-        if not self.closed:
-            self._apply(self.model.complete_due(now))
+        if self.closed:
+            return now
+        while True:
+            due, robot_id = self._next_unreachable()
+            if due is None or due > now:
+                break
+            at = max(due, self.model.now_s)
+            self._apply(self.model.complete_due(at))
+            self._apply(self.model.crash(robot_id, t_s=at, cause="killed"))
+        self._apply(self.model.complete_due(now))
         return now
+
+    def _next_unreachable(self) -> tuple[float | None, int]:
+        """When the next live, unreachable robot's grace runs out, and which robot (None: none pending)."""
+        alive = self.model.alive
+        pending = [(t + self._grace_s, k) for k, t in self._vanished_at.items() if alive[k]]
+        if not pending:
+            return None, -1
+        due, robot_id = min(pending)
+        return due, robot_id
 
     def _t(self, model_t: float) -> float:
         """Model time as event time: seconds since the start (relative to now before it)."""
@@ -396,6 +449,7 @@ class WorldCore:
 
     def _end(self, now: float, *, reason: str) -> None:
         self._stopping = True  # robot tokens vanishing from now on are robots leaving, not crashes
+        self._vanished_at.clear()  # nor are those still within their grace
         self._emit_early()
         line = events.run_end(
             self.model, reason=reason, t_s=now, rejected_count=self.rejected, internal_errors=self.internal_errors
@@ -485,4 +539,6 @@ class WorldCore:
             "internal_errors": self.internal_errors,
             "contact_tol": m.contact_tol,
             "log_failed": self._log.failure,
+            "unreachable": sorted(k for k in self._vanished_at if m.alive[k]),
+            "publications_dropped": self._outbox.dropped,
         }

@@ -96,6 +96,12 @@ def rejected(*, robot_id: int | None, code: str, reason: str, request: str) -> t
     return "rejected", {"robot_id": robot_id, "code": code, "reason": reason, "request": request}
 
 
+def rejoin(*, robot_id: int, away_s: float, crashed: bool) -> tuple[str, Fields]:
+    """Robot ``robot_id``'s token came back after ``away_s`` seconds away; ``crashed``: it had been declared
+    crashed meanwhile (it stays crashed), else it simply goes on."""
+    return "rejoin", {"robot_id": robot_id, "away_s": away_s, "crashed": crashed}
+
+
 def run_end(
     model: WorldModel, *, reason: str, t_s: float, rejected_count: int, internal_errors: int
 ) -> tuple[str, Fields]:

@@ -35,6 +35,19 @@ def _fields(event: dict) -> dict:
     return {k: v for k, v in event.items() if k not in ("seq", "t_s", "kind")}
 
 
+ZENOH_ONLY = {"rejoin"}
+"""Kinds only the zenoh world writes (robot processes' tokens coming back): round-tripped on their own."""
+
+
+def test_the_kinds_only_the_zenoh_world_writes_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    with EventLogWriter(path) as writer:
+        writer.write("rejoin", t_s=3.25, robot_id=4, away_s=0.1 + 0.2, crashed=True)
+    (back,) = read_events(path)
+    assert {k for k in EVENT_KINDS if k in ZENOH_ONLY} == {back["kind"]}
+    assert (back["robot_id"], back["away_s"], back["crashed"], back["t_s"]) == (4, 0.1 + 0.2, True, 3.25)
+
+
 def test_every_event_kind_the_world_writes_round_trips(tmp_path: Path) -> None:
     # A sim run with a crash mid-way and a robot that will crash after gathering: every kind occurs
     # (rejected: the crashed robot's next Look).
@@ -42,7 +55,7 @@ def test_every_event_kind_the_world_writes_round_trips(tmp_path: Path) -> None:
     run_sim(config, out_dir=tmp_path)
     events = list(read_events(tmp_path / EVENTS_FILE))
     kinds = {e["kind"] for e in events}
-    assert kinds == EVENT_KINDS, sorted(EVENT_KINDS - kinds)
+    assert kinds == EVENT_KINDS - ZENOH_ONLY, sorted(EVENT_KINDS - ZENOH_ONLY - kinds)
     assert [e["seq"] for e in events] == list(range(len(events)))
     for e in events:  # every event holds exactly its kind's fields
         spec = next(k for k in KINDS if k.name == e["kind"])

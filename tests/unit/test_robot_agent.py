@@ -260,8 +260,9 @@ def test_the_robot_process_refuses_a_bad_spec_in_one_line(tmp_path: Any, capsys:
 def test_a_robot_spec_holds_nothing_but_the_robots_own_share() -> None:
     config = RunConfig(run_id="t", seed=5, positions=((0.0, 0.0, 0.0), (3.0, 1.0, 2.0)), delta=0.1)
     data = RobotSpec.for_robot(config, 1).to_dict()
-    assert set(data) == {"run_id", "robot_id", "rng_seed", "algorithm", "unit_range", "clock"}
+    assert set(data) == {"run_id", "robot_id", "rng_seed", "algorithm", "unit_range", "clock", "lease_s"}
     assert data["rng_seed"] == [5, 1]
+    assert data["lease_s"] == 2.5  # a quarter of the run's unreachable_s (10 s by default)
     assert RobotSpec.from_dict(data) == RobotSpec.for_robot(config, 1)
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from gather3d.config import CrashSpec, RunConfig
+from gather3d.config import CrashSpec, RobotSpec, RunConfig, crash_grace_s, lease_s_for
 from gather3d.errors import ConfigError
 
 BASE: dict[str, Any] = {"run_id": "r", "seed": 1, "positions": [[0, 0, 0], [1, 1, 1]], "delta": 0.1}
@@ -39,6 +39,9 @@ def test_round_trip_through_plain_data() -> None:
         ({"time_limit_s": [1]}, "time_limit_s must be a number, got [1]"),
         ({"truncation": "half"}, "truncation must be one of rigid, random, min, got 'half'"),
         ({"colour": "red"}, "unknown run config field(s): colour"),
+        ({"unreachable_s": 0.5}, "unreachable_s must be a number of seconds in [1, 3600], got 0.5"),
+        ({"unreachable_s": float("inf")}, "unreachable_s must be a number of seconds in [1, 3600], got inf"),
+        ({"unreachable_s": "10"}, "unreachable_s must be a number, got '10'"),
     ],
 )
 def test_a_bad_field_is_named(change: dict[str, Any], message: str) -> None:
@@ -50,3 +53,14 @@ def test_a_bad_field_is_named(change: dict[str, Any], message: str) -> None:
 def test_missing_fields_are_named() -> None:
     with pytest.raises(ConfigError, match=r"missing field\(s\) delta, seed"):
         RunConfig.from_dict({"run_id": "r", "positions": [[0, 0, 0]]})
+
+
+def test_the_unreachable_threshold_splits_into_the_robots_lease_and_the_worlds_grace() -> None:
+    config = RunConfig.from_dict({**BASE, "unreachable_s": 4.0})
+    assert RunConfig.from_dict(config.to_dict()).unreachable_s == 4.0
+    assert RunConfig.from_dict(BASE).unreachable_s == 10.0  # the default (older config.json files)
+    assert (lease_s_for(4.0), crash_grace_s(4.0)) == (1.0, 3.0)
+    assert lease_s_for(4.0) + crash_grace_s(4.0) == 4.0
+    assert RobotSpec.for_robot(config, 1).lease_s == 1.0  # the robot's session announces it
+    with pytest.raises(ConfigError, match=r"lease_s must be a number of seconds in \[0.25, 900\], got 0.1"):
+        RobotSpec(run_id="r", robot_id=0, rng_seed=(1, 0), lease_s=0.1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -64,12 +65,20 @@ class Harness:
         )
 
     def call(self, handler: str, msg_type: str, *args: Any, **fields: Any) -> tuple[bool, dict[str, Any]]:
-        """``handler(*args, payload, respond)``: ``args`` is the robot id of the key for Looks and Moves."""
+        """``handler(*args, payload, respond)``: ``args`` is the robot id of the key for Looks and Moves.
+
+        Returns once what the call published has been sent (by the core's own sender thread)."""
         replies: list[tuple[bool, bytes]] = []
         respond = lambda ok, data: replies.append((ok, data))  # noqa: E731
         getattr(self.core, handler)(*args, messages.encode(msg_type, **fields), respond)
+        self.core.flush_publications()
         ((ok, data),) = replies
         return ok, messages.decode(data)
+
+    def token(self, robot_id: int | None, *, present: bool) -> None:
+        """Robot ``robot_id``'s liveliness token appears or vanishes; returns once its publications are sent."""
+        self.core.on_robot_token(robot_id, present=present)
+        self.core.flush_publications()
 
     def control(self, command: str, **fields: Any) -> tuple[bool, dict[str, Any]]:
         return self.call("handle_control", "control", command=command, **fields)
@@ -91,7 +100,9 @@ class Harness:
 
     def tick(self) -> float:
         with self.core.lock:
-            return self.core.tick()
+            wait_s = self.core.tick()
+        self.core.flush_publications()
+        return wait_s
 
     def events(self) -> list[dict[str, Any]]:
         self.core.flush_log()
@@ -114,10 +125,10 @@ def make(tmp_path: Path) -> Iterator[Callable[..., Harness]]:
 
 def test_early_events_are_written_at_the_start_with_negative_times(make: Callable[..., Harness]) -> None:
     h = make()
-    h.core.on_robot_token(0, present=True)
+    h.token(0, present=True)
     h.clock.t += 0.5
-    h.core.on_robot_token(1, present=True)
-    h.core.on_robot_token(1, present=True)  # twice: one join
+    h.token(1, present=True)
+    h.token(1, present=True)  # twice: one join
     assert h.look(0, 1)[1]["code"] == "not_started"
     assert h.events() == []  # nothing written before the start
     h.clock.t += 1.5
@@ -181,13 +192,16 @@ def test_scheduler_ends_moves_on_time(make: Callable[..., Harness]) -> None:
 
 
 def test_a_kill_mid_move_is_a_crash_and_the_robot_is_told(make: Callable[..., Harness]) -> None:
-    h = make()
-    h.core.on_robot_token(0, present=True)
+    h = make(unreachable_s=1.0)  # grace 0.75 s
+    h.token(0, present=True)
     h.control("start")
     h.look(0, 4)
     h.move(0, 5, [0.0, 0.0, 4.0], look_msg_id=4)
-    h.clock.t += 1.0
-    h.core.on_robot_token(0, present=False)
+    h.clock.t += 0.25
+    h.token(0, present=False)  # unreachable: it crashes if its token is not back within the grace
+    assert "crash" not in [e["kind"] for e in h.events()]
+    h.clock.t += 0.75  # the default grace, 7.5 s, is past: the crash is at its end, 0.75 s later
+    h.tick()
     crash = h.events()[-1]
     assert crash["kind"] == "crash"
     assert crash["cause"] == "killed"
@@ -201,14 +215,17 @@ def test_the_world_tells_the_robots_to_start_and_stop_and_tokens_vanishing_after
     make: Callable[..., Harness],
 ) -> None:
     h = make()
-    h.core.on_robot_token(0, present=True)
+    h.token(0, present=True)
     h.control("start")
     assert h.sink.controls == [{"v": 1, "type": "control", "command": "start"}]
-    h.core.on_robot_token(1, present=False)
+    h.token(1, present=False)
+    h.clock.t += 7.5  # the default grace: 10 s less the lease, 2.5 s
+    h.tick()
     assert h.events()[-1]["kind"] == "crash"
+    h.token(2, present=False)  # within its grace when the run stops: robots leaving, no crash
     h.control("stop", reason="stopped")
     assert h.sink.controls[-1] == {"v": 1, "type": "control", "command": "stop"}
-    h.core.on_robot_token(0, present=False)
+    h.token(0, present=False)
     assert [e["kind"] for e in h.events()].count("crash") == 1
 
 
@@ -240,8 +257,8 @@ def test_stop_writes_run_end_and_refuses_everything_after(make: Callable[..., Ha
 def test_unknown_robot_token_is_rejected(make: Callable[..., Harness]) -> None:
     h = make()
     h.control("start")
-    h.core.on_robot_token(9, present=True)
-    h.core.on_robot_token(None, present=True)
+    h.token(9, present=True)
+    h.token(None, present=True)
     rejected = [e for e in h.events() if e["kind"] == "rejected"]
     assert [(r["robot_id"], r["code"], r["request"]) for r in rejected] == [
         (None, "unknown_robot", "alive"),
@@ -252,7 +269,7 @@ def test_unknown_robot_token_is_rejected(make: Callable[..., Harness]) -> None:
 
 def scripted_run(tmp_path: Path, *, log_in_thread: bool) -> bytes:
     h = Harness(tmp_path, log_in_thread=log_in_thread, truncation="random", crashes=(CrashSpec(robot_id=2, at_s=0.7),))
-    h.core.on_robot_token(0, present=True)
+    h.token(0, present=True)
     h.control("start")
     for i in range(6):
         k = i % 3
@@ -403,3 +420,102 @@ def test_the_status_diameter_is_the_live_robots_one(make: Callable[..., Harness]
     assert ok
     assert status["alive"] == [True, False, True]
     assert status["diameter"] == pytest.approx(5.0)
+
+
+def test_a_robot_back_within_the_grace_just_goes_on(make: Callable[..., Harness]) -> None:
+    h = make(unreachable_s=2.0)  # lease 0.5 s, grace 1.5 s
+    h.token(1, present=True)
+    h.control("start")
+    h.token(1, present=False)
+    assert h.tick() == pytest.approx(MAX_WAIT_S)
+    h.clock.t += 1.4
+    assert h.tick() == pytest.approx(0.1)  # the grace's end is the next thing due
+    assert h.control("status")[1]["unreachable"] == [1]
+    h.token(1, present=True)
+    h.clock.t += 5.0
+    h.tick()
+    (back,) = [e for e in h.events() if e["kind"] == "rejoin"]
+    assert (back["robot_id"], back["away_s"], back["crashed"]) == (1, pytest.approx(1.4), False)
+    assert not [e for e in h.events() if e["kind"] == "crash"]
+    assert h.look(1, 7)[0] is True
+    assert h.control("status")[1]["unreachable"] == []
+
+
+def test_a_robot_unreachable_past_the_grace_crashes_then_and_stays_crashed(make: Callable[..., Harness]) -> None:
+    h = make(unreachable_s=2.0)
+    h.token(1, present=True)
+    h.control("start")
+    h.look(1, 3)
+    h.move(1, 4, [-4.0, 0.0, 0.0], look_msg_id=3)  # 2 s at speed 2
+    h.clock.t += 0.2
+    h.token(1, present=False)
+    h.clock.t += 3.0  # the crash came due 1.5 s after the token went, mid-move; the look below comes later
+    ok, refused = h.look(1, 5)
+    assert not ok
+    assert refused["code"] == "crashed"
+    (crash,) = [e for e in h.events() if e["kind"] == "crash"]
+    assert crash["t_s"] == pytest.approx(1.7)
+    assert (crash["robot_id"], crash["cause"], crash["mid_move"]) == (1, "killed", True)
+    assert crash["pos"] == pytest.approx([10.0 - 2.0 * 1.7, 0.0, 0.0])
+    assert h.sink.move_ends == [(1, {"v": 1, "type": "move_end", "robot_id": 1, "msg_id": 4, "crashed": True})]
+    h.token(1, present=True)  # its process comes back: it tried, and stays crashed
+    ok, refused = h.look(1, 6)
+    assert (ok, refused["code"]) == (False, "crashed")
+    events = h.events()
+    (back,) = [e for e in events if e["kind"] == "rejoin"]
+    assert (back["robot_id"], back["away_s"], back["crashed"]) == (1, pytest.approx(3.0), True)
+    refusals = [e for e in events if e["kind"] == "rejected" and e["robot_id"] == 1]
+    assert [r["code"] for r in refusals] == ["crashed", "crashed"]
+    assert h.control("status")[1]["rejected"] == 2
+
+
+class BlockingSink(Sink):
+    """A sink whose ``move_end`` put hangs until released, as a BLOCK put on a congested link does."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.release = threading.Event()
+        self.entered = threading.Event()
+
+    def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
+        self.entered.set()
+        assert self.release.wait(30.0)
+        super().move_end(robot_id, msg_id, crashed=crashed)
+
+
+def test_a_stalled_publication_stalls_no_request_and_the_order_is_kept(tmp_path: Path) -> None:
+    sink = BlockingSink()
+    clock = Clock()
+    config = RunConfig(run_id="stall", seed=1, positions=POSITIONS, delta=1.0, speed=2.0)
+    core = WorldCore(config, out_dir=tmp_path, sink=sink, clock=clock)
+    replies: list[tuple[bool, bytes]] = []
+
+    def respond(ok: bool, data: bytes) -> None:
+        replies.append((ok, data))
+
+    try:
+        core.handle_control(messages.encode("control", command="start"), respond)
+        for k in range(3):  # three null moves: three move_ends, the first one stalls the sender
+            core.handle_look(k, messages.encode("look", robot_id=k, msg_id=10 + k), respond)
+            move = messages.encode(
+                "move", robot_id=k, msg_id=20 + k, look_msg_id=10 + k, displacement=[0.0, 0.0, 0.0], case="t"
+            )
+            core.handle_move(k, move, respond)
+        assert sink.entered.wait(10.0)
+        served = threading.Event()
+
+        def look_again() -> None:
+            core.handle_look(0, messages.encode("look", robot_id=0, msg_id=30), respond)
+            served.set()
+
+        threading.Thread(target=look_again, daemon=True).start()
+        assert served.wait(10.0), "a Look waited for a stalled publication"
+        assert sink.move_ends == []
+        sink.release.set()
+        core.flush_publications()
+        assert [(k, m["msg_id"]) for k, m in sink.move_ends] == [(0, 20), (1, 21), (2, 22)]
+        assert all(ok for ok, _ in replies)
+    finally:
+        sink.release.set()
+        core.shutdown()
+    assert sink.controls[-1]["command"] == "stop"  # sent before shutdown returned
