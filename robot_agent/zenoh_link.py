@@ -2,7 +2,10 @@
 
 Declares, in this order: the ``control`` subscriber (start, stop: published
 by the world), the ``move_end`` subscriber on the robot's own key, a
-liveliness subscriber on the world's token (the world gone means stop), the
+liveliness subscriber on the world's token (the world gone for
+:data:`WORLD_GONE_S` means stop: a robot that was frozen, or cut off, sees
+every token vanish when its session reconnects, and the world's comes back
+at once), the
 telemetry publisher, and last the robot's liveliness token, which tells the
 orchestrator it is ready. Looks and Moves are queries on the robot's own keys
 (``keys.look(k)``, ``keys.move(k)``): with access control on, the router lets
@@ -29,6 +32,11 @@ from robot_agent.link import Accepted, LookReply, MoveReply, NoReply, Refusal, S
 log = logging.getLogger(__name__)
 
 _KEEP_MOVE_ENDS = 16
+WORLD_GONE_S = 2.0
+"""How long the world's token must stay gone before the robot stops. A robot frozen past its lease
+(SIGSTOP) finds its session closed when it resumes: the session reconnects at once and every token,
+the world's too, vanishes and comes back; stopping at the first DELETE would make a robot that is
+merely slow leave the run."""
 
 
 def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refusal | NoReply:
@@ -59,6 +67,8 @@ class ZenohWorldLink:
         self._started = threading.Event()
         self._cond = threading.Condition()
         self._ended: OrderedDict[int, None] = OrderedDict()
+        self._world_seen = 0  # bumped by every sign of the world's token (and by close, to cancel a wait)
+        self._world_timer: threading.Timer | None = None
         # Round trips (seconds) of every answered Look and Move query, for benchmarks.
         self.look_rtt_s: array[float] = array("d")
         self.move_rtt_s: array[float] = array("d")
@@ -99,9 +109,23 @@ class ZenohWorldLink:
             self._cond.notify_all()
 
     def _on_world_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            log.info("robot %d: the world is gone; stopping", self._robot_id)
-            self.request_stop()
+        with self._cond:
+            self._world_seen += 1
+            if sample.kind != zenoh.SampleKind.DELETE:
+                return
+            seen = self._world_seen
+            timer = threading.Timer(WORLD_GONE_S, self._world_gone, args=(seen,))
+            timer.daemon = True
+            self._world_timer = timer
+        timer.start()
+
+    def _world_gone(self, seen: int) -> None:
+        """The world's token vanished ``WORLD_GONE_S`` ago: stop, unless it came back since."""
+        with self._cond:
+            if self._world_seen != seen:
+                return
+        log.info("robot %d: the world is gone; stopping", self._robot_id)
+        self.request_stop()
 
     # -- WorldLink -----------------------------------------------------------------
     def request_stop(self) -> None:
@@ -190,6 +214,10 @@ class ZenohWorldLink:
 
     def close(self) -> None:
         """Undeclare the token first (the robot is leaving), then everything else."""
+        with self._cond:
+            self._world_seen += 1
+            if self._world_timer is not None:
+                self._world_timer.cancel()
         entities: list[Any] = [self._token, self._telemetry, *self._subs]
         for entity in entities:
             try:
