@@ -13,6 +13,7 @@ robot k its own keys and nothing else (``transport/security.py``):
     gather3d/run/<run_id>/world/claim           queryable (world): a robot id for a robot host (claimant asks)
     gather3d/run/<run_id>/control               publication (world -> robots): start, stop
     gather3d/run/<run_id>/observer/alive        liveliness token of the observer (subscribed, recording open)
+    gather3d/run/<run_id>/orchestrator/alive    liveliness token of gather3d run (gone: the run lost its steering)
     gather3d/run/<run_id>/robot/<id>/look       queryable (world): robot <id>'s Look
     gather3d/run/<run_id>/robot/<id>/move       queryable (world): robot <id>'s Move request
     gather3d/run/<run_id>/robot/<id>/move_end   publication (world -> robot <id>): its move ended
@@ -94,6 +95,10 @@ class RunKeys:
     @property
     def observer_alive(self) -> str:
         return f"{self.prefix}/observer/alive"
+
+    @property
+    def orchestrator_alive(self) -> str:
+        return f"{self.prefix}/orchestrator/alive"
 
     @property
     def control(self) -> str:

@@ -13,7 +13,12 @@ every one has declared its liveliness token, starts the run, shows progress,
 and stops when the world reports the swarm gathered (and no planned crash is
 pending) or at the time limit. Then it stops the world (which tells the robots
 to stop) and SIGTERMs then SIGKILLs whatever is left; a signal takes the same
-path. ``OUT/summary.json`` is computed from the world's event log.
+path. ``OUT/summary.json`` is computed from the world's event log. Its session
+holds the liveliness token ``keys.orchestrator_alive``: if this process is
+killed (``kill -9``, the embedded router with it) the world sees the token, or
+its parent, go and ends the run itself (``run_end.reason``
+``orchestrator_lost``, the robots leaving then no crashes); ``gather3d report
+OUT`` then rebuilds the summary from the log.
 """
 
 from __future__ import annotations
@@ -111,6 +116,8 @@ class RunDriver:
 
                 own = open_session(as_("orchestrator"))
                 try:
+                    # Its going (this process killed, the router with it) ends the run as orchestrator_lost.
+                    own.liveliness().declare_token(self.keys.orchestrator_alive)
                     client = WorldClient(own, keys=self.keys, n_robots=self.config.n_robots)
                     self.observer = ObserverLauncher(own, keys=self.keys) if self.with_observer else None
                     group = ProcessGroup(self.out)

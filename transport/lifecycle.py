@@ -37,12 +37,21 @@ def add_lifetime_arg(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def stop_event(*, watch_parent: bool = True) -> threading.Event:
-    """An event set on SIGINT, SIGTERM or (when ``watch_parent``) the parent's death.
+class StopEvent(threading.Event):
+    """Set when the process must stop; :attr:`parent_gone` says it was because its parent died."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.parent_gone = False
+
+
+def stop_event(*, watch_parent: bool = True) -> StopEvent:
+    """An event set on SIGINT, SIGTERM or (when ``watch_parent``) the parent's death (then with
+    :attr:`StopEvent.parent_gone`: a world tells its run's end from a stop that way).
 
     Call it from the main thread (signal handlers can only be installed there).
     """
-    stop = threading.Event()
+    stop = StopEvent()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
@@ -56,6 +65,7 @@ def stop_event(*, watch_parent: bool = True) -> threading.Event:
             while not stop.wait(PARENT_POLL_S):
                 if os.getppid() != parent_pid:
                     log.warning("parent process %d is gone: stopping", parent_pid)
+                    stop.parent_gone = True
                     stop.set()
 
         threading.Thread(target=watch, name="parent-watch", daemon=True).start()

@@ -252,14 +252,15 @@ def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()
 
     - world: serves queries on ``world/control`` and every robot's look and
       move; puts ``world/state``, ``world/events``, ``control`` and each
-      robot's ``move_end``; its token ``world/alive``; watches robots' tokens.
+      robot's ``move_end``; its token ``world/alive``; watches robots' tokens and the orchestrator's.
     - robot K: queries its own look and move (and gets the replies);
       subscribes to ``control`` and its own ``move_end``; puts its own
       telemetry; its own token; watches ``world/alive``.
     - observer: subscribes to ``world/events``, ``world/state`` and every
       robot's telemetry; its token ``observer/alive``; watches ``world/alive``.
     - orchestrator: queries ``world/control``, ``world/config`` and
-      ``world/log``; watches the world's, the robots' and the observer's tokens.
+      ``world/log``; its token ``orchestrator/alive``; watches the world's, the
+      robots' and the observer's tokens.
     - observer: also queries ``world/config``.
     - claimant (a robot host): queries ``world/claim``; watches ``world/alive``.
     - router (another router of the run, logged in as ``router`` or known by
@@ -286,10 +287,11 @@ def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()
     acl.allow([WORLD], "world/publish", ["put"], "ingress", world_puts)
     acl.allow([WORLD], "world/subscribers", ["declare_subscriber"], "egress", world_puts)
     acl.allow([WORLD], "world/token", ["liveliness_token"], "ingress", [keys.world_alive])
-    acl.watch([WORLD], "world/watch", [keys.robot_alive_pattern])
+    acl.watch([WORLD], "world/watch", [keys.robot_alive_pattern, keys.orchestrator_alive])
     acl.allow([OBSERVER], "observer/subscribe", ["declare_subscriber"], "ingress", observed)
     acl.allow([OBSERVER], "observer/receive", ["put"], "egress", observed)
     acl.allow([OBSERVER], "observer/token", ["liveliness_token"], "ingress", [keys.observer_alive])
+    acl.allow([ORCHESTRATOR], "orchestrator/token", ["liveliness_token"], "ingress", [keys.orchestrator_alive])
     asked = [keys.world_control, keys.world_config, keys.world_log]
     acl.allow([ORCHESTRATOR], "orchestrator/ask", ["query"], "ingress", asked)
     acl.allow([ORCHESTRATOR], "orchestrator/answers", ["reply"], "egress", asked)

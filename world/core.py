@@ -303,6 +303,17 @@ class WorldCore:
                 self._vanished_at[robot_id] = now
                 self.wake.notify_all()  # the scheduler wakes when the grace runs out
 
+    def on_orchestrator_token(self, *, present: bool) -> None:
+        """The orchestrator's liveliness token (``gather3d run``'s) vanished: the run has lost its steering
+        (``kill -9`` of ``gather3d run``, which also hosted the router): it ends at once, reason
+        ``orchestrator_lost``; robots leaving from then on, or unreachable then, are no crashes."""
+        if present:
+            return
+        with self.lock:
+            if not self.closed:
+                log.warning("the orchestrator is gone: the run ends (orchestrator_lost)")
+                self._end(self._now(), reason="orchestrator_lost")
+
     def tick(self) -> float:
         """Scheduler step (lock held by the caller): process what fell due.
 

@@ -5,9 +5,10 @@ each for every robot's own key: the robot is the one its key names, see
 :func:`gather3d.keys.parse_robot_id`) and ``keys.world_control``, the
 publishers (``move_end`` per robot and ``keys.control`` with congestion
 control BLOCK; ``keys.world_events`` with DROP, and only while someone subscribes), a
-liveliness subscriber on ``keys.robot_alive_pattern`` (joins and crashes),
-then the world's own liveliness token ``keys.world_alive``: the sign it is
-ready. With access control on (``transport/security.py``) only the world may
+liveliness subscriber on ``keys.robot_alive_pattern`` (joins and crashes) and
+one on ``keys.orchestrator_alive`` (``gather3d run`` gone: the run ends,
+``orchestrator_lost``), then the world's own liveliness token
+``keys.world_alive``: the sign it is ready. With access control on (``transport/security.py``) only the world may
 declare these queryables and publish on these keys, and robot k may ask
 only on its own keys.
 
@@ -21,7 +22,7 @@ serving the log for up to ``--linger`` seconds (until it has been read to its
 end), robots already gone: ``gather3d drive`` reads it from another host.
 ``--lifetime own`` makes the process independent of its parent (started from a
 login shell, a container); ``parent`` (the default, for ``gather3d run``'s
-children) stops it when its parent dies.
+children) stops it when its parent dies, the run's end being ``orchestrator_lost``.
 
 Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on
 :attr:`WorldCore.wake` until the next move end, planned crash or state tick;
@@ -49,7 +50,7 @@ from gather3d.config import RunConfig
 from gather3d.errors import Gather3dError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.keys import RunKeys
-from transport.lifecycle import add_lifetime_arg, stop_event
+from transport.lifecycle import StopEvent, add_lifetime_arg, stop_event
 from transport.security import RunSecrets
 from transport.session import add_session_args, open_session, spec_from_args
 from world.core import Respond, WorldCore
@@ -178,7 +179,7 @@ def run(
     core: WorldCore,
     session: zenoh.Session,
     keys: RunKeys,
-    stop: threading.Event,
+    stop: StopEvent,
     *,
     desk: ClaimDesk,
     events_path: Path,
@@ -195,6 +196,9 @@ def run(
             desk.joined(robot_id)
         core.on_robot_token(robot_id, present=present)
 
+    def on_orchestrator(sample: zenoh.Sample) -> None:
+        core.on_orchestrator_token(present=sample.kind != zenoh.SampleKind.DELETE)
+
     def serve_log(payload: bytes) -> tuple[bool, bytes]:
         ok, reply = log_chunk(events_path, payload, complete=core.closed)
         if ok and messages.decode(reply)["complete"]:
@@ -208,6 +212,7 @@ def run(
         session.declare_queryable(keys.move_pattern, _serve_robot(keys, n, core.handle_move)),
         session.declare_queryable(keys.claim, _serve(_serve_fixed(desk.handle))),
         session.liveliness().declare_subscriber(keys.robot_alive_pattern, on_token, history=True),
+        session.liveliness().declare_subscriber(keys.orchestrator_alive, on_orchestrator, history=True),
     ]
     for_everyone: list[Any] = [
         session.declare_queryable(keys.world_control, _serve(core.handle_control)),
@@ -222,7 +227,8 @@ def run(
         while not stop.is_set() and not core.stop_requested.is_set():
             stop.wait(0.2)
     finally:
-        core.shutdown(reason="stopped")  # no-op when a stop command already ended the run
+        # A no-op when the run already ended (a stop command, the orchestrator's token gone).
+        core.shutdown(reason="orchestrator_lost" if stop.parent_gone else "stopped")
         scheduler.join(timeout=5.0)
         token.undeclare()  # the robots still running see the world go
         for d in robot_facing:

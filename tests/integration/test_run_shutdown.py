@@ -26,7 +26,9 @@ from run_helpers import (
 )
 
 from gather3d import messages
+from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
+from gather3d.metrics import summarize
 from transport.session import SessionSpec, open_session
 
 pytestmark = pytest.mark.integration
@@ -157,5 +159,17 @@ def test_children_stop_by_themselves_when_gather3d_run_is_killed(spawn: Callable
         for pid in pids.values():
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-    assert run.events()[-1]["kind"] == "run_end"
-    assert run.events()[-1]["reason"] == "stopped"
+    # The world saw the orchestrator go (its token, with the router it hosted): the run ends as such,
+    # and the robots leaving then are no crashes.
+    events = run.events()
+    assert events[-1]["kind"] == "run_end"
+    assert events[-1]["reason"] == "orchestrator_lost"
+    assert all(events[-1]["alive"])
+    assert [e for e in events if e["kind"] == "crash"] == []
+    assert not (run.out / "summary.json").exists()  # nobody was left to write it: it is rebuilt from the log
+    assert summarize(read_events(run.out / EVENTS_FILE))["end_reason"] == "orchestrator_lost"
+    report = spawn(["-m", "orchestrator", "report", str(run.out)], name="report")
+    assert report.proc.wait(timeout=120) == 0, report.output()
+    text = (run.out / "report.md").read_text()
+    assert "| end | orchestrator_lost |" in text
+    assert "| crashed robots | 0 |" in text

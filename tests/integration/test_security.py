@@ -238,6 +238,9 @@ def test_liveliness_tokens_reach_their_watchers_with_history_and_deletes(run: Se
     assert watch(run, orchestrator, KEYS.observer_alive).wait_for(KEYS.observer_alive)
     orchestrator_watch = watch(run, orchestrator, KEYS.robot_alive_pattern)
     assert orchestrator_watch.wait_for(KEYS.robot_alive(2))
+    steering = watch(run, world, KEYS.orchestrator_alive)  # the world ends the run when it goes
+    token(run, orchestrator, KEYS.orchestrator_alive)
+    assert steering.wait_for(KEYS.orchestrator_alive)
 
     robot.close()  # as a crash would: the token goes with the session
     assert world_watch.wait_for(KEYS.robot_alive(2), delete=True)

@@ -255,7 +255,7 @@ def test_bad_messages_get_errors_are_logged_and_change_nothing(start_world: Call
 def test_a_killed_robot_process_is_a_crash_mid_move(
     start_world: Callable[..., World], spawn: Callable[..., Child], router: Router
 ) -> None:
-    world = start_world(speed=0.5)
+    world = start_world(speed=0.5, unreachable_s=1.0)  # the crash 0.75 s after the token goes
     holder = spawn(["-c", TOKEN_HOLDER, router.endpoint, world.keys.run_id, "0"], name="robot0")
     wait_token(router.session, world.keys.robot_alive(0), child=holder)
     wait_for(lambda: world.control("status")[1]["joined"][0], what="robot 0 joined")
@@ -278,6 +278,26 @@ def test_a_killed_robot_process_is_a_crash_mid_move(
     assert status["crashed"] == [True, False, False]
     assert status["moving"] == [False, False, False]
     assert status["positions"][0] == crash["pos"]
+
+
+def test_the_orchestrator_gone_ends_the_run_and_robots_leaving_then_are_no_crashes(
+    start_world: Callable[..., World], spawn: Callable[..., Child], router: Router
+) -> None:
+    world = start_world()
+    steering = router.session.liveliness().declare_token(world.keys.orchestrator_alive)
+    holder = spawn(["-c", TOKEN_HOLDER, router.endpoint, world.keys.run_id, "1"], name="robot1")
+    wait_for(lambda: world.control("status")[1]["joined"][1], what="robot 1 joined")
+    assert world.control("start")[0]
+    holder.signal_group(signal.SIGKILL)  # unreachable: within its grace (7.5 s) when the orchestrator goes
+    wait_for(lambda: world.control("status")[1]["unreachable"] == [1], what="robot 1 unreachable")
+    steering.undeclare()
+    assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
+    events = world.events()
+    assert events[-1]["kind"] == "run_end"
+    assert events[-1]["reason"] == "orchestrator_lost"
+    assert events[-1]["alive"] == [True, True, True]
+    assert world.kinds("crash") == []
+    assert "the orchestrator is gone" in world.child.output()
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
