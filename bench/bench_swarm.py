@@ -17,7 +17,7 @@ Beside the swarm a prober process alternates a real Look and a bare query:
   0, and robot 0's own keys are the only Look key the access control lets a
   robot ask. It starts once the swarm has gathered (or half-way through the
   window), and robot 0's own process is frozen (SIGSTOP, for at most 4 s,
-  inside the Zenoh lease) while it probes, so that the prober is robot 0
+  well within the run's ``--unreachable-s``, 10 s) while it probes, so that the prober is robot 0
   alone (otherwise, with 100 robots not yet gathered, most of its Looks were
   refused ``moving``: robot 0's process was mid-move).
 - the bare query goes to an echo server process that answers at once with a
@@ -167,7 +167,7 @@ def bench_one(
         wait_event(out / EVENTS_FILE, run, window_s / 2.0, "gathered")
         # Robot 0's own process is frozen (SIGSTOP) while the prober is robot 0, so that the two do not
         # take turns (a Look of one refused "moving" while the other's move runs); for at most 4 s,
-        # well inside the Zenoh lease after which a silent robot counts as crashed.
+        # well within the run's unreachable_s (10 s) after which a silent robot counts as crashed.
         probe_s = min(4.0, max(1.0, window_s - (time.monotonic() - t_start) - 1.5))
         robot_0 = pids["robot-0"]
         os.kill(robot_0, signal.SIGSTOP)
