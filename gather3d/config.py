@@ -53,7 +53,9 @@ def crash_grace_s(unreachable_s: float) -> float:
     return unreachable_s - lease_s_for(unreachable_s)
 
 
-def _unreachable(name: str, value: Any) -> None:
+def check_unreachable_s(name: str, value: Any) -> None:
+    """``value`` is a threshold a run accepts (:data:`MIN_UNREACHABLE_S` to :data:`MAX_UNREACHABLE_S`);
+    ConfigError naming ``name`` otherwise."""
     value = _number(name, value)
     if not (math.isfinite(value) and MIN_UNREACHABLE_S <= value <= MAX_UNREACHABLE_S):
         raise ConfigError(f"{name} must be a number of seconds in [{MIN_UNREACHABLE_S:g}, {MAX_UNREACHABLE_S:g}], "
@@ -200,7 +202,7 @@ class RunConfig:
             raise ConfigError(f"scheduler must be one of {', '.join(SCHEDULERS)}, got {self.scheduler!r}")
         if self.engine == "zenoh" and self.scheduler != "async":
             raise ConfigError(f"scheduler {self.scheduler} needs the sim engine (the zenoh engine is async by nature)")
-        _unreachable("unreachable_s", self.unreachable_s)
+        check_unreachable_s("unreachable_s", self.unreachable_s)
         for c in self.crashes:
             if c.robot_id >= len(self.positions):
                 raise ConfigError(f"crash robot_id {c.robot_id} is not a robot (there are {len(self.positions)})")

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import DEFAULT_UNREACHABLE_S, ClockSpec, CrashSpec, RunConfig
+from gather3d.config import DEFAULT_UNREACHABLE_S, ClockSpec, CrashSpec, RunConfig, check_unreachable_s
 from gather3d.errors import ConfigError
 from gather3d.geometry import Array, diameter
 from gather3d.messages import MAX_COORDINATE
@@ -265,6 +265,7 @@ def resolve(req: RunRequest) -> RunConfig:
     if not (math.isfinite(speed) and speed > 0.0):
         raise ConfigError(f"--speed must be a finite number > 0, got {speed!r}")
     horizon_s = size / speed
+    check_unreachable_s("--unreachable-s", req.unreachable_s)
     if req.crash is not None:
         if file_crashes:  # two plans for one run: neither may silently win
             raise ConfigError(

@@ -161,6 +161,16 @@ def test_a_bad_delta_is_named_as_the_option(tmp_path: Path) -> None:
     assert not (tmp_path / "r").exists()
 
 
+def test_a_bad_unreachable_threshold_is_named_as_the_option_for_run_and_world(tmp_path: Path) -> None:
+    for value in ("0.5", "nan", "1e9"):
+        result = gather3d("run", "-n", "3", "--unreachable-s", value, "--out", "r", cwd=tmp_path)
+        refused(result, says="--unreachable-s must be a number of seconds in [1, 3600]")
+        result = gather3d("world", "-n", "3", "--unreachable-s", value, "--out", "w", cwd=tmp_path)
+        refused(result, says="--unreachable-s must be a number of seconds in [1, 3600]")
+    assert not (tmp_path / "r").exists()
+    assert not (tmp_path / "w").exists()
+
+
 def test_a_scenario_too_wide_for_the_protocol_is_refused_up_front_with_the_limit(tmp_path: Path) -> None:
     # 1e12 used to be accepted and then end a sim run in a RuntimeError (a robot's move beyond the
     # protocol's coordinate limit); 1e200 was called "too far apart for a float", which it is not.

@@ -196,3 +196,15 @@ def test_progress_refreshes_one_line_on_a_terminal() -> None:
     quiet = io.StringIO()
     Progress(quiet, enabled=False).show("nothing")
     assert quiet.getvalue() == ""
+
+
+def test_the_unreachable_threshold_goes_into_the_config_and_a_rerun_keeps_it(tmp_path: Path) -> None:
+    config = resolve(RunRequest(robots=3, scenario="ball", unreachable_s=4.0))
+    assert config.unreachable_s == 4.0
+    assert resolve(RunRequest(robots=3, scenario="ball")).unreachable_s == 10.0
+    config.save(tmp_path / "config.json")
+    assert RunConfig.load(tmp_path / "config.json").unreachable_s == 4.0
+    parser = cli.build_parser()
+    rerun = parser.parse_args(["run", "--config", str(tmp_path / "config.json"), "--unreachable-s", "5"])
+    with pytest.raises(ConfigError, match="--unreachable-s cannot change it"):
+        rerun.func(rerun)
