@@ -100,6 +100,7 @@ class RunDriver:
         self.progress = progress
         self.abort = threading.Event()
         self.outcome = Outcome()
+        self._steering: Any = None  # the orchestrator's liveliness token (keys.orchestrator_alive)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.outcome.interrupted = True
@@ -116,8 +117,9 @@ class RunDriver:
 
                 own = open_session(as_("orchestrator"))
                 try:
-                    # Its going (this process killed, the router with it) ends the run as orchestrator_lost.
-                    own.liveliness().declare_token(self.keys.orchestrator_alive)
+                    # Its going (this process killed, the router with it) ends the run as orchestrator_lost;
+                    # held until the session closes, after the world was stopped.
+                    self._steering = own.liveliness().declare_token(self.keys.orchestrator_alive)
                     client = WorldClient(own, keys=self.keys, n_robots=self.config.n_robots)
                     self.observer = ObserverLauncher(own, keys=self.keys) if self.with_observer else None
                     group = ProcessGroup(self.out)

@@ -17,6 +17,8 @@ and written by the log's own thread (:mod:`world.logwriter`): Zenoh delivers
 a reply when the queryable's callback returns, so a handler returns as soon
 as it can. For the same reason a very short move's ``move_end`` (and a null
 move's, published at once) may reach the robot before its ``move_ack``.
+Publications are queued too, in order, and sent by their own thread
+(:mod:`world.outbox`): no put waits on a congested link under the lock.
 
 Times: the model runs on seconds since this core was built (never negative);
 events and replies carry ``t_s`` = seconds since the ``start`` command. Events
@@ -83,10 +85,10 @@ class Sink(Protocol):
     live: bool
 
     def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
-        """Tell robot ``robot_id`` its move ``msg_id`` ended (``crashed``: it crashed in it); never dropped."""
+        """Tell robot ``robot_id`` its move ``msg_id`` ended (``crashed``: it crashed in it); congestion BLOCK."""
 
     def control(self, command: str) -> None:
-        """Tell the robots ``start`` or ``stop``; never dropped."""
+        """Tell the robots ``start`` or ``stop``; congestion BLOCK."""
 
     def event(self, event: dict[str, Any]) -> None:
         """Publish one event-log line as written (may be dropped)."""
@@ -429,6 +431,8 @@ class WorldCore:
 
     def _next_unreachable(self) -> tuple[float | None, int]:
         """When the next live, unreachable robot's grace runs out, and which robot (None: none pending)."""
+        if not self._vanished_at:  # the usual case, on every request: nothing to copy
+            return None, -1
         alive = self.model.alive
         pending = [(t + self._grace_s, k) for k, t in self._vanished_at.items() if alive[k]]
         if not pending:
