@@ -200,11 +200,12 @@ class SwarmRecorder:
             # The last decision's parts (robot, top plane, target) sit on the gathering point too:
             # cleared, so that one label is left there, not several written over each other.
             self.rec.log("world/decision", rr.Clear(recursive=True))
-        if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
+        if kind in ("run_start", "crash", "rejected", "rejoin", "gathered", "run_end"):
             text = _describe(event)
             if len(text) > MAX_TEXT_CHARS:  # a rejection's reason quotes what was refused
                 text = f"{text[: MAX_TEXT_CHARS - 3]}..."
-            self.rec.log("events", rr.TextLog(text, level="WARN" if kind in ("crash", "rejected") else "INFO"))
+            level = "WARN" if kind in ("crash", "rejected", "rejoin") else "INFO"
+            self.rec.log("events", rr.TextLog(text, level=level))
         return change
 
     def _log_robots(self) -> None:
@@ -375,6 +376,9 @@ def _describe(event: Event) -> str:
         return f"robot {event.get('robot_id')} crashed{where} ({event.get('cause')}) at {_fmt(event.get('pos'))}"
     if kind == "rejected":
         return f"rejected a message from robot {event.get('robot_id')}: {event.get('code')}: {event.get('reason')}"
+    if kind == "rejoin":
+        how = "stays crashed" if event.get("crashed") else "goes on"
+        return f"robot {event.get('robot_id')} is back after {float(event.get('away_s') or 0.0):.3g} s: {how}"
     if kind == "gathered":
         return f"gathered at {_fmt(event.get('point'))}"
     if kind == "run_end":

@@ -142,3 +142,11 @@ def test_at_the_gathering_the_last_decision_is_cleared_so_one_label_is_left_ther
     assert sim.config.n_robots <= MAX_SHOWN_IDS
     shown = rrd_rows(sim.run_dir / "recording.rrd", "/world/robots", "Points3D:show_labels")
     assert [v for _, v in shown] == [[True]]
+
+
+def test_a_robot_back_is_described_in_the_recordings_event_text() -> None:
+    from observer.recording import _describe
+
+    back = {"seq": 9, "t_s": 2.0, "kind": "rejoin", "robot_id": 3, "away_s": 1.25, "crashed": False}
+    assert _describe(back) == "robot 3 is back after 1.25 s: goes on"
+    assert _describe({**back, "away_s": 12.0, "crashed": True}) == "robot 3 is back after 12 s: stays crashed"
