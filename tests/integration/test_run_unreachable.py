@@ -65,8 +65,10 @@ def _first_move(run: Run, robot_id: int) -> None:
              what=f"robot {robot_id}'s first move")  # fmt: skip
 
 
-def _rejoins(run: Run) -> list[dict[str, Any]]:
-    return run.kinds("rejoin")
+def _rejoins(run: Run, robot_id: int = FROZEN) -> list[dict[str, Any]]:
+    """Robot ``robot_id``'s ``rejoin`` events. (On a loaded machine another robot's session may miss its
+    lease too, and come back within the grace: a slow robot, no crash.)"""
+    return [e for e in run.kinds("rejoin") if e["robot_id"] == robot_id]
 
 
 def test_a_robot_frozen_below_the_threshold_just_goes_on(spawn: Callable[..., Child], tmp_path: Path) -> None:
@@ -74,15 +76,16 @@ def test_a_robot_frozen_below_the_threshold_just_goes_on(spawn: Callable[..., Ch
     with attached(run) as (session, keys):
         _first_move(run, FROZEN)
         pid = run.pids()[f"robot-{FROZEN}"]
+        before = len(_rejoins(run))
         os.kill(pid, signal.SIGSTOP)
         try:
             _wait_unreachable(session, keys, FROZEN)  # its lease ran out: the router dropped its token
         finally:
             os.kill(pid, signal.SIGCONT)
-        wait_for(lambda: _rejoins(run), timeout_s=20.0, what="robot 2's token back")
+        wait_for(lambda: len(_rejoins(run)) > before, timeout_s=20.0, what="robot 2's token back")
     s = assert_all_live_gathered(run)
-    (back,) = _rejoins(run)
-    assert (back["robot_id"], back["crashed"]) == (FROZEN, False)
+    back = _rejoins(run)[before]
+    assert back["crashed"] is False
     assert 0.0 < back["away_s"] < 3.0  # within the grace
     assert s["crashed"] == 0
     assert run.kinds("crash") == []
@@ -97,17 +100,18 @@ def test_a_robot_killed_and_restarted_below_the_threshold_just_goes_on(
         _first_move(run, FROZEN)
         pid = run.pids()[f"robot-{FROZEN}"]
         argv = Path(f"/proc/{pid}/cmdline").read_bytes().rstrip(b"\0").split(b"\0")
+        before = len(_rejoins(run))
         os.kill(pid, signal.SIGKILL)
         _wait_unreachable(session, keys, FROZEN)
         # The same robot again: the same spec and credentials, a new process (oblivious: nothing to restore).
         again = spawn([os.fsdecode(a) for a in argv], name="robot-again")
-        wait_for(lambda: _rejoins(run), timeout_s=30.0, what="the restarted robot's token")
+        wait_for(lambda: len(_rejoins(run)) > before, timeout_s=30.0, what="the restarted robot's token")
     code = run.wait()
     again.proc.wait(timeout=30.0)  # it stops when the world stops the run, as the others
     assert code == 0, run.child.output()
     s = assert_all_live_gathered(run)
-    (back,) = _rejoins(run)
-    assert (back["robot_id"], back["crashed"]) == (FROZEN, False)
+    back = _rejoins(run)[before]
+    assert back["crashed"] is False
     assert s["crashed"] == 0
     assert [e for e in run.kinds("look") if e["robot_id"] == FROZEN and e["t_s"] > back["t_s"]]
     assert again.proc.returncode == 0, again.output()
@@ -127,7 +131,7 @@ def test_a_robot_frozen_above_the_threshold_is_a_crash_and_stays_one(
         finally:
             os.kill(pid, signal.SIGCONT)
         assert not _status(session, keys)["alive"][FROZEN]
-        wait_for(lambda: _rejoins(run), timeout_s=30.0, what="robot 2's token back")
+        wait_for(lambda: [e for e in _rejoins(run) if e["crashed"]], timeout_s=30.0, what="robot 2's token back")
 
         def refused() -> list[dict[str, Any]]:
             return [e for e in run.kinds("rejected") if e["robot_id"] == FROZEN]
@@ -135,10 +139,10 @@ def test_a_robot_frozen_above_the_threshold_is_a_crash_and_stays_one(
         wait_for(refused, timeout_s=30.0, what="robot 2's refused request")
     s = assert_all_live_gathered(run)
     (crash,) = run.kinds("crash")
-    (back,) = _rejoins(run)
+    back, *again = [e for e in _rejoins(run) if e["t_s"] >= crash["t_s"]]
     assert (crash["robot_id"], crash["cause"]) == (FROZEN, "killed")
-    assert (back["robot_id"], back["crashed"]) == (FROZEN, True)
-    assert back["t_s"] > crash["t_s"]
+    assert back["crashed"] is True
+    assert all(e["crashed"] for e in again)  # once crashed, always (a later session glitch included)
     assert back["away_s"] > 3.0  # past the grace
     assert {r["code"] for r in refused()} == {"crashed"}
     assert s["rejected"]["crashed"] >= 1
