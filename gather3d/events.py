@@ -131,8 +131,8 @@ KINDS: tuple[Kind, ...] = (
             ("internal_errors", "int"),
         ),
     ),
-    # 11 is left for the world's restart (another change adds ``world_restarted``).
-    Kind("rejoin", 12, (("robot_id", "robot"), ("away_s", "time"), ("crashed", "bool"))),
+    # 13: main's ``world_restarted`` (from the world-restart change) took 12.
+    Kind("rejoin", 13, (("robot_id", "robot"), ("away_s", "time"), ("crashed", "bool"))),
 )
 """Every kind. ``run_end.reason``: ``gathered``, ``time_limit``, ``stopped``, ``orchestrator_lost``, ...;
 ``crash.cause``: ``plan`` or ``killed`` (unreachable for longer than the run's ``unreachable_s``);
