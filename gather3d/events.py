@@ -138,16 +138,18 @@ KINDS: tuple[Kind, ...] = (
         12,
         (("restart", "int"), ("down_s", "time"), ("torn_bytes", "int"), ("tm", "time"), ("wall_s", "float")),
     ),
+    Kind("rejoin", 13, (("robot_id", "robot"), ("away_s", "time"), ("crashed", "bool"))),
 )
-"""Every kind. ``run_end.reason``: ``gathered``, ``time_limit``, ``stopped``, ...; ``crash.cause``:
-``plan`` or ``killed``; ``run_start.tm`` and ``crash.tm`` are model times (a restarted world
-rebuilds its model from them exactly, :mod:`world.resume`), ``run_start.wall_s`` and
-``world_restarted.wall_s`` the wall clock (seconds since the epoch) at that model time ``tm``
-(the zenoh world only: how a restarted world knows how long it was down); ``world_restarted``:
-the ``restart``-th restart from the log, ``down_s`` seconds after the log's last event (the world
-died in between), ``torn_bytes`` of a torn last record cut away first; ``move_start.to`` is the
-requested destination, ``stop_at`` where the
-truncation policy stops it (a null move: both equal ``from``, ``duration_s`` 0)."""
+"""Every kind. ``run_end.reason``: ``gathered``, ``time_limit``, ``stopped``, ``orchestrator_lost``, ...;
+``crash.cause``: ``plan`` or ``killed`` (unreachable for longer than the run's ``unreachable_s``);
+``rejoin``: a robot's token back after ``away_s`` (``crashed``: it had been declared crashed, and stays so);
+``run_start.tm`` and ``crash.tm`` are model times (a restarted world rebuilds its model from them
+exactly, :mod:`world.resume`), ``run_start.wall_s`` and ``world_restarted.wall_s`` the wall clock
+(seconds since the epoch) at that model time ``tm`` (the zenoh world only: how a restarted world knows
+how long it was down); ``world_restarted``: the ``restart``-th restart from the log, ``down_s`` seconds
+after the log's last event (the world died in between), ``torn_bytes`` of a torn last record cut away
+first; ``move_start.to`` is the requested destination, ``stop_at`` where the truncation policy stops it
+(a null move: both equal ``from``, ``duration_s`` 0)."""
 
 BY_NAME: dict[str, Kind] = {k.name: k for k in KINDS}
 BY_CODE: dict[int, Kind] = {k.code: k for k in KINDS}

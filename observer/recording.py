@@ -238,11 +238,12 @@ class SwarmRecorder:
             self._decision_points = []
             if self._shows_ids:
                 self._log_id_labels()
-        if kind in ("run_start", "crash", "rejected", "gathered", "run_end"):
+        if kind in ("run_start", "crash", "rejected", "rejoin", "gathered", "run_end"):
             text = _describe(event, scale=self._scale)
             if len(text) > MAX_TEXT_CHARS:  # a rejection's reason quotes what was refused
                 text = f"{text[: MAX_TEXT_CHARS - 3]}..."
-            self.rec.log("events", rr.TextLog(text, level="WARN" if kind in ("crash", "rejected") else "INFO"))
+            level = "WARN" if kind in ("crash", "rejected", "rejoin") else "INFO"
+            self.rec.log("events", rr.TextLog(text, level=level))
             self._list_event(f"{t_s:.3f} s: {text}")
         return change
 
@@ -457,6 +458,9 @@ def _describe(event: Event, *, scale: float) -> str:
         return f"robot {event.get('robot_id')} crashed{where} ({event.get('cause')}) at {at}"
     if kind == "rejected":
         return f"rejected a message from robot {event.get('robot_id')}: {event.get('code')}: {event.get('reason')}"
+    if kind == "rejoin":
+        how = "stays crashed" if event.get("crashed") else "goes on"
+        return f"robot {event.get('robot_id')} is back after {float(event.get('away_s') or 0.0):.3g} s: {how}"
     if kind == "gathered":
         return f"gathered at {_fmt(event.get('point'), scale=scale)}"
     if kind == "run_end":

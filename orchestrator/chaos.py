@@ -40,9 +40,6 @@ from orchestrator.launch import Child, ProcessGroup
 
 log = logging.getLogger(__name__)
 
-UNREACHABLE_S = 10.0
-"""How long a robot may be unreachable before the world declares it crashed: its Zenoh session's
-lease (Zenoh's default, which the run keeps)."""
 THRESHOLD_MARGIN_S = 1.0
 """A stop this close to the unreachable threshold is not judged: the lease's own timer is that coarse."""
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from gather3d.config import ClockSpec, CrashSpec, RunConfig
+from gather3d.config import DEFAULT_UNREACHABLE_S, ClockSpec, CrashSpec, RunConfig, check_unreachable_s
 from gather3d.errors import ConfigError
 from gather3d.geometry import Array, diameter
 from gather3d.messages import MAX_COORDINATE
@@ -70,6 +70,8 @@ class RunRequest:
     scheduler: str = "async"
     chaos: str | None = None
     """Process faults for a zenoh run (:mod:`gather3d.chaos`)."""
+    unreachable_s: float = DEFAULT_UNREACHABLE_S
+    """How long a robot may be unreachable before it counts as crashed (``RunConfig.unreachable_s``)."""
 
 
 def _float(text: str, what: str) -> float:
@@ -265,6 +267,7 @@ def resolve(req: RunRequest) -> RunConfig:
     if not (math.isfinite(speed) and speed > 0.0):
         raise ConfigError(f"--speed must be a finite number > 0, got {speed!r}")
     horizon_s = size / speed
+    check_unreachable_s("--unreachable-s", req.unreachable_s)
     if req.crash is not None:
         if file_crashes:  # two plans for one run: neither may silently win
             raise ConfigError(
@@ -291,6 +294,7 @@ def resolve(req: RunRequest) -> RunConfig:
             engine=req.engine,
             scheduler=req.scheduler,
             chaos=req.chaos or "",
+            unreachable_s=req.unreachable_s,
         )
     except ValueError as exc:  # RunKeys rejects a bad run id with ValueError
         raise ConfigError(f"--run-id: {exc}") from None

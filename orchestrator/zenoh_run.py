@@ -13,7 +13,12 @@ every one has declared its liveliness token, starts the run, shows progress,
 and stops when the world reports the swarm gathered (and no planned crash is
 pending) or at the time limit. Then it stops the world (which tells the robots
 to stop) and SIGTERMs then SIGKILLs whatever is left; a signal takes the same
-path. ``OUT/summary.json`` is computed from the world's event log.
+path. ``OUT/summary.json`` is computed from the world's event log. Its session
+holds the liveliness token ``keys.orchestrator_alive``: if this process is
+killed (``kill -9``, the embedded router with it) the world sees the token, or
+its parent, go and ends the run itself (``run_end.reason``
+``orchestrator_lost``, the robots leaving then no crashes); ``gather3d report
+OUT`` then rebuilds the summary from the log.
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from gather3d.errors import ConfigError, TransportError
 from gather3d.geometry import diameter
 from gather3d.keys import RunKeys
 from observer.web_viewer import WebAddress
-from orchestrator.chaos import UNREACHABLE_S, ChaosMonkey, verify
+from orchestrator.chaos import ChaosMonkey, verify
 from orchestrator.launch import Child, ProcessGroup
 from orchestrator.observer_launch import ObserverLauncher
 from orchestrator.progress import Progress
@@ -113,6 +118,7 @@ class RunDriver:
         self.keeper: WorldKeeper | None = None
         self.chaos: ChaosMonkey | None = None
         self._pids: list[int] = []
+        self._steering: Any = None  # the orchestrator's liveliness token (keys.orchestrator_alive)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.outcome.interrupted = True
@@ -129,6 +135,9 @@ class RunDriver:
 
                 own = open_session(as_("orchestrator"))
                 try:
+                    # Its going (this process killed, the router with it) ends the run as orchestrator_lost;
+                    # held until the session closes, after the world was stopped.
+                    self._steering = own.liveliness().declare_token(self.keys.orchestrator_alive)
                     client = WorldClient(own, keys=self.keys, n_robots=self.config.n_robots)
                     self.observer = ObserverLauncher(own, keys=self.keys) if self.with_observer else None
                     group = ProcessGroup(self.out)
@@ -350,7 +359,7 @@ class RunDriver:
             self.chaos.record,
             summary=summary,
             pids=self._pids,
-            unreachable_s=UNREACHABLE_S,
+            unreachable_s=self.config.unreachable_s,
             planned_crashes=planned,
         )
         return {"chaos": {"plan": self.config.chaos, **checks}}

@@ -4,7 +4,9 @@ Declares, in this order: the ``control`` subscriber (start, stop: published
 by the world), the ``move_end`` subscriber on the robot's own key, a
 liveliness subscriber on the world's token (the world gone for longer than
 ``world_gone_s`` means stop: a world that died may be restarted from its log,
-docs/world.md, and the robot just retries its requests meanwhile), the
+docs/world.md, and the robot just retries its requests meanwhile; and a robot
+frozen past its lease sees every token vanish and come back when its session
+reconnects), the
 telemetry publisher, and last the robot's liveliness token, which tells the
 orchestrator it is ready. Looks and Moves are queries on the robot's own keys
 (``keys.look(k)``, ``keys.move(k)``): with access control on, the router lets

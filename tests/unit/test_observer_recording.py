@@ -260,3 +260,11 @@ def test_points_in_the_event_list_carry_no_rounding_noise(tmp_path: Path) -> Non
     gathered = {"seq": 1, "t_s": 0.5, "kind": "gathered", "point": [-8.881784197001252e-16, 2.5e-17, 3.0]}
     last = _last_event_list(tmp_path, [gathered], n=3)
     assert last.splitlines()[0] == "- 0.500 s: gathered at (0, 0, 3)"
+
+
+def test_a_robot_back_is_described_in_the_recordings_event_text() -> None:
+    from observer.recording import _describe
+
+    back = {"seq": 9, "t_s": 2.0, "kind": "rejoin", "robot_id": 3, "away_s": 1.25, "crashed": False}
+    assert _describe(back) == "robot 3 is back after 1.25 s: goes on"
+    assert _describe({**back, "away_s": 12.0, "crashed": True}) == "robot 3 is back after 12 s: stays crashed"
