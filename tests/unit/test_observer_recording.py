@@ -266,5 +266,7 @@ def test_a_robot_back_is_described_in_the_recordings_event_text() -> None:
     from observer.recording import _describe
 
     back = {"seq": 9, "t_s": 2.0, "kind": "rejoin", "robot_id": 3, "away_s": 1.25, "crashed": False}
-    assert _describe(back) == "robot 3 is back after 1.25 s: goes on"
-    assert _describe({**back, "away_s": 12.0, "crashed": True}) == "robot 3 is back after 12 s: stays crashed"
+    assert _describe(back, scale=1.0) == "robot 3 is back after 1.25 s: goes on"
+    assert (
+        _describe({**back, "away_s": 12.0, "crashed": True}, scale=1.0) == "robot 3 is back after 12 s: stays crashed"
+    )
