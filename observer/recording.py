@@ -97,15 +97,20 @@ def eye_for(initial_positions: np.ndarray) -> rrb.EyeControls3D:
     return rrb.EyeControls3D(position=position.tolist(), look_target=target.tolist(), eye_up=[0.0, 0.0, 1.0])
 
 
+ID_VIEW = "swarm, every robot's id"
+"""The 3D view's second tab: the same swarm with every robot labelled (ids on demand at any n)."""
+
+
 def blueprint(initial_positions: np.ndarray | None = None) -> rrb.Blueprint:
     """The default layout: the 3D view (Z up, trails accumulated, framed on the swarm
-    when ``initial_positions`` are given) beside the plots."""
+    when ``initial_positions`` are given; a second tab labels every robot) beside the plots."""
     trail_ranges = rrb.VisibleTimeRanges(
         [
             rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
             for t in TIMELINES
         ]
     )
+    eye = None if initial_positions is None else eye_for(initial_positions)
     plots = [
         rrb.TimeSeriesView(origin="/metrics/diameter", name="configuration diameter"),
         rrb.TimeSeriesView(origin="/metrics/distinct_positions", name="distinct positions"),
@@ -117,11 +122,24 @@ def blueprint(initial_positions: np.ndarray | None = None) -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(
-                    origin="/world",
-                    name="swarm",
-                    overrides={"/world/trails": trail_ranges},
-                    eye_controls=None if initial_positions is None else eye_for(initial_positions),
+                rrb.Tabs(
+                    rrb.Spatial3DView(
+                        origin="/world",
+                        name="swarm",
+                        overrides={"/world/trails": trail_ranges},
+                        eye_controls=eye,
+                    ),
+                    # Robot ids on demand: every robot's label shown, whatever the swarm's size (above
+                    # MAX_SHOWN_IDS the main view leaves them to hover, where they would pile up).
+                    rrb.Spatial3DView(
+                        origin="/world",
+                        name=ID_VIEW,
+                        overrides={
+                            "/world/trails": trail_ranges,
+                            "/world/robots": rr.Points3D.from_fields(show_labels=True),
+                        },
+                        eye_controls=eye,
+                    ),
                 ),
                 rrb.Horizontal(
                     rrb.TextDocumentView(origin="/event_list", name="events up to the cursor"),

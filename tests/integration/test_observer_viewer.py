@@ -39,6 +39,7 @@ pytestmark = [
 
 EXPECTED_VIEWS = {
     "swarm",
+    "swarm, every robot's id",
     "events up to the cursor",
     "parameters",
     "event log (the whole run)",
@@ -169,3 +170,60 @@ def test_the_blueprint_opens_on_seconds_with_the_events_to_the_cursor_and_the_pa
         (tmp_path / f"whole-{label}.png").write_bytes(client.take_screenshot())
         reports = {v.name: v.reports for v in client.get_state().views if v.reports}
         assert reports == {}, label
+
+
+def test_the_ids_tab_labels_every_robot_of_a_large_swarm(viewer: Viewer, tmp_path: Path) -> None:
+    import io
+
+    import matplotlib.image
+
+    from observer.legibility import MAX_SHOWN_IDS
+    from observer.recording import ID_VIEW
+
+    n = MAX_SHOWN_IDS + 10  # the main view leaves ids to hover at this size
+    sim = simulate(tmp_path / "run", make_config(scenario="ball", n=n, seed=3, run_id="ids-test"), max_events=400)
+    rebuild_recording(sim.run_dir)
+    client = viewer.client
+    client.open(str(sim.run_dir / "recording.rrd"))
+    deadline = time.monotonic() + 60.0
+    state = client.get_state()
+    while state.loading or ID_VIEW not in {v.name for v in state.views}:
+        assert time.monotonic() < deadline, f"views: {[v.name for v in state.views]}"
+        time.sleep(0.2)
+        state = client.get_state()
+    views = {v.name: v for v in state.views}
+    client.set_time("time", duration=0.0, play_state="paused")
+
+    def show_tab(name: str) -> None:
+        """Make view ``name`` its tab container's active tab (only the active tab is drawn)."""
+        bp = client.get_blueprint()
+        wanted = next(
+            path
+            for path in bp.blueprint
+            if path.startswith("/view/") and str(views[name].view_id).replace("-", "") in path.replace("-", "")
+        )
+        for entry in bp.blueprint.values():
+            box = entry.get("ContainerBlueprint")
+            if box and box.get("container_kind") == "Tabs" and wanted in box.get("contents", []):
+                box["active_tab"] = wanted
+        client.set_blueprint(bp.blueprint, store_id=bp.store_id)
+
+    shots: dict[str, np.ndarray] = {}
+    while True:  # the software rasterizer takes a while: until both views have drawn the swarm
+        for name in ("swarm", ID_VIEW):
+            show_tab(name)
+            time.sleep(0.5)
+            png = client.take_screenshot(views[name].view_id)
+            (tmp_path / f"{'ids' if name == ID_VIEW else 'plain'}.png").write_bytes(png)
+            shots[name] = matplotlib.image.imread(io.BytesIO(png))[..., :3]
+        if all(len(np.unique(s.reshape(-1, 3), axis=0)) > 50 for s in shots.values()):
+            break
+        assert time.monotonic() < deadline, "the views did not draw"
+        time.sleep(1.0)
+    plain, labelled = shots["swarm"], shots[ID_VIEW]
+    assert plain.shape == labelled.shape
+    changed = np.any(np.abs(plain - labelled) > 0.1, axis=-1).mean()
+    # The same scene from the same eye: what differs is the ids' text (n labels of ~8 characters).
+    assert changed > 0.002, changed
+    reports = {v.name: v.reports for v in client.get_state().views if v.reports}
+    assert reports == {}
