@@ -273,8 +273,9 @@ class SimEngine:
         return Accepted(msg_id=got.msg_id, duration_s=got.t_end_s - got.t_s)
 
     def crash(self, robot_id: int) -> None:
-        """Robot ``robot_id`` crashes now, where it is (mid-move included): as when its process is killed."""
-        self.core.on_robot_token(robot_id, present=False)
+        """Robot ``robot_id`` crashes now, where it is (mid-move included): as when its process is killed
+        and the world gave up on it (the zenoh world's grace for an unreachable robot has no sim twin)."""
+        self.core.crash_now(robot_id)
 
     def _refused(self, robot: SimRobot, refusal: Refusal) -> None:
         self.stats.refusals += 1

@@ -313,6 +313,17 @@ class WorldCore:
                 self._vanished_at[robot_id] = now
                 self.wake.notify_all()  # the scheduler wakes when the grace runs out
 
+    def crash_now(self, robot_id: int) -> None:
+        """Robot ``robot_id`` crashes now where it is (cause ``killed``; mid-move: on its segment), with no
+        grace: the sim engine's crash (its adversary's), and a restarted world's for a robot that died
+        while no world was up (the restart's own wait was its grace)."""
+        with self.lock:
+            if self.closed:
+                return
+            now = self._now()
+            self._vanished_at.pop(robot_id, None)
+            self._apply(self.model.crash(robot_id, t_s=now, cause="killed"))
+
     def on_orchestrator_token(self, *, present: bool) -> None:
         """The orchestrator's liveliness token (``gather3d run``'s) vanished: the run has lost its steering
         (``kill -9`` of ``gather3d run``, which also hosted the router): it ends at once, reason

@@ -179,7 +179,7 @@ def _crash_the_vanished(core: WorldCore, session: zenoh.Session, keys: RunKeys, 
     for robot_id in range(core.model.n_robots):
         if joined[robot_id] and alive[robot_id] and robot_id not in present:
             log.warning("robot %d died while no world was up", robot_id)
-            core.on_robot_token(robot_id, present=False)
+            core.crash_now(robot_id)  # the grace was the wait above: no second one
 
 
 def build_parser() -> argparse.ArgumentParser:
