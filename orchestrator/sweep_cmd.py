@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import multiprocessing
@@ -454,8 +455,10 @@ def _on_term(signum: int, frame: FrameType | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.list:
-        for name in builtin_campaigns():
-            print(name)
+        for name in builtin_campaigns():  # each with its size and engines: a zenoh campaign takes real time
+            spec = load_sweep(name)
+            engines = "+".join(sorted({p.engine for p in spec.runs}))
+            print(f"{name:<28} {len(spec.runs):>4} runs  {engines:<10} {spec.description}")
         return 0
     if not args.file:
         raise ConfigError("give a sweep file (or a built-in campaign: --list)")
@@ -463,7 +466,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None:
         if args.workers < 0:
             raise ConfigError(f"--workers must be >= 0, got {args.workers}")
-        spec = SweepSpec(spec.name, args.workers, spec.zenoh_workers, spec.expect, spec.runs, spec.dropped)
+        spec = dataclasses.replace(spec, workers=args.workers)
     out: Path = args.out if args.out is not None else Path("sweeps") / spec.name
     _check_executor_args(args)
     if not args.quiet:

@@ -118,6 +118,8 @@ class SweepSpec:
     runs: list[RunParams]
     dropped: int
     """Grid points that cannot exist (see module docstring)."""
+    description: str = ""
+    """What the sweep is for (the file's ``description``), for ``gather3d sweep --list``."""
 
 
 def _list(grid: dict[str, Any], key: str) -> list[Any]:
@@ -278,7 +280,11 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     if name.strip() in ("", ".", "..") or "/" in name or "\\" in name:
         # The default output is sweeps/NAME: it must be one directory of its own.
         raise ConfigError(f"name must be a non-empty directory name without / (it names sweeps/NAME), got {name!r}")
-    return SweepSpec(name=name, workers=workers, zenoh_workers=zenoh_workers, expect=expect, runs=runs, dropped=dropped)
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"description must be a string, got {description!r}")
+    return SweepSpec(name=name, workers=workers, zenoh_workers=zenoh_workers, expect=expect, runs=runs,
+                     dropped=dropped, description=description)  # fmt: skip
 
 
 def _chaos_robots(plan: str) -> int:

@@ -224,3 +224,14 @@ def test_the_eta_of_a_mixed_grid_goes_by_each_engines_own_pace() -> None:
     bar.update(failed=False, engine="zenoh")
     # zenoh: 1 done in 20 s, 7 left -> 140 s; sim: 24 done in 20 s, 16 left -> 13 s: the slower one.
     assert bar.eta(elapsed=20.0) == "2m20s"
+
+
+def test_the_list_of_campaigns_says_what_each_is_and_how_big(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sweep", "--list"]) == 0
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
+    assert set(lines) == set(builtin_campaigns())
+    chaos = lines["chaos"]
+    assert f"{len(load_sweep('chaos').runs)} runs" in chaos
+    assert "zenoh" in chaos
+    assert "process faults" in chaos
+    assert " sim " in lines["crashes-random"] + " "
