@@ -93,6 +93,12 @@ class RunKeys:
         return f"{self.prefix}/world/alive"
 
     @property
+    def run_started(self) -> str:
+        """The world's liveliness token from the run's start on: a robot that joins late finds it at once
+        (the ``start`` publication reaches only those already subscribed)."""
+        return f"{self.prefix}/world/started"
+
+    @property
     def observer_alive(self) -> str:
         return f"{self.prefix}/observer/alive"
 

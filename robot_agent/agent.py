@@ -61,7 +61,7 @@ class RobotAgent:
 
     def run(self) -> AgentStats:
         """Wait for the start, cycle until stopped (idle once crashed); returns the stats."""
-        self.link.wait_start(self.timeouts.start_poll_s)
+        self.link.wait_start(self.timeouts.start_wait_s)
         while not self.link.stop_requested:
             if self.stats.crashed:
                 self.link.sleep(IDLE_S)

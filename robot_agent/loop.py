@@ -52,6 +52,10 @@ class AgentTimeouts:
     move_end_margin_s: float = 2.0
     retry_s: float = 0.05
     """Pause after a refused or unanswered request, before the next Look."""
+    start_wait_s: float = 60.0
+    """How long a robot waits for the start before its first Look: it hears the start publication, or
+    finds the world's ``run_started`` token when it joins a started run, so it does not Look early and
+    get refused ``not_started`` (then it polls every ``start_poll_s``)."""
     start_poll_s: float = 5.0
     """How long to wait for the start publication before trying a Look (a fallback: the
     subscription is declared before the token the orchestrator waits for, so it is not missed)."""

@@ -85,6 +85,8 @@ class ZenohWorldLink:
             session.declare_subscriber(keys.control, self._on_control),
             session.declare_subscriber(keys.move_end(robot_id), self._on_move_end),
             session.liveliness().declare_subscriber(keys.world_alive, self._on_world_alive, history=True),
+            # The run's start as a state, for a robot that comes after the start publication.
+            session.liveliness().declare_subscriber(keys.run_started, self._on_run_started, history=True),
         ]
         self._telemetry = session.declare_publisher(
             keys.telemetry(robot_id), congestion_control=zenoh.CongestionControl.DROP
@@ -116,6 +118,10 @@ class ZenohWorldLink:
             while len(self._ended) > _KEEP_MOVE_ENDS:
                 self._ended.popitem(last=False)
             self._cond.notify_all()
+
+    def _on_run_started(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.DELETE:
+            self._started.set()
 
     def _on_world_alive(self, sample: zenoh.Sample) -> None:
         with self._cond:

@@ -287,7 +287,7 @@ def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()
     acl.allow([WORLD], "world/asked", ["query"], "egress", served)
     acl.allow([WORLD], "world/publish", ["put"], "ingress", world_puts)
     acl.allow([WORLD], "world/subscribers", ["declare_subscriber"], "egress", world_puts)
-    acl.allow([WORLD], "world/token", ["liveliness_token"], "ingress", [keys.world_alive])
+    acl.allow([WORLD], "world/token", ["liveliness_token"], "ingress", [keys.world_alive, keys.run_started])
     acl.watch([WORLD], "world/watch", [keys.robot_alive_pattern, keys.orchestrator_alive])
     # A restarted world lists the robot tokens present (those that died while it was down crash).
     acl.allow([WORLD], "world/list-robots", ["liveliness_query"], "ingress", [keys.robot_alive_pattern])
@@ -305,7 +305,7 @@ def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()
     acl.allow([ROUTER], "router/in", _ROUTER_MESSAGES, "ingress", [keys.everything])
     acl.allow([ROUTER], "router/out", _ROUTER_MESSAGES, "egress", [keys.everything])
     acl.watch([ORCHESTRATOR], "orchestrator/watch", [keys.world_alive, keys.robot_alive_pattern, keys.observer_alive])
-    acl.watch([OBSERVER, CLAIMANT, *robots], "watch-world", [keys.world_alive])
+    acl.watch([OBSERVER, CLAIMANT, *robots], "watch-world", [keys.world_alive, keys.run_started])
     acl.allow(robots, "robots/subscribers", ["declare_subscriber"], "egress", [keys.telemetry_pattern])
     for k, user in enumerate(robots):
         own = [keys.look(k), keys.move(k)]

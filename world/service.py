@@ -82,6 +82,7 @@ class ZenohSink:
         self._move_end: dict[int, Any] = {}
         self._control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
         self._events = session.declare_publisher(keys.world_events, congestion_control=zenoh.CongestionControl.DROP)
+        self._started_token: Any = None
 
     def move_end(self, robot_id: int, msg_id: int, *, crashed: bool) -> None:
         fields: dict[str, Any] = {"robot_id": robot_id, "msg_id": msg_id}
@@ -96,7 +97,14 @@ class ZenohSink:
         pub.put(messages.encode("move_end", **fields))
 
     def control(self, command: str) -> None:
+        if command == "start":
+            self.mark_started()
         self._control.put(messages.encode("control", command=command))
+
+    def mark_started(self) -> None:
+        """Declare ``keys.run_started`` (once): the run has started, for robots that subscribe late."""
+        if self._started_token is None:
+            self._started_token = self._session.liveliness().declare_token(self._keys.run_started)
 
     def event(self, event: dict[str, Any]) -> None:
         # Nobody subscribed (no observer): no encoding, no put. (The stubs say bool; it is a MatchingStatus.)
@@ -344,6 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             if args.resume:
                 core = resume_core(config, out_dir=args.out, sink=sink, clock=time.monotonic, wall_clock=time.time)
+                sink.mark_started()  # only a started run resumes: robots that join from now on need not wait
             else:
                 core = WorldCore(config, out_dir=args.out, sink=sink, clock=time.monotonic, wall_clock=time.time)
         except (OSError, ConfigError) as exc:  # the event log cannot be opened, or not resumed

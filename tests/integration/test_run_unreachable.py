@@ -26,6 +26,7 @@ from run_helpers import Run, assert_all_live_gathered, start_run
 
 from gather3d import messages
 from gather3d.keys import RunKeys
+from robot_agent.loop import AgentTimeouts
 from transport.session import SessionSpec, open_session
 
 pytestmark = pytest.mark.integration
@@ -114,6 +115,13 @@ def test_a_robot_killed_and_restarted_below_the_threshold_just_goes_on(
     assert back["crashed"] is False
     assert s["crashed"] == 0
     assert [e for e in run.kinds("look") if e["robot_id"] == FROZEN and e["t_s"] > back["t_s"]]
+    # It joined a started run: the world's run_started token told it so at once (the start
+    # publication was long gone), so it did not wait out a start poll before its first Look (refused
+    # `moving` while the killed process's move goes on: the world moves the robot, not the process).
+    asked = [e for e in run.events() if e["kind"] in ("look", "rejected") and e.get("robot_id") == FROZEN]
+    first = next(e for e in asked if e["t_s"] >= back["t_s"])
+    assert first["t_s"] - back["t_s"] < AgentTimeouts().start_poll_s
+    assert not [e for e in run.kinds("rejected") if e["code"] == "not_started"]
     assert again.proc.returncode == 0, again.output()
 
 
