@@ -26,7 +26,7 @@ import argparse
 import json
 import sys
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None:
         if args.workers < 0:
             raise ConfigError(f"--workers must be >= 0, got {args.workers}")
-        specs = [SweepSpec(s.name, args.workers, s.zenoh_workers, s.expect, s.runs, s.dropped) for s in specs]
+        specs = [replace(s, workers=args.workers) for s in specs]  # every other field (description too) kept
     out: Path = args.out if args.out is not None else Path("claims") / name
     rows: list[dict[str, Any]] = []
     for spec in specs:
