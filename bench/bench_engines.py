@@ -110,8 +110,10 @@ def main() -> int:
     sim_at: dict[int, float] = {}
     for n in sizes:
         bare = bare_rule_us(n)
-        # Fewer cycles for big swarms: every Look logs all n positions (the event log grows as n x cycles).
-        cycles = max(2 * n, int(args.cycles * min(1.0, 10 / n) * (4 if n >= 100 else 1)))
+        # Fewer cycles for big swarms (a cycle costs ~n), but at least 5 per robot: every robot's first
+        # Look is at t = 0 and a run stopped by the Look budget leaves up to n Looks without their Move,
+        # so with 2 per robot (as before) a quarter of the Looks measured at n = 1,000 had no cycle counted.
+        cycles = max(5 * n, int(args.cycles * min(1.0, 10 / n) * (4 if n >= 100 else 1)))
         for sched in args.schedulers.split(","):
             runs = [sim_rate(n, sched, cycles=cycles) for _ in range(args.repeats if n <= 100 else 1)]
             med = sorted(runs, key=lambda r: r["cycles_per_s"])[len(runs) // 2]

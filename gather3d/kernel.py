@@ -51,6 +51,9 @@ _SIN32 = tuple(math.sin(2.0 * math.pi * k / 32) for k in range(16))
 
 SQRT3_2 = math.sqrt(3.0) / 2.0
 
+# top_plane walks down at most this many distinct heights before it sorts them all.
+TOP_WALK_STEPS = 4
+
 # Decision cases, in the order of gather3d.rule.Case.
 STAY_UNIQUE_TOP = 0
 TO_UNIQUE_TOP = 1
@@ -488,6 +491,20 @@ def top_plane(zs: Sequence[float], eps: float) -> list[int]:
     n = len(zs)
     if n == 0:
         return [0] * 0
+    # Walk down the distinct heights from the highest, one pass each, while the step to the
+    # next one is at most eps: the plane usually holds a few of them, so this beats a sort
+    # (at n = 1,000, compiled: ~40 us a decision). The walk gives the z_low of the sorted
+    # scan below (its only non-zero gaps are those between consecutive distinct heights);
+    # a plane of many heights gets the sort.
+    z_low = max(zs)
+    for _ in range(TOP_WALK_STEPS):
+        below = [z for z in zs if z < z_low]
+        if len(below) == 0:
+            return [t for t in range(n) if zs[t] >= z_low]
+        z_next = max(below)
+        if z_low - z_next > eps:
+            return [t for t in range(n) if zs[t] >= z_low]
+        z_low = z_next
     heights = sorted([zs[t] for t in range(n)])
     z_low = heights[0]
     for t in range(n - 1, 0, -1):
