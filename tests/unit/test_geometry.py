@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from gather3d import kernel
 from gather3d.frames import LocalFrame
 from gather3d.geometry import (
     _drop_interior,
@@ -150,6 +151,11 @@ def test_horizontal_planes_group_by_height_from_the_top() -> None:
     chain = np.array([[0, 0, 0.0], [0, 1, -1e-9], [0, 2, -2e-9], [0, 3, -4.5e-9]])
     assert [p.tolist() for p in horizontal_planes(chain, eps=1e-9)] == [[0, 1, 2], [3]]
     assert top_plane(chain, eps=1e-9).tolist() == [0, 1, 2]
+    # A plane of more distinct heights than the kernel walks down one by one (then it sorts them).
+    steps = kernel.TOP_WALK_STEPS + 3
+    long_chain = np.array([[0, k, -0.9e-9 * k] for k in range(steps)] + [[0, 0, -1.0]])
+    assert top_plane(long_chain, eps=1e-9).tolist() == list(range(steps))
+    assert top_plane(long_chain[::-1], eps=1e-9).tolist() == list(range(1, steps + 1))
 
 
 def test_top_plane_is_the_first_horizontal_plane() -> None:
