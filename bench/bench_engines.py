@@ -1,7 +1,7 @@
 """Robot cycles per second: the sim engine against the zenoh engine, in one run; prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_engines.py [--sizes 10,100,1000] [--zenoh-sizes 10,100]
-                                            [--schedulers async,fsync,midmove] [--repeats 3]
+                                            [--schedulers async,fsync,midmove] [--repeats 3] [--breakdown]
 
 Sim: for each n and scheduler, a ``ball`` swarm with ``min`` truncation and a
 tiny delta (so it cycles for a long time without gathering) runs until
@@ -16,13 +16,22 @@ processes; cycles are the summary's whole cycles over the run's time (the
 swarm keeps cycling: null moves once gathered). n = 1,000 is not run on the
 zenoh engine: 1,000 robot processes need ~40 GB of RSS and a router refuses
 sessions past about 350 (docs/performance.md).
+
+``--breakdown``: after the rates, one more async run per n under cProfile,
+its time split by where it was spent (each function's own time, by the file
+it is in: :data:`PARTS`), printed as CPU microseconds per cycle scaled to the
+unprofiled run's CPU per cycle, and as shares. cProfile's cost per call
+weighs on the parts that make many small calls, so the shares are a guide,
+not a measurement to the microsecond.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
 import os
+import pstats
 import shutil
 import statistics
 import subprocess
@@ -39,6 +48,31 @@ from gather3d.scenarios import SCENARIOS
 from orchestrator.run_options import RunRequest, resolve
 from sim.engine import SimEngine
 from sim.schedulers import make_scheduler
+
+PARTS: dict[str, tuple[str, ...]] = {
+    "rule": ("gather3d/kernel.py", "gather3d/rule.py", "robot_agent/compute.py", "gather3d/frames.py"),
+    "world": ("world/model.py", "world/core.py", "gather3d/motion.py", "world/outbox.py", "sim/engine.py"),
+    "log": ("gather3d/eventlog.py", "world/logwriter.py", "world/events.py"),
+    "loop": ("robot_agent/loop.py", "robot_agent/clock.py", "sim/schedulers.py"),
+}
+"""Where a cycle's CPU goes, by the source file of the function that spent it (the rest: numpy's
+Python wrappers, builtins, C methods: "other"). The sim engine's own calls into the world core
+count as the world's."""
+
+
+def breakdown(n: int, *, cycles: int, cpu_us_per_cycle: float) -> dict[str, float]:
+    """CPU microseconds per cycle by part (:data:`PARTS`, then "other"), from one profiled async run
+    of n robots, scaled so that the parts add up to ``cpu_us_per_cycle`` (the unprofiled figure)."""
+    prof = cProfile.Profile()
+    prof.enable()
+    sim_rate(n, "async", cycles=cycles)
+    prof.disable()
+    spent = dict.fromkeys([*PARTS, "other"], 0.0)
+    for (path, _, _), (_, _, own_s, _, _) in pstats.Stats(prof).stats.items():  # type: ignore[attr-defined]
+        part = next((name for name, files in PARTS.items() if path.replace(os.sep, "/").endswith(files)), "other")
+        spent[part] += own_s
+    total = sum(spent.values()) or 1.0
+    return {part: cpu_us_per_cycle * s / total for part, s in spent.items()}
 
 
 def bare_rule_us(n: int) -> float:
@@ -102,12 +136,14 @@ def main() -> int:
     ap.add_argument("--cycles", type=int, default=20_000, help="sim cycles per measurement (n = 10; scaled down)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--zenoh-seconds", type=float, default=10.0)
+    ap.add_argument("--breakdown", action="store_true", help="also split each n's async cycle by part (cProfile)")
     args = ap.parse_args()
     sizes = [int(v) for v in args.sizes.split(",") if v]
     zsizes = [int(v) for v in args.zenoh_sizes.split(",") if v]
     print(f"{'engine':<8} {'scheduler':<9} {'n':>5} {'cycles/s':>10} {'per CPU s':>10} {'rule us':>9} {'other us':>9} "
           f"{'bare rule us':>12} {'cycles':>7} {'log MB':>7} {'log B/cycle':>11}")  # fmt: skip
     sim_at: dict[int, float] = {}
+    cpu_at: dict[int, tuple[int, float]] = {}  # n -> (cycles measured, CPU us per async cycle)
     for n in sizes:
         bare = bare_rule_us(n)
         # Fewer cycles for big swarms (a cycle costs ~n), but at least 5 per robot: every robot's first
@@ -120,6 +156,7 @@ def main() -> int:
             spread = [r["cycles_per_s"] for r in runs]
             if sched == "async":
                 sim_at[n] = statistics.median(spread)
+                cpu_at[n] = (cycles, 1e6 / med["cycles_per_cpu_s"])
             print(
                 f"{'sim':<8} {sched:<9} {n:>5} {med['cycles_per_s']:>10,.0f} {med['cycles_per_cpu_s']:>10,.0f} "
                 f"{med['rule_us']:>9.0f} "
@@ -127,6 +164,12 @@ def main() -> int:
                 f"{med['log_mb'] * 1e6 / max(med['cycles'], 1):>11,.0f}"
                 + (f"   (min..max {min(spread):,.0f}..{max(spread):,.0f})" if len(runs) > 1 else "")
             )
+    if args.breakdown:
+        print(f"{'async cycle, CPU us':<22} {'n':>5} " + " ".join(f"{p:>14}" for p in [*PARTS, "other"]))
+        for n, (cycles, cpu_us) in cpu_at.items():
+            parts = breakdown(n, cycles=cycles, cpu_us_per_cycle=cpu_us)
+            cells = " ".join(f"{us:>7.1f} ({100 * us / cpu_us:>3.0f}%)" for us in parts.values())
+            print(f"{'':<22} {n:>5} {cells}")
     for n in zsizes:
         z = zenoh_rate(n, seconds=args.zenoh_seconds)
         if isinstance(z, str) or z["cycles"] == 0:
