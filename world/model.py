@@ -19,6 +19,7 @@ See ``docs/world.md`` for the rules in prose.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -262,6 +263,9 @@ class WorldModel:
             if not 0 <= c.robot_id < n:
                 raise ValueError(f"crash plan names robot {c.robot_id}, there are {n}")
         self._armed: list[tuple[float, int]] = []  # (due t_s, robot_id), kept sorted
+        # (end t_s, robot_id) of every move started, a heap: the next end without a pass over n robots.
+        # An entry whose robot is no longer in that move (it crashed in it) is dropped when it surfaces.
+        self._ends: list[tuple[float, int]] = []
         self._due_cache: float | object | None = _STALE
         self._gathered_points: list[Point] = []
         self._first_gathered_t: float | None = None
@@ -336,8 +340,11 @@ class WorldModel:
         """
         if self._due_cache is _STALE:
             due = math.inf
-            if self._moving.any():
-                due = float(self._t1[self._moving].min())
+            ends, moving, t1 = self._ends, self._moving, self._t1
+            while ends and not (moving[ends[0][1]] and t1[ends[0][1]] == ends[0][0]):
+                heapq.heappop(ends)
+            if ends:
+                due = ends[0][0]
             if self._armed:
                 due = min(due, self._armed[0][0])
             self._due_cache = None if due == math.inf else due
@@ -515,6 +522,7 @@ class WorldModel:
         self._t0[r] = move.t_s
         self._t1[r] = move.t_end_s
         self._moving[r] = True
+        heapq.heappush(self._ends, (move.t_end_s, r))
         self._due_cache = _STALE
         self._move_msg[r] = move.msg_id
         self._move_null[r] = move.null_move
@@ -541,11 +549,17 @@ class WorldModel:
             if due is None or due > t_s:
                 break
             self._now = max(self._now, due)
-            ending = np.nonzero(self._moving & (self._t1 <= due))[0]
-            if len(ending):
+            ends = self._ends
+            if ends and ends[0][0] == due:  # the heap's top is a move in flight (next_due_s dropped the rest)
+                ending = []
+                while ends and ends[0][0] == due:
+                    _, k = heapq.heappop(ends)
+                    if self._moving[k] and self._t1[k] == due:
+                        ending.append(k)
+                ending.sort()  # moves ending at one instant end by robot id
                 for k in ending:
-                    out.append(self._end_move(int(k), t_s=due))
-                    out.extend(self._judge(due, ended=int(k)))
+                    out.append(self._end_move(k, t_s=due))
+                    out.extend(self._judge(due, ended=k))
                 continue
             _, robot_id = self._armed.pop(0)
             self._due_cache = _STALE
