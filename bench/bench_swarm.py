@@ -51,6 +51,7 @@ SIGTERM included).
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import json
 import os
@@ -62,24 +63,39 @@ import time
 from pathlib import Path
 from typing import Any
 
-from procs import cpu_s, pct, run_main, sigterm_as_interrupt, spawn, stop, stop_run, wait_event
+from procs import (
+    core_wait_ms,
+    cpu_s,
+    pct,
+    run_main,
+    run_queue_wait,
+    sigterm_as_interrupt,
+    spawn,
+    stop,
+    stop_run,
+    wait_event,
+)
 
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.keys import RunKeys
 from orchestrator.zenoh_run import ROBOT_NICE
+from transport.security import ROUTER, SECRETS_DIR
 from transport.session import free_loopback_endpoint, open_session, router_spec
+from world.look_timing import FIELDS, LOOK_TIMES_ENV
 
 REPO = Path(__file__).resolve().parents[1]
 ECHO_KEY = "bench/echo"
 
 ECHO = r"""
 import signal, sys, threading
+from pathlib import Path
 from transport.session import SessionSpec, open_session
-endpoint, key, size = sys.argv[1], sys.argv[2], int(sys.argv[3])
+endpoint, credentials, key, size = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 reply = b"x" * size
 stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: stop.set())
-with open_session(SessionSpec(mode="client", connect=(endpoint,))) as session:
+spec = SessionSpec(mode="client", connect=(endpoint,), credentials=Path(credentials) if credentials else None)
+with open_session(spec) as session:
     q = session.declare_queryable(key, lambda query: query.reply(query.key_expr, reply))
     token = session.liveliness().declare_token(key + "/alive")
     stop.wait()
@@ -90,37 +106,65 @@ import json, os, sys, threading, time
 from pathlib import Path
 from gather3d import messages
 from transport.session import SessionSpec, open_session
-run_endpoint, credentials, bare_endpoint, echo_key, look_key = sys.argv[1:6]
-duration_s, period_s = float(sys.argv[6]), float(sys.argv[7])
-os.nice(int(sys.argv[8]))  # the robots' priority: every round trip waits for a core alike
-as_robot_0 = SessionSpec(mode="client", connect=(run_endpoint,), credentials=Path(credentials) if credentials else None)
-with open_session(as_robot_0) as run, open_session(SessionSpec(mode="client", connect=(bare_endpoint,))) as plain:
-    seen = threading.Event()
-    sub = plain.liveliness().declare_subscriber(echo_key + "/alive", lambda s: seen.set(), history=True)
-    seen.wait(20.0)
-    bare, looks, refused, reasons = [], [], 0, {}
+run_endpoint, credentials, router_credentials, bare_endpoint, echo_key, run_echo_key, look_key = sys.argv[1:8]
+duration_s, period_s = float(sys.argv[8]), float(sys.argv[9])
+os.nice(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
+def spec(endpoint, creds):
+    return SessionSpec(mode="client", connect=(endpoint,), credentials=Path(creds) if creds else None)
+with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
+      open_session(spec(run_endpoint, router_credentials)) as beside):
+    for session, key in ((plain, echo_key), (beside, run_echo_key)):
+        seen = threading.Event()
+        sub = session.liveliness().declare_subscriber(key + "/alive", lambda s: seen.set(), history=True)
+        seen.wait(20.0)
+        sub.undeclare()
+    bare, beside_s, looks, look_times, refused, reasons = [], [], [], [], 0, {}
     msg_id = 10**9
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
-        t0 = time.perf_counter()
-        if [r for r in plain.get(echo_key, payload=b"ping", timeout=5.0) if r.ok is not None]:
-            bare.append(time.perf_counter() - t0)
-        time.sleep(period_s)
+        for session, key, into in ((plain, echo_key, bare), (beside, run_echo_key, beside_s)):
+            t0 = time.perf_counter()
+            if [r for r in session.get(key, payload=b"ping", timeout=5.0) if r.ok is not None]:
+                into.append(time.perf_counter() - t0)
+            time.sleep(period_s)
         msg_id += 1
-        t0 = time.perf_counter()
         look = messages.encode("look", robot_id=0, msg_id=msg_id)
+        sent = time.monotonic()
+        t0 = time.perf_counter()
         replies = list(run.get(look_key, payload=look, timeout=5.0))
         if [r for r in replies if r.ok is not None]:
             looks.append(time.perf_counter() - t0)
+            look_times.append((sent, time.monotonic()))
         else:
             refused += 1
             err = [r.err for r in replies if r.err is not None]
             why = messages.decode(bytes(err[0].payload)).get("code", "?") if err else "no reply"
             reasons[why] = reasons.get(why, 0) + 1
         time.sleep(period_s)
-    sub.undeclare()
-print(json.dumps({"bare": bare, "looks": looks, "refused": refused, "reasons": reasons}))
+print(json.dumps({"bare": bare, "beside": beside_s, "looks": looks, "look_times": look_times, "refused": refused,
+                  "reasons": reasons}))
 """
+
+
+def look_stages(look_times: list[list[float]], world: dict[str, list[float]]) -> dict[str, list[float]]:
+    """The prober's Looks split at the world's timestamps (``world/look_timing.py``), each matched to the
+    world's record of robot 0's Look that arrived between its send and its reply: ``to_world`` (the
+    router, the world's Zenoh thread and its wait for the GIL), ``lock_wait``, ``handler`` (the
+    handler's work under the lock), ``after_reply`` (the rest of the callback), ``back`` (the reply's
+    way to the prober, and the prober's wait for a core)."""
+    columns = zip(*(world[f] for f in FIELDS), strict=True)
+    records = sorted((a, lk, rp, d) for rid, a, lk, rp, d, move in columns if rid == 0 and not move)
+    arrivals = [r[0] for r in records]
+    stages: dict[str, list[float]] = {k: [] for k in ("to_world", "lock_wait", "handler", "after_reply", "back")}
+    for sent, received in look_times:
+        i = bisect.bisect_left(arrivals, sent)
+        if i == len(records) or records[i][0] > received:
+            continue
+        arrived, locked, replied, done = records[i]
+        for k, v in zip(stages, (arrived - sent, locked - arrived, replied - locked, done - replied,
+                                 received - done), strict=True):  # fmt: skip
+            stages[k].append(v)
+    return stages
 
 
 def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
@@ -137,8 +181,16 @@ def proc_rss_mb(pid: int) -> tuple[float, float, float] | None:
     return kb.get("VmRSS", 0) / 1024.0, pss / 1024.0, kb.get("RssAnon", 0) / 1024.0
 
 
+def cpu_share(samples: list[tuple[float, float]]) -> float:
+    """CPU seconds per wall second between the first and the last (wall, cpu s) sample; NaN if too few."""
+    if len(samples) < 2:
+        return float("nan")
+    (t0, c0), (t1, c1) = samples[0], samples[-1]
+    return (c1 - c0) / (t1 - t0) if t1 > t0 else float("nan")
+
+
 def bench_one(
-    n: int, *, window_s: float, clock_scale: float, insecure: bool, bare_endpoint: str, tmp: Path
+    n: int, *, window_s: float, clock_scale: float, insecure: bool, probe_nice: int, bare_endpoint: str, tmp: Path
 ) -> dict[str, Any]:
     out = tmp / f"swarm-{n}"
     run_args = ["-m", "orchestrator", "run", "--robots", str(n), "--scenario", "ball", "--seed", "1",
@@ -150,17 +202,29 @@ def bench_one(
     helpers: list[subprocess.Popen[bytes]] = []
     samples: list[tuple[float, float]] = []  # (wall, world cpu s)
     rss: list[tuple[float, float, float]] = []
+    router_cpu: list[tuple[float, float]] = []  # (wall, orchestrator + embedded router cpu s)
     frozen: int | None = None
+    # The world's and the router's waits for a core over the probe: (s, times scheduled) each.
+    queue_before: tuple[dict[int, tuple[float, int]] | None, ...] = (None, None)
+    queue_after = queue_before
+    world_times = tmp / f"look-times-{n}.json"
     try:
-        run = spawn(run_args, tmp / f"run-{n}.log")
+        run = spawn(run_args, tmp / f"run-{n}.log", env={LOOK_TIMES_ENV: str(world_times)})
         if not wait_event(out / EVENTS_FILE, run, 60.0 + 0.5 * n, "run_start"):
             raise SystemExit(f"N={n}: the run did not start:\n{(tmp / f'run-{n}.log').read_text()[-3000:]}")
         attach = json.loads((out / "zenoh.json").read_text())
         pids = json.loads((out / "processes.json").read_text())
         keys = RunKeys(attach["run_id"])
-        credentials = str(Path(attach["credentials_dir"]) / "robot-0.json") if "credentials_dir" in attach else ""
-        snapshot_bytes = 9 * 3 * n + 40  # msgpack: a float64 is 9 bytes
-        helpers.append(spawn(["-c", ECHO, bare_endpoint, ECHO_KEY, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
+        secured = "credentials_dir" in attach
+        credentials = str(Path(attach["credentials_dir"]) / "robot-0.json") if secured else ""
+        # The echo beside the world, on the run's own router: logged in as the run's `router` principal,
+        # the only one whose access-control row allows any key of the run (no rule is loosened for it).
+        router_credentials = str(out / SECRETS_DIR / f"{ROUTER}.json") if secured else ""
+        run_echo_key = f"{keys.prefix}/{ECHO_KEY}"
+        snapshot_bytes = 8 * 3 * n + 40  # the packed snapshot: float64s
+        helpers.append(spawn(["-c", ECHO, bare_endpoint, "", ECHO_KEY, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
+        beside_args = ["-c", ECHO, attach["connect"], router_credentials, run_echo_key, str(snapshot_bytes)]
+        helpers.append(spawn(beside_args, tmp / f"echo-beside-{n}.log"))
         t_start = time.monotonic()
         # The prober's Looks (as robot 0) would keep the world from judging robot 0's cycles:
         # it starts once the swarm has gathered (or half-way through the window).
@@ -172,25 +236,29 @@ def bench_one(
         robot_0 = pids["robot-0"]
         os.kill(robot_0, signal.SIGSTOP)
         frozen = robot_0
-        probe_args = ["-c", PROBE, attach["connect"], credentials, bare_endpoint, ECHO_KEY, keys.look(0),
-                      str(probe_s), "0.005", str(ROBOT_NICE)]  # fmt: skip
+        probe_args = ["-c", PROBE, attach["connect"], credentials, router_credentials, bare_endpoint, ECHO_KEY,
+                      run_echo_key, keys.look(0), str(probe_s), "0.005", str(probe_nice)]  # fmt: skip
+        world_pid = pids["world"]
+        queue_before = run_queue_wait(world_pid), run_queue_wait(run.pid)
         probe = spawn(probe_args, tmp / f"probe-{n}.log")
         helpers.append(probe)
-        world_pid = pids["world"]
         robot_pids = [pid for name, pid in pids.items() if name.startswith("robot-")]
         while run.poll() is None:
             if frozen is not None and probe.poll() is not None:
                 os.kill(frozen, signal.SIGCONT)  # the prober is done: robot 0 is itself again
                 frozen = None
-            cpu = cpu_s(world_pid)
+                queue_after = run_queue_wait(world_pid), run_queue_wait(run.pid)
+            cpu, router = cpu_s(world_pid), cpu_s(run.pid)
             if cpu is not None:
                 samples.append((time.monotonic(), cpu))
+            if router is not None:
+                router_cpu.append((time.monotonic(), router))
             if len(rss) < n and len(samples) >= 4:  # once, mid-run
                 rss = [r for r in (proc_rss_mb(p) for p in robot_pids) if r is not None]
             time.sleep(0.25)
         probe.wait(timeout=30.0)
         probed = json.loads((tmp / f"probe-{n}.log").read_text().strip().splitlines()[-1])
-        bare, probe_looks = probed["bare"], probed["looks"]
+        bare, beside, probe_looks = probed["bare"], probed["beside"], probed["looks"]
     finally:
         if frozen is not None:
             with contextlib.suppress(ProcessLookupError):
@@ -203,10 +271,7 @@ def bench_one(
     looks: list[float] = []
     for f in sorted((out / "stats").glob("robot-*.json")):
         looks.extend(json.loads(f.read_text())["look_rtt_s"])
-    cpu_share = float("nan")
-    if len(samples) >= 2:
-        (t0, c0), (t1, c1) = samples[0], samples[-1]
-        cpu_share = (c1 - c0) / (t1 - t0) if t1 > t0 else float("nan")
+    stages = look_stages(probed["look_times"], json.loads(world_times.read_text())) if world_times.exists() else {}
     cycles = sum(summary["cycles_per_robot"])
     run_t = summary["run_t_s"] or float("nan")
     return {
@@ -219,12 +284,21 @@ def bench_one(
         "bare_p50_ms": 1e3 * pct(bare, 0.50),
         "bare_p99_ms": 1e3 * pct(bare, 0.99),
         "bare_queries": len(bare),
+        "beside_p50_ms": 1e3 * pct(beside, 0.50),
+        "beside_p99_ms": 1e3 * pct(beside, 0.99),
+        "look_over_beside_p50": pct(probe_looks, 0.5) / pct(beside, 0.5) if beside else float("nan"),
+        "stage_p50_ms": {k: 1e3 * pct(v, 0.5) for k, v in stages.items()},
+        "stages_matched": len(stages.get("back", [])),
         "probe_looks": len(probe_looks),
         "probe_refused": probed["refused"],
         "probe_refusal_codes": probed["reasons"],
         "probe_look_over_bare_p50": pct(probe_looks, 0.5) / pct(bare, 0.5) if bare else float("nan"),
         "cycles_per_s": cycles / run_t,
-        "world_cpu_share": cpu_share,
+        "world_cpu_share": cpu_share(samples),
+        "world_core_wait_ms_per_slice": core_wait_ms(queue_before[0], queue_after[0]),
+        "router_core_wait_ms_per_slice": core_wait_ms(queue_before[1], queue_after[1]),
+        "router_cpu_share": cpu_share(router_cpu),
+        "load_average_end": os.getloadavg()[0],
         "robot_rss_mb_median": statistics.median(r[0] for r in rss) if rss else float("nan"),
         "robot_pss_mb_median": statistics.median(r[1] for r in rss) if rss else float("nan"),
         "robot_private_mb_median": statistics.median(r[2] for r in rss) if rss else float("nan"),
@@ -242,9 +316,12 @@ def main() -> int:
     ap.add_argument("--window", type=float, default=8.0, help="seconds each swarm runs after its start")
     ap.add_argument("--clock-scale", type=float, default=1.0, help="robots' waits (0: none)")
     ap.add_argument("--insecure", action="store_true", help="runs without authentication and access control")
+    ap.add_argument("--probe-nice", type=int, default=ROBOT_NICE,
+                    help="the prober's CPU priority (default: the robots', %(default)s; 0: the world's)")  # fmt: skip
     args = ap.parse_args()
     print(f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}; window {args.window} s; "
-          f"clock scale {args.clock_scale}; {'insecure' if args.insecure else 'secured'} runs")  # fmt: skip
+          f"clock scale {args.clock_scale}; {'insecure' if args.insecure else 'secured'} runs; "
+          f"prober at nice {args.probe_nice}")  # fmt: skip
     cols = ["N", "look p50", "p99", "bare p50", "p99", "probe look", "ratio", "cyc/s", "world cpu", "rss MB",
             "pss MB", "priv MB", "ready s", "gathered"]  # fmt: skip
     widths = [4, 9, 8, 9, 8, 10, 6, 7, 9, 7, 7, 7, 7, 9]
@@ -259,7 +336,7 @@ def main() -> int:
     ):
         for n in args.sizes:
             r = bench_one(n, window_s=args.window, clock_scale=args.clock_scale, insecure=args.insecure,
-                          bare_endpoint=bare_endpoint, tmp=Path(tmp))  # fmt: skip
+                          probe_nice=args.probe_nice, bare_endpoint=bare_endpoint, tmp=Path(tmp))  # fmt: skip
             rows.append(r)
             g = f"{r['gathered_t_s']:.2f}s" if r["gathered"] else "no"
             mem = " ".join(
@@ -280,6 +357,16 @@ def main() -> int:
                 g,
             ]
             print(" ".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=True)), flush=True)
+            split = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_p50_ms"].items())
+            print(
+                f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (look / it "
+                f"{r['look_over_beside_p50']:.2f}); look stage p50s (ms, {r['stages_matched']} looks): {split}; "
+                f"router cpu {100 * r['router_cpu_share']:.0f}%; wait for a core: world "
+                f"{r['world_core_wait_ms_per_slice']:.2f} ms, router "
+                f"{r['router_core_wait_ms_per_slice']:.2f} ms a time; "
+                f"load {r['load_average_end']:.1f}",
+                flush=True,
+            )
     for r in rows:
         print(json.dumps(r))
     return 0

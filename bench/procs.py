@@ -19,11 +19,17 @@ REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
-def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    """``python ARGS`` from the repository root in its own session, stdout and stderr to ``log``."""
+def spawn(args: list[str], log: Path, *, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    """``python ARGS`` from the repository root in its own session, stdout and stderr to ``log``;
+    ``env``: variables set in the child's environment besides this process's."""
     with log.open("wb") as out:
         return subprocess.Popen(
-            [sys.executable, *args], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+            [sys.executable, *args],
+            cwd=REPO,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=None if env is None else {**os.environ, **env},
         )
 
 
@@ -83,6 +89,37 @@ def cpu_s(pid: int) -> float | None:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def run_queue_wait(pid: int) -> dict[int, tuple[float, int]] | None:
+    """For each thread of process ``pid`` alive now: the seconds it has spent runnable but waiting
+    for a core, and how many times it was given one (``/proc/PID/task/TID/schedstat``); None once
+    the process is gone. See :func:`core_wait_ms`."""
+    waits: dict[int, tuple[float, int]] = {}
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return None
+    for task in tasks:
+        try:
+            _, wait_ns, n = (task / "schedstat").read_text().split()
+        except (OSError, ValueError):
+            continue  # a thread that ended meanwhile
+        waits[int(task.name)] = (int(wait_ns) / 1e9, int(n))
+    return waits
+
+
+def core_wait_ms(before: dict[int, tuple[float, int]] | None, after: dict[int, tuple[float, int]] | None) -> float:
+    """A process's mean wait for a core each time one of its threads was given one, between two
+    :func:`run_queue_wait` samples (threads that ended between them are not counted); NaN if unknown."""
+    if before is None or after is None:
+        return float("nan")
+    waited = slices = 0.0
+    for tid, (wait_s, n) in after.items():
+        wait_0, n_0 = before.get(tid, (0.0, 0))
+        waited += wait_s - wait_0
+        slices += n - n_0
+    return 1e3 * waited / slices if slices > 0 else float("nan")
 
 
 def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, text: str | None = None) -> bool:

@@ -57,6 +57,7 @@ from transport.security import RunSecrets
 from transport.session import add_session_args, open_session, spec_from_args
 from world.core import Respond, WorldCore
 from world.id_claims import ClaimDesk, config_reply, log_chunk
+from world.look_timing import timer_from_env
 from world.resume import resume_core
 
 CLAIMS_FILE = "id_claims.json"
@@ -271,9 +272,12 @@ def run(
 
     config = config_reply(core.config)
     n = core.model.n_robots
+    timing = timer_from_env(core.lock)  # benchmarks only (world/look_timing.py)
+    handle_look = core.handle_look if timing is None else timing[0].wrap(core.handle_look)
+    handle_move = core.handle_move if timing is None else timing[0].wrap(core.handle_move, is_move=True)
     robot_facing: list[Any] = [
-        session.declare_queryable(keys.look_pattern, _serve_robot(keys, n, core.handle_look)),
-        session.declare_queryable(keys.move_pattern, _serve_robot(keys, n, core.handle_move)),
+        session.declare_queryable(keys.look_pattern, _serve_robot(keys, n, handle_look)),
+        session.declare_queryable(keys.move_pattern, _serve_robot(keys, n, handle_move)),
         session.declare_queryable(keys.claim, _serve(_serve_fixed(desk.handle))),
         session.liveliness().declare_subscriber(keys.robot_alive_pattern, on_token, history=True),
         session.liveliness().declare_subscriber(keys.orchestrator_alive, on_orchestrator, history=True),
@@ -304,6 +308,8 @@ def run(
         token.undeclare()  # the robots still running see the world go
         for d in robot_facing:
             d.undeclare()
+        if timing is not None:
+            timing[0].write(timing[1])
         if linger_s > 0.0 and not stop.is_set():
             log.info("run ended: serving the event log for up to %.0f s", linger_s)
             deadline = time.monotonic() + linger_s

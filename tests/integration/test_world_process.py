@@ -7,9 +7,11 @@ child that only holds a robot's liveliness token.
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ from gather3d.config import CrashSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
 from gather3d.keys import RunKeys
 from gather3d.replay import looks_with_snapshots
+from world.look_timing import FIELDS, LOOK_TIMES_ENV
 
 pytestmark = pytest.mark.integration
 
@@ -338,3 +341,30 @@ def test_a_bad_config_is_a_one_line_error(tmp_path: Path, spawn: Callable[..., C
     assert len(lines) == 1, lines
     assert "delta" in lines[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_look_timing_records_each_request_on_the_machines_monotonic_clock(
+    start_world: Callable[..., World], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With GATHER3D_LOOK_TIMES set (the benchmarks' switch), the world writes, when it stops, one record
+    per Look and Move query in order, on the clock this process reads too (bench_swarm lines them up)."""
+    times = tmp_path / "look-times.json"
+    monkeypatch.setenv(LOOK_TIMES_ENV, str(times))
+    world = start_world()
+    assert world.control("start")[0]
+    t_before = time.monotonic()
+    assert world.look(2, 7)[0]
+    assert world.move(1, 1, [0.0, 0.0, 0.0])[0]  # a Look (msg_id 100001), then its Move
+    ok, refusal = world.raw(world.keys.look(1), messages.encode("look", robot_id=2, msg_id=3))
+    assert not ok  # a refused Look is timed alike
+    assert refusal["code"] == "wrong_robot"
+    t_after = time.monotonic()
+    assert not times.exists()  # written when the world stops
+    assert world.control("stop", reason="time_limit")[0]
+    assert world.child.proc.wait(timeout=15.0) == 0, world.child.output()
+    columns = json.loads(times.read_text())
+    assert set(columns) == set(FIELDS)
+    records = sorted(zip(*(columns[f] for f in FIELDS), strict=True), key=lambda r: r[1])
+    assert [(r[0], r[5]) for r in records] == [(2, False), (1, False), (1, True), (1, False)]
+    for _, arrived, locked, replied, done, _ in records:
+        assert t_before <= arrived <= locked <= replied <= done <= t_after
