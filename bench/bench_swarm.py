@@ -105,10 +105,11 @@ PROBE = r"""
 import json, os, sys, threading, time
 from pathlib import Path
 from gather3d import messages
+from transport.priority import lower_priority
 from transport.session import SessionSpec, open_session
 run_endpoint, credentials, router_credentials, bare_endpoint, echo_key, run_echo_key, look_key = sys.argv[1:8]
 duration_s, period_s = float(sys.argv[8]), float(sys.argv[9])
-os.nice(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
+lower_priority(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
 def spec(endpoint, creds):
     return SessionSpec(mode="client", connect=(endpoint,), credentials=Path(creds) if creds else None)
 with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
@@ -244,10 +245,12 @@ def bench_one(
         helpers.append(probe)
         robot_pids = [pid for name, pid in pids.items() if name.startswith("robot-")]
         while run.poll() is None:
+            if frozen is not None:  # the prober runs: the waits so far (a process gone keeps its last)
+                now = run_queue_wait(world_pid), run_queue_wait(run.pid)
+                queue_after = tuple(a if a is not None else b for a, b in zip(now, queue_after, strict=True))
             if frozen is not None and probe.poll() is not None:
                 os.kill(frozen, signal.SIGCONT)  # the prober is done: robot 0 is itself again
                 frozen = None
-                queue_after = run_queue_wait(world_pid), run_queue_wait(run.pid)
             cpu, router = cpu_s(world_pid), cpu_s(run.pid)
             if cpu is not None:
                 samples.append((time.monotonic(), cpu))

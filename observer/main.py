@@ -28,7 +28,6 @@ import argparse
 import contextlib
 import json
 import logging
-import os
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -49,6 +48,7 @@ from observer.recording import SwarmRecorder, blueprint, open_recording, robot_r
 from observer.untrusted import Faults
 from observer.web_viewer import WebAddress, WebViewerServer, add_web_viewer_args, viewer_binary, web_address_of
 from transport.lifecycle import add_lifetime_arg, stop_event
+from transport.priority import lower_priority
 from transport.session import add_session_args, open_session, spec_from_args
 
 log = logging.getLogger("observer")
@@ -215,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"observer: error: --world-gone-s must be > 0, got {args.world_gone_s}", file=sys.stderr)
         return 2
     if args.nice > 0:
-        os.nice(args.nice)
+        lower_priority(args.nice)  # its autogroup's too: it leads its own session (transport/priority.py)
     stop = stop_event(watch_parent=args.lifetime == "parent")
     try:
         return run(args, stop)

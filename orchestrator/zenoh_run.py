@@ -63,7 +63,10 @@ INSECURE_WARNING = (
 ROBOT_NICE = 19
 """Robots run at the lowest CPU priority, below the world and the router, which serve
 them all: with many more robots than cores, equal shares starve the world (measured
-at 100 robots on 2 cores: the world got a quarter of a core and Looks queued)."""
+at 100 robots on 2 cores: the world got a quarter of a core and Looks queued). Each
+robot leads its own session, so it lowers its autogroup's priority too
+(:func:`transport.priority.lower_priority`): until it did, its nice value changed
+nothing, and at 100 robots Looks queued in front of the world while it waited for a core."""
 
 
 def fleet_settings(n_robots: int) -> dict[str, Any]:

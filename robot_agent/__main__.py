@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict, replace
@@ -25,6 +24,7 @@ from robot_agent.agent import AgentStats, RobotAgent
 from robot_agent.clock import robot_frame_and_clock
 from robot_agent.zenoh_link import WORLD_GONE_S, ZenohWorldLink
 from transport.lifecycle import add_lifetime_arg, stop_event
+from transport.priority import lower_priority
 from transport.session import add_session_args, lease_settings, open_session, spec_from_args
 
 log = logging.getLogger("robot_agent")
@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stop = stop_event(watch_parent=args.lifetime == "parent")
     if args.nice > 0:
-        os.nice(args.nice)
+        lower_priority(args.nice)  # its autogroup's too: it leads its own session (transport/priority.py)
     try:
         if spec.algorithm not in RULES:
             raise Gather3dError(f"unknown algorithm {spec.algorithm!r} (known: {', '.join(sorted(RULES))})")

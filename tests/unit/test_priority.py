@@ -1,0 +1,91 @@
+"""transport/priority.py through real child processes: the nice value and the autogroup's, and what it buys."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from transport.priority import AUTOGROUP, lower_priority
+
+REPO = Path(__file__).resolve().parents[2]
+needs_autogroup = pytest.mark.skipif(not AUTOGROUP.exists(), reason="this kernel has no autogroup scheduling")
+
+LOWER = """
+import os, sys
+from transport.priority import lower_priority
+lowered = lower_priority(int(sys.argv[1]))
+print(lowered, os.getpriority(os.PRIO_PROCESS, 0), open("/proc/self/autogroup").read().split()[-1], flush=True)
+"""
+
+SPIN = """
+import os, sys, time
+os.sched_setaffinity(0, {int(sys.argv[1])})
+if sys.argv[2] != "0":
+    from transport.priority import lower_priority
+    lower_priority(int(sys.argv[2]))
+print("READY", flush=True)
+end = time.monotonic() + float(sys.argv[3])
+while time.monotonic() < end:
+    pass
+print(time.process_time(), flush=True)
+"""
+
+
+def _python(code: str, *args: str, own_session: bool) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-c", code, *args], cwd=REPO, stdout=subprocess.PIPE, text=True,
+                            start_new_session=own_session)  # fmt: skip
+
+
+@needs_autogroup
+def test_a_session_leader_lowers_its_autogroup_to_its_nice_value() -> None:
+    child = _python(LOWER, "7", own_session=True)
+    out, _ = child.communicate(timeout=60.0)
+    assert child.returncode == 0
+    assert out.split() == ["True", "7", "7"]
+
+
+@needs_autogroup
+def test_a_process_sharing_its_session_leaves_the_group_alone() -> None:
+    # The child shares this process's session (a robot started by hand in a shell): lowering the
+    # group would slow everything in the session, so only the process's own nice value changes.
+    group_before = AUTOGROUP.read_text()
+    child = _python(LOWER, "5", own_session=False)
+    out, _ = child.communicate(timeout=60.0)
+    assert child.returncode == 0
+    lowered, nice, _group_nice = out.split()
+    assert (lowered, nice) == ("False", "5")
+    assert AUTOGROUP.read_text() == group_before
+
+
+def test_a_negative_increment_is_refused() -> None:
+    with pytest.raises(ValueError, match="increment"):
+        lower_priority(-1)
+
+
+@needs_autogroup
+def test_a_lowered_process_in_its_own_session_yields_the_core_to_one_at_nice_0() -> None:
+    """Two busy loops on one core, each leading its own session (as gather3d run starts its children):
+    the one that lowered its priority gets a small share. (os.nice alone: an equal share, measured.)"""
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    spin_s = 2.0
+    children = [_python(SPIN, str(cpu), increment, str(spin_s), own_session=True) for increment in ("0", "19")]
+    try:
+        for child in children:
+            assert child.stdout is not None
+            assert child.stdout.readline().strip() == "READY"
+        t0 = time.monotonic()
+        outs = [child.communicate(timeout=60.0)[0] for child in children]
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+    normal_cpu_s, lowered_cpu_s = (float(out.split()[-1]) for out in outs)
+    assert time.monotonic() - t0 < 30.0
+    assert normal_cpu_s > 0.3, "the nice-0 loop hardly ran: the machine is too busy to judge"
+    assert lowered_cpu_s < 0.25 * normal_cpu_s, (normal_cpu_s, lowered_cpu_s)
