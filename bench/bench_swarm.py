@@ -1,6 +1,7 @@
 """The running swarm: Look round trips from robot processes, throughput, CPU, memory, readiness.
 
     .venv/bin/python bench/bench_swarm.py [--sizes 10 100 200] [--window 8] [--clock-scale 1] [--insecure]
+                                          [--probe-nice 0]
 
 For each N it runs the real thing, ``gather3d run --robots N`` (the seeded
 ``ball`` scenario, a world and N robot processes on an embedded router, no
@@ -9,7 +10,7 @@ unless ``--insecure``), kept cycling for ``--window`` seconds after the start
 (``--until time-limit``), with ``--robot-stats`` so that every robot records
 the round trip of each of its Look and Move queries.
 
-Beside the swarm a prober process alternates a real Look and a bare query:
+Beside the swarm a prober process takes turns at a real Look and two bare queries:
 
 - the Look goes through the run's router as robot 0 (``keys.look(0)``,
   payload ``robot_id`` 0), logged in with ``RUN_DIR/secrets/robot-0.json``
@@ -20,32 +21,52 @@ Beside the swarm a prober process alternates a real Look and a bare query:
   well within the run's ``--unreachable-s``, 10 s) while it probes, so that the prober is robot 0
   alone (otherwise, with 100 robots not yet gathered, most of its Looks were
   refused ``moving``: robot 0's process was mid-move).
-- the bare query goes to an echo server process that answers at once with a
-  payload of the size of an N-robot snapshot (two client hops, like a Look,
-  but no world behind it), through a **second, plain router** that this bench
-  opens in its own process (no authentication, no access control). The run's
-  access control is default-deny: no principal of the run may declare an
-  extra queryable other than the world's, and a queryable logged in as
-  ``world`` on ``robot/*/look`` would be asked by the robots alongside the
-  real world. So the baseline is a bare query through a plain router on the
-  same machine, at the same moment, with the same load, in both modes; the
-  prober's Look / bare ratio is what the world *and the run's router (with
-  its security)* add. What the security alone costs is measured by
+- the bare query (``bare``) goes to an echo server process that answers at
+  once with a payload of the size of an N-robot snapshot (two client hops,
+  like a Look, but no world behind it), through a **second, plain router**
+  that this bench opens in its own process (no authentication, no access
+  control), idle but for the prober.
+- the query *beside the world* goes to a second echo process on the **run's
+  own router**, loaded by the swarm and enforcing its access control: the
+  echo and the prober's second session log in as the run's ``router``
+  principal (``RUN_DIR/secrets/router.json``), the one row of the access
+  control that allows any key of the run, so no rule is loosened for the
+  bench; the echo answers on ``<run prefix>/bench/echo``, a key no robot
+  asks. Look / beside is what the world adds; beside / bare what the loaded
+  router adds. What the security alone costs is measured by
   ``bench/bench_authority.py``, on the robots' own Looks.
 
-The prober runs at the robots' CPU priority (``ROBOT_NICE``). While the run
-goes the bench samples, from ``/proc``, the world's CPU time and every
-robot's memory (resident, proportional share, private).
+The run's world is started with ``GATHER3D_LOOK_TIMES`` (``world/look_timing.py``):
+it timestamps every Look query (callback entered, world lock free, reply
+sent, callback returned) on the machine's monotonic clock, which the prober
+reads too, so each of the prober's Looks splits into stages: ``to_world``
+(the router, the world's Zenoh thread and its waits for the GIL and a core),
+``lock_wait``, ``handler``, ``after_reply`` and ``back`` (the reply's way to
+the prober and its wait for a core).
 
-Prints one table row and one JSON line per N: Look p50/p99 as the robots
-measured them (this includes each robot's own wait for a core: with 100
-Python robots on two cores they queue for the CPU), the prober's bare query
-and Look p50s and their ratio, swarm cycles per second (whole cycles in the
-event log over the run), world CPU (share of one core), robot memory (median
-RSS, PSS, private), the time until N robots were ready, and whether and when
-the swarm gathered. Asserts nothing. Run on a quiet machine for figures worth
-quoting. Every process it starts is stopped on the way out (Ctrl-C and
-SIGTERM included).
+The prober runs at the world's CPU priority (nice 0) unless ``--probe-nice``
+says otherwise (lowered with :func:`transport.priority.lower_priority`,
+autogroup included; ``19`` is the robots', ``ROBOT_NICE``): at the robots'
+priority each of its round trips is mostly its own wait for a core, behind
+every other process of the machine, which hides what the path costs (and
+before robots lowered their autogroups, a prober at "nice 19" had in fact
+the world's share). The robots' own Looks, waits included, are the first
+columns. While the run goes the bench
+samples, from ``/proc``, the world's and the orchestrator's (the embedded
+router's) CPU time, their waits for a core (``schedstat``: the mean wait each
+time one of their threads was given a core) and every robot's memory
+(resident, proportional share, private).
+
+Prints per N one table row, a line of the beside-the-world query, the stage
+p50s, router CPU, waits for a core and the load average, and one JSON line:
+Look p50/p99 as the robots measured them (this includes each robot's own wait
+for a core: with 100 Python robots on two cores they queue for the CPU), the
+prober's bare query and Look p50s and their ratio, swarm cycles per second
+(whole cycles in the event log over the run), world CPU (share of one core),
+robot memory (median RSS, PSS, private), the time until N robots were ready,
+and whether and when the swarm gathered. Asserts nothing. Run on a quiet
+machine for figures worth quoting. Every process it starts is stopped on the
+way out (Ctrl-C and SIGTERM included).
 """
 
 from __future__ import annotations
@@ -319,8 +340,8 @@ def main() -> int:
     ap.add_argument("--window", type=float, default=8.0, help="seconds each swarm runs after its start")
     ap.add_argument("--clock-scale", type=float, default=1.0, help="robots' waits (0: none)")
     ap.add_argument("--insecure", action="store_true", help="runs without authentication and access control")
-    ap.add_argument("--probe-nice", type=int, default=ROBOT_NICE,
-                    help="the prober's CPU priority (default: the robots', %(default)s; 0: the world's)")  # fmt: skip
+    probe_help = f"the prober's CPU priority (default: the world's, %(default)s; {ROBOT_NICE}: the robots')"
+    ap.add_argument("--probe-nice", type=int, default=0, help=probe_help)
     args = ap.parse_args()
     print(f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}; window {args.window} s; "
           f"clock scale {args.clock_scale}; {'insecure' if args.insecure else 'secured'} runs; "
