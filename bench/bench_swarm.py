@@ -108,22 +108,24 @@ REPO = Path(__file__).resolve().parents[1]
 ECHO_KEY = "bench/echo"
 
 ECHO = r"""
-import signal, sys, threading
+import signal, struct, sys, threading, time
 from pathlib import Path
 from transport.session import SessionSpec, open_session
 endpoint, credentials, key, size = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-reply = b"x" * size
+pad = b"x" * max(0, size - 8)
 stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: stop.set())
 spec = SessionSpec(mode="client", connect=(endpoint,), credentials=Path(credentials) if credentials else None)
+def answer(query):  # the reply starts with the query's arrival time, on the machine's monotonic clock
+    query.reply(query.key_expr, struct.pack("<d", time.monotonic()) + pad)
 with open_session(spec) as session:
-    q = session.declare_queryable(key, lambda query: query.reply(query.key_expr, reply))
+    q = session.declare_queryable(key, answer)
     token = session.liveliness().declare_token(key + "/alive")
     stop.wait()
 """
 
 PROBE = r"""
-import json, os, sys, threading, time
+import json, os, struct, sys, threading, time
 from pathlib import Path
 from gather3d import messages
 from transport.priority import lower_priority
@@ -141,13 +143,19 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
         seen.wait(20.0)
         sub.undeclare()
     bare, beside_s, looks, look_times, refused, reasons = [], [], [], [], 0, {}
+    bare_way, beside_way = [], []  # (to the echo, back) of each bare query
     msg_id = 10**9
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
-        for session, key, into in ((plain, echo_key, bare), (beside, run_echo_key, beside_s)):
+        echoes = ((plain, echo_key, bare, bare_way), (beside, run_echo_key, beside_s, beside_way))
+        for session, key, into, way in echoes:
+            sent = time.monotonic()
             t0 = time.perf_counter()
-            if [r for r in session.get(key, payload=b"ping", timeout=5.0) if r.ok is not None]:
+            ok = [r.ok for r in session.get(key, payload=b"ping", timeout=5.0) if r.ok is not None]
+            if ok:
                 into.append(time.perf_counter() - t0)
+                arrived = struct.unpack("<d", ok[0].payload.to_bytes()[:8])[0]
+                way.append((arrived - sent, time.monotonic() - arrived))
             time.sleep(period_s)
         msg_id += 1
         look = messages.encode("look", robot_id=0, msg_id=msg_id)
@@ -163,7 +171,8 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
             why = messages.decode(bytes(err[0].payload)).get("code", "?") if err else "no reply"
             reasons[why] = reasons.get(why, 0) + 1
         time.sleep(period_s)
-print(json.dumps({"bare": bare, "beside": beside_s, "looks": looks, "look_times": look_times, "refused": refused,
+print(json.dumps({"bare": bare, "beside": beside_s, "bare_way": bare_way, "beside_way": beside_way,
+                  "looks": looks, "look_times": look_times, "refused": refused,
                   "reasons": reasons}))
 """
 
@@ -312,6 +321,10 @@ def bench_one(
         "beside_p99_ms": 1e3 * pct(beside, 0.99),
         "look_over_beside_p50": pct(probe_looks, 0.5) / pct(beside, 0.5) if beside else float("nan"),
         "stage_p50_ms": {k: 1e3 * pct(v, 0.5) for k, v in stages.items()},
+        "beside_to_echo_p50_ms": 1e3 * pct([w[0] for w in probed["beside_way"]], 0.5),
+        "beside_back_p50_ms": 1e3 * pct([w[1] for w in probed["beside_way"]], 0.5),
+        "bare_to_echo_p50_ms": 1e3 * pct([w[0] for w in probed["bare_way"]], 0.5),
+        "bare_back_p50_ms": 1e3 * pct([w[1] for w in probed["bare_way"]], 0.5),
         "stages_matched": len(stages.get("back", [])),
         "probe_looks": len(probe_looks),
         "probe_refused": probed["refused"],
@@ -383,7 +396,9 @@ def main() -> int:
             print(" ".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=True)), flush=True)
             split = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_p50_ms"].items())
             print(
-                f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (look / it "
+                f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (to it {r['beside_to_echo_p50_ms']:.2f}, "
+                f"back {r['beside_back_p50_ms']:.2f}; bare: to {r['bare_to_echo_p50_ms']:.2f}, back "
+                f"{r['bare_back_p50_ms']:.2f}; look / it "
                 f"{r['look_over_beside_p50']:.2f}); look stage p50s (ms, {r['stages_matched']} looks): {split}; "
                 f"router cpu {100 * r['router_cpu_share']:.0f}%; wait for a core: world "
                 f"{r['world_core_wait_ms_per_slice']:.2f} ms, router "

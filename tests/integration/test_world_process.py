@@ -367,4 +367,7 @@ def test_look_timing_records_each_request_on_the_machines_monotonic_clock(
     records = sorted(zip(*(columns[f] for f in FIELDS), strict=True), key=lambda r: r[1])
     assert [(r[0], r[5]) for r in records] == [(2, False), (1, False), (1, True), (1, False)]
     for _, arrived, locked, replied, done, _ in records:
-        assert t_before <= arrived <= locked <= replied <= done <= t_after
+        # The reply is on its way from query.reply on: this process may hold it before the world's
+        # callback has returned (``done``), but never before the world replied.
+        assert t_before <= arrived <= locked <= replied <= done
+        assert replied <= t_after

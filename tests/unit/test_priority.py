@@ -87,5 +87,6 @@ def test_a_lowered_process_in_its_own_session_yields_the_core_to_one_at_nice_0()
                 child.wait()
     normal_cpu_s, lowered_cpu_s = (float(out.split()[-1]) for out in outs)
     assert time.monotonic() - t0 < 30.0
-    assert normal_cpu_s > 0.3, "the nice-0 loop hardly ran: the machine is too busy to judge"
+    if normal_cpu_s < 0.3:  # other work took the core: the shares of two loops say nothing then
+        pytest.skip(f"the machine is too busy to judge: the nice-0 loop got {normal_cpu_s:.2f} s of {spin_s} s")
     assert lowered_cpu_s < 0.25 * normal_cpu_s, (normal_cpu_s, lowered_cpu_s)
