@@ -41,8 +41,11 @@ it timestamps every Look query (callback entered, world lock free, reply
 sent, callback returned) on the machine's monotonic clock, which the prober
 reads too, so each of the prober's Looks splits into stages: ``to_world``
 (the router, the world's Zenoh thread and its waits for the GIL and a core),
-``lock_wait``, ``handler``, ``after_reply`` and ``back`` (the reply's way to
-the prober and its wait for a core).
+``lock_wait``, ``handler`` and ``back`` (from the world's ``query.reply`` to
+the prober holding it, its wait for a core included), and ``after_reply`` (the
+rest of the callback). The prober, like a robot (``robot_agent/zenoh_link.py``),
+takes the first reply of each query and does not wait for the query's final,
+which Zenoh sends when the callback returns.
 
 The prober runs at the world's CPU priority (nice 0) unless ``--probe-nice``
 says otherwise (lowered with :func:`transport.priority.lower_priority`,
@@ -135,6 +138,8 @@ duration_s, period_s = float(sys.argv[8]), float(sys.argv[9])
 lower_priority(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
 def spec(endpoint, creds):
     return SessionSpec(mode="client", connect=(endpoint,), credentials=Path(creds) if creds else None)
+def first(replies):  # as a robot reads its Look (robot_agent/zenoh_link.py): the first reply, not the final
+    return next(iter(replies), None)
 with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
       open_session(spec(run_endpoint, router_credentials)) as beside):
     for session, key in ((plain, echo_key), (beside, run_echo_key)):
@@ -151,24 +156,28 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
         for session, key, into, way in echoes:
             sent = time.monotonic()
             t0 = time.perf_counter()
-            ok = [r.ok for r in session.get(key, payload=b"ping", timeout=5.0) if r.ok is not None]
-            if ok:
+            reply = first(session.get(key, payload=b"ping", timeout=5.0))
+            if reply is not None and reply.ok is not None:
                 into.append(time.perf_counter() - t0)
-                arrived = struct.unpack("<d", ok[0].payload.to_bytes()[:8])[0]
+                arrived = struct.unpack("<d", reply.ok.payload.to_bytes()[:8])[0]
                 way.append((arrived - sent, time.monotonic() - arrived))
             time.sleep(period_s)
         msg_id += 1
         look = messages.encode("look", robot_id=0, msg_id=msg_id)
         sent = time.monotonic()
         t0 = time.perf_counter()
-        replies = list(run.get(look_key, payload=look, timeout=5.0))
-        if [r for r in replies if r.ok is not None]:
+        reply = first(run.get(look_key, payload=look, timeout=5.0))
+        if reply is not None and reply.ok is not None:
             looks.append(time.perf_counter() - t0)
             look_times.append((sent, time.monotonic()))
         else:
             refused += 1
-            err = [r.err for r in replies if r.err is not None]
-            why = messages.decode(bytes(err[0].payload)).get("code", "?") if err else "no reply"
+            why = "no reply"
+            if reply is not None:
+                try:
+                    why = messages.decode(bytes(reply.err.payload)).get("code", "?")
+                except Exception:  # Zenoh's own "Timeout" error is no message of the world's
+                    why = bytes(reply.err.payload)[:40].decode("utf-8", "replace")
             reasons[why] = reasons.get(why, 0) + 1
         time.sleep(period_s)
 print(json.dumps({"bare": bare, "beside": beside_s, "bare_way": bare_way, "beside_way": beside_way,
@@ -181,8 +190,9 @@ def look_stages(look_times: list[list[float]], world: dict[str, list[float]]) ->
     """The prober's Looks split at the world's timestamps (``world/look_timing.py``), each matched to the
     world's record of robot 0's Look that arrived between its send and its reply: ``to_world`` (the
     router, the world's Zenoh thread and its wait for the GIL), ``lock_wait``, ``handler`` (the
-    handler's work under the lock), ``after_reply`` (the rest of the callback), ``back`` (the reply's
-    way to the prober, and the prober's wait for a core)."""
+    handler's work under the lock), ``back`` (from ``query.reply`` to the prober holding the reply:
+    its way, and the prober's wait for a core) and, beside the path, ``after_reply`` (the rest of
+    the callback, which only the reply's *final* waits for: a robot takes the first reply)."""
     columns = zip(*(world[f] for f in FIELDS), strict=True)
     records = sorted((a, lk, rp, d) for rid, a, lk, rp, d, move in columns if rid == 0 and not move)
     arrivals = [r[0] for r in records]
@@ -193,7 +203,7 @@ def look_stages(look_times: list[list[float]], world: dict[str, list[float]]) ->
             continue
         arrived, locked, replied, done = records[i]
         for k, v in zip(stages, (arrived - sent, locked - arrived, replied - locked, done - replied,
-                                 received - done), strict=True):  # fmt: skip
+                                 received - replied), strict=True):  # fmt: skip
             stages[k].append(v)
     return stages
 
