@@ -10,8 +10,9 @@ times up with them):
 - ``arrived``: the callback began (Zenoh's thread got the query and the GIL);
 - ``locked``: the world's lock was free (the timer takes and releases it once
   before the handler takes it: the time between is the wait for the lock);
-- ``replied``: the handler called ``respond`` (its work done, under the lock);
-- ``done``: the callback returned (Zenoh sends the reply then).
+- ``replied``: the handler called ``respond`` (its work done, under the lock): the reply
+  leaves then, and a robot, which reads the first reply, may hold it before ``done``;
+- ``done``: the callback returned (Zenoh sends the query's final then).
 
 The records are written as JSON (``{"robot_id": [...], "arrived": [...],
 ...}``) when the world stops (:meth:`LookTimer.write`); at most
