@@ -594,38 +594,42 @@ class WorldModel:
         return float(self._trunc_rng.uniform(self.delta, full))
 
     def _end_move(self, robot_id: int, *, t_s: float) -> MoveEnd:
-        start = self._pos[robot_id].copy()
-        stop = self._stop[robot_id].copy()
+        pos = self._pos
+        # The robot's start and stop as plain floats: a cycle's scalar work without numpy scalars.
+        start = pos[robot_id].tolist()
+        stop_row = self._stop[robot_id]
         null_move = bool(self._move_null[robot_id])
         snapped = False
         if not null_move and self.n_robots > 1:
             # Distances to every robot, the moving ones (itself included) ruled out: the nearest static one.
-            # np.linalg.norm(self._pos - stop, axis=1), bit for bit ((x*x + y*y) + z*z, then the
-            # root), in 0.75x its time at n = 10 and 0.4x at n = 1,000.
-            sq = self._pos - stop
+            # np.linalg.norm(pos - stop, axis=1), bit for bit ((x*x + y*y) + z*z, then the root), in
+            # 0.75x its time at n = 10 and 0.4x at n = 1,000.
+            sq = pos - stop_row
             sq *= sq
             dist = np.sqrt(sq[:, 0] + sq[:, 1] + sq[:, 2])
             dist[self._moving] = math.inf
-            best = int(np.argmin(dist))
+            best = int(dist.argmin())
             if dist[best] <= self.contact_tol:
-                stop = self._pos[best].copy()
+                stop_row = pos[best]
                 snapped = True
-        self._pos[robot_id] = stop
+        stop = stop_row.tolist()
+        pos[robot_id] = stop
         self._stop[robot_id] = stop
         self._moving[robot_id] = False
         self._due_cache = _STALE
         self._cycles[robot_id] += 1
         self._null_epoch[robot_id] = self._move_look_epoch[robot_id] if null_move else -1
-        if not (stop[0] == start[0] and stop[1] == start[1] and stop[2] == start[2]):
+        if stop != start:  # element by element, as floats compare
             self._epoch += 1
         msg_id = int(self._move_msg[robot_id])
         self._move_msg[robot_id] = -1
+        travelled = np.subtract(stop, start)
         return MoveEnd(
             robot_id=robot_id,
             msg_id=msg_id,
             t_s=t_s,
-            pos=_pt(stop),
-            distance=float(np.linalg.norm(stop - start)),
+            pos=(stop[0], stop[1], stop[2]),
+            distance=math.sqrt(travelled.dot(travelled)),  # np.linalg.norm of a vector, as it computes it
             snapped=snapped,
             null_move=null_move,
         )
