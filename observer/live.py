@@ -37,6 +37,10 @@ STOP_DRAIN_S = 1.0
 """After a stop (SIGINT, SIGTERM, the world gone) the observer logs what is still queued for at most
 this long and counts the rest as ``skipped_at_stop``: a run's orchestrator SIGKILLs it 2 s after SIGTERM,
 and a killed observer leaves a recording without its footer."""
+BUFFER_AGE_S = 1.0
+"""The live recorder sends the rows it holds (:mod:`observer.columns`) once the oldest is this old (seconds):
+a viewer watching the run lags by about this much, and the recording's chunks grow with the run's
+data, not with its length in time as at the stream's own 0.2 s tick (docs/performance.md)."""
 MAX_KEPT = 16
 """Payloads that may be ``run_end`` kept past the inbox's bounds; more (a flood of payloads that merely
 contain the bytes ``run_end``) queue with the rest and may be dropped."""
@@ -155,6 +159,7 @@ class LiveObserver:
             for channel, payload in batch:
                 self.handle(channel, payload, now_s=time.monotonic())
             self._expire(time.monotonic())
+            self.recorder.send_due()  # a viewer watching sees the rows held back at most ~BUFFER_AGE_S late
             self.logging_s += time.perf_counter() - t0
         self.finish(budget_s=STOP_DRAIN_S if stop.is_set() else None)
 
@@ -223,6 +228,10 @@ class LiveObserver:
             self._log(self.matcher.flush())
         except Exception as exc:
             self.faults.internal_error("flushing decisions", exc)
+        try:
+            self.recorder.flush()
+        except Exception as exc:
+            self.faults.internal_error("sending the buffered rows", exc)
 
     def stats(self) -> dict[str, Any]:
         """The figures of ``observer.json``: what was received, dropped, refused (``malformed`` in all

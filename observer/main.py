@@ -43,7 +43,7 @@ from gather3d.config import OBSERVER_STATS_FILE, RECORDING_FILE, RunConfig
 from gather3d.errors import ConfigError, Gather3dError
 from gather3d.keys import RunKeys
 from gather3d.rule import RULES
-from observer.live import EVENT, Inbox, LiveObserver
+from observer.live import BUFFER_AGE_S, EVENT, Inbox, LiveObserver
 from observer.matching import DecisionMatcher
 from observer.recording import SwarmRecorder, blueprint, open_recording, robot_radius_for
 from observer.untrusted import Faults
@@ -130,7 +130,13 @@ def _observe(
     initial = np.array(config.positions, dtype=np.float64)
     rec = open_recording(path, run_id=config.run_id, initial_positions=initial)
     _sinks(rec, path, args, initial, web=web)
-    recorder = SwarmRecorder(rec, initial_positions=initial, robot_radius=robot_radius_for(initial), config=config)
+    recorder = SwarmRecorder(
+        rec,
+        initial_positions=initial,
+        robot_radius=robot_radius_for(initial),
+        config=config,
+        max_buffer_age_s=BUFFER_AGE_S,
+    )
     inbox = Inbox(args.queue)
     faults = Faults()
     matcher = DecisionMatcher(RULES[config.algorithm], use_telemetry=True, faults=faults)
@@ -193,6 +199,7 @@ def _observe(
         for entity in reversed(entities):
             entity.undeclare()
         try:
+            recorder.flush()  # already done by a finished observer; not by one that failed
             rec.flush()
         except Exception as exc:  # a viewer that went away makes flush raise; the file is still closed below
             log.warning("flushing the recording: %s", exc)

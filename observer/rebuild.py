@@ -112,6 +112,7 @@ def rebuild_recording(
                     recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
             except Exception as exc:  # checked input that still failed: a bug, counted; the rebuild goes on
                 faults.internal_error("logging an event", exc)
+        recorder.flush()
         rec.flush()
     finally:
         rec.disconnect()

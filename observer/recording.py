@@ -23,6 +23,11 @@ frame with Z up:
                              text log view lists every row whatever the time cursor, future ones too
     parameters               what was run (static Markdown: :func:`observer.run_config.parameters_markdown`)
 
+The rows logged many times a run (the robots' frames, trails, decisions, figures) are held
+in a :class:`~observer.columns.ColumnBuffer` and sent as columns, so that a long run's
+recording is written in few chunks and in bounded memory; call :meth:`SwarmRecorder.flush`
+before flushing or closing the stream. The rest (starts, gatherings, texts) is logged at once.
+
 Every call must come from one thread: Rerun's time is per thread.
 """
 
@@ -39,6 +44,7 @@ import rerun.blueprint as rrb
 from gather3d.config import RunConfig
 from gather3d.events import Event
 from gather3d.geometry import Array
+from observer.columns import ColumnBuffer
 from observer.decisions import DecisionGeometry, circle_polyline, cone_lines, triangle_polyline
 from observer.legibility import MAX_SHOWN_IDS, id_labels, point_text
 from observer.run_config import parameters_markdown
@@ -183,9 +189,13 @@ class SwarmRecorder:
         initial_positions: np.ndarray,
         robot_radius: float,
         config: RunConfig | None = None,
+        max_buffer_age_s: float | None = None,
     ) -> None:
-        """``config``: the run's, written into the recording as its ``parameters`` document when given."""
+        """``config``: the run's, written into the recording as its ``parameters`` document when given;
+        ``max_buffer_age_s``: rows are held at most about this long (seconds of wall time) before they are
+        sent (for a viewer watching live; ``None``: sent by size alone, see :mod:`observer.columns`)."""
         self.rec = rec
+        self.columns = ColumnBuffer(rec, max_age_s=max_buffer_age_s)
         self.state = SwarmState.initial(initial_positions)
         self.robot_radius = robot_radius
         self.frames = 0
@@ -201,6 +211,7 @@ class SwarmRecorder:
         self._figures_stale = False
         self._figures_t_s = -math.inf
         self._seq = 0
+        self._t_s = 0.0
         self._log_static()
         if config is not None:
             rec.log("parameters", rr.TextDocument(parameters_markdown(config), media_type=rr.MediaType.MARKDOWN),
@@ -217,8 +228,17 @@ class SwarmRecorder:
         for path, name in METRICS.items():
             rec.log(path, rr.SeriesLines(names=name, widths=2.0, interpolation_mode="StepAfter"), static=True)
 
+    def flush(self) -> None:
+        """Send every buffered row to the stream (before ``rec.flush()`` or closing it)."""
+        self.columns.send_all()
+
+    def send_due(self) -> None:
+        """Send the buffered rows if the oldest is older than ``max_buffer_age_s`` (for an idle live run)."""
+        self.columns.send_due()
+
     def _set_time(self, *, seq: int, t_s: float) -> None:
         self._seq = seq
+        self._t_s = t_s
         self.rec.set_time("seq", sequence=seq)
         self.rec.set_time("time", duration=t_s)
 
@@ -232,9 +252,14 @@ class SwarmRecorder:
         if change.segment is not None:
             robot_id, start, end = change.segment
             colour = TRAIL_COLOURS[bool(self.state.alive[robot_id])]
-            self.rec.log(
+            self.columns.add(
                 "world/trails",
-                rr.LineStrips3D([np.vstack([start, end])], colors=[colour], radii=[self.robot_radius * 0.2]),
+                rr.LineStrips3D,
+                seq=seq,
+                t_s=t_s,
+                strips=[np.vstack([start, end]).astype(np.float32)],
+                colors=np.array([colour], dtype=np.uint8),
+                radii=np.array([self.robot_radius * 0.2], dtype=np.float32),
             )
         kind = event.get("kind")
         self._log_metrics(change, t_s=t_s, now=kind in ("run_start", "crash", "gathered", "run_end"))
@@ -251,7 +276,9 @@ class SwarmRecorder:
                 ),
             )
             # The last decision's parts (robot, top plane, target) sit on the gathering point too:
-            # cleared, so that one label is left there, not several written over each other.
+            # cleared, so that one label is left there, not several written over each other (after
+            # the decisions still buffered: a clear hides what was logged before it at its time).
+            self.columns.send("world/decision", with_children=True)
             self.rec.log("world/decision", rr.Clear(recursive=True))
             self._decision_points = []
             if self._shows_ids:
@@ -287,13 +314,14 @@ class SwarmRecorder:
         return id_labels(self.state.positions, taken=taken, near=self.robot_radius)
 
     def _log_id_labels(self) -> None:
-        self.rec.log("world/robots", rr.Points3D.from_fields(labels=self._id_labels()))
+        self.columns.add("world/robots", rr.Points3D, seq=self._seq, t_s=self._t_s, labels=self._id_labels())
 
     def _log_robots(self) -> None:
         s = self.state
         classes = np.where(~s.alive, CRASHED, np.where(s.moving, MOVING, IDLE)).astype(np.uint16)
         if self.frames == 0:
             # Radii never change, nor (in a large swarm) the labels: logged once, found by latest-at afterwards.
+            self.columns.send("world/robots")
             points = rr.Points3D(
                 s.positions,
                 class_ids=classes,
@@ -301,12 +329,15 @@ class SwarmRecorder:
                 show_labels=self._shows_ids,  # ids on screen while they stay readable, on hover beyond
                 radii=self.robot_radius,
             )
-        elif self._shows_ids:
-            # Robots meet: their labels are rewritten so that one point carries one label.
-            points = rr.Points3D.from_fields(positions=s.positions, class_ids=classes, labels=self._id_labels())
+            self.rec.log("world/robots", points)
         else:
-            points = rr.Points3D.from_fields(positions=s.positions, class_ids=classes)
-        self.rec.log("world/robots", points)
+            positions = s.positions.astype(np.float32)  # a copy: the state moves on before the rows are sent
+            # Robots meet: in a small swarm their labels are rewritten so that one point carries one label.
+            labels = {"labels": self._id_labels()} if self._shows_ids else {}
+            self.columns.add(
+                "world/robots", rr.Points3D, seq=self._seq, t_s=self._t_s, positions=positions, class_ids=classes,
+                **labels,
+            )  # fmt: skip
         self.frames += 1
 
     def _log_metrics(self, change: Change, *, t_s: float, now: bool) -> None:
@@ -336,18 +367,15 @@ class SwarmRecorder:
             values |= {"metrics/cycles_done": cycles, "metrics/live_robots": live}
         if not values and not (now and self.state.ended is not None):
             return
-        # The figures are plotted against seconds only: on the ``seq`` timeline too, a plot shown
-        # while ``seq`` is the active timeline ran against event numbers.
-        seq = self._seq
-        self.rec.disable_timeline("seq")
+        # The figures are plotted against seconds only (seq=None): on the ``seq`` timeline too, a plot
+        # shown while ``seq`` is the active timeline ran against event numbers.
         for path, value in values.items():
             if self._last_metrics.get(path) != value:
                 self._last_metrics[path] = value
-                self.rec.log(path, rr.Scalars(float(value)))
+                self.columns.add(path, rr.Scalars, seq=None, t_s=t_s, scalars=np.array([float(value)]))
         if now and self.state.ended is not None:
             for path, value in self._last_metrics.items():
-                self.rec.log(path, rr.Scalars(float(value)))
-        self.rec.set_time("seq", sequence=seq)
+                self.columns.add(path, rr.Scalars, seq=None, t_s=t_s, scalars=np.array([float(value)]))
 
     def log_decision(self, geometry: DecisionGeometry, *, seq: int, t_s: float) -> None:
         """Log one decision's geometry at the time of its ``decision`` event.
@@ -360,28 +388,31 @@ class SwarmRecorder:
         ``lines`` (the circle S, the cone's generators, the triangle, the move).
         """
         self._set_time(seq=seq, t_s=t_s)
-        g, rec, r = geometry, self.rec, self.robot_radius
+        g, r = geometry, self.robot_radius
         base = "world/decision"
+        add = self.columns.add
         cx, cy, half = self._plane_extent()
-        rec.log(
+        add(
             f"{base}/top_plane",
-            rr.Boxes3D(
-                centers=[[cx, cy, g.top_height]],
-                half_sizes=[[half, half, 0.0]],
-                colors=[(250, 220, 120, 60)],
-                fill_mode="TransparentFillMajorWireframe",
-            ),
+            rr.Boxes3D,
+            seq=seq,
+            t_s=t_s,
+            centers=np.array([[cx, cy, g.top_height]], dtype=np.float32),
+            half_sizes=np.array([[half, half, 0.0]], dtype=np.float32),
+            colors=np.array([(250, 220, 120, 60)], dtype=np.uint8),
+            fill_mode=["TransparentFillMajorWireframe"],
         )
         # The plane's label at a corner of the square (at its centre it was written over the top robots);
         # an entity of its own, like the square it names (both follow the swarm the observer sees).
-        rec.log(
+        add(
             f"{base}/plane_label",
-            rr.Points3D(
-                [[cx - half, cy - half, g.top_height]],
-                colors=[PART_COLOURS["top"]],
-                radii=[r * 0.5],
-                labels=[f"top plane z = {g.top_height:.4g}"],
-            ),
+            rr.Points3D,
+            seq=seq,
+            t_s=t_s,
+            positions=np.array([[cx - half, cy - half, g.top_height]], dtype=np.float32),
+            colors=np.array([PART_COLOURS["top"]], dtype=np.uint8),
+            radii=np.array([r * 0.5], dtype=np.float32),
+            labels=[f"top plane z = {g.top_height:.4g}"],
         )
         points: list[np.ndarray] = [g.pos[None, :], g.top_positions]
         colours = [PART_COLOURS["robot"]] + [PART_COLOURS["top"]] * len(g.top_positions)
@@ -426,23 +457,25 @@ class SwarmRecorder:
             strips.append(np.vstack([g.pos, g.destination]))
             strip_colours.append(PART_COLOURS["target"])
             strip_labels.append("")  # the yellow line from the robot to "target": a label here sat on the robot's
-        rec.log(
+        add(
             f"{base}/points",
-            rr.Points3D(
-                np.vstack(points),
-                colors=np.array(colours, dtype=np.uint8),
-                radii=np.array(radii, dtype=np.float32),
-                labels=labels,
-            ),
+            rr.Points3D,
+            seq=seq,
+            t_s=t_s,
+            positions=np.vstack(points).astype(np.float32),
+            colors=np.array(colours, dtype=np.uint8),
+            radii=np.array(radii, dtype=np.float32),
+            labels=labels,
         )
-        rec.log(
+        add(
             f"{base}/lines",
-            rr.LineStrips3D(
-                strips,
-                colors=np.array(strip_colours, dtype=np.uint8).reshape(-1, 3),
-                labels=strip_labels,
-                radii=np.full(len(strips), r * 0.25, dtype=np.float32),
-            ),
+            rr.LineStrips3D,
+            seq=seq,
+            t_s=t_s,
+            strips=[strip.astype(np.float32) for strip in strips],
+            colors=np.array(strip_colours, dtype=np.uint8).reshape(-1, 3),
+            labels=strip_labels,
+            radii=np.full(len(strips), r * 0.25, dtype=np.float32),
         )
         self.decisions += 1
         if self._shows_ids:
