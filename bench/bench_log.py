@@ -9,7 +9,9 @@ reader on it in a process of its own and prints its wall time and peak RSS
 (the reader's ``VmHWM``, polled every 0.1 s): ``summary`` (``summarize`` of the log, what a
 run writes as ``summary.json``), ``report``, ``replay`` and ``record``
 (``gather3d report``/``replay``/``record``). Memory must not grow with the
-log: compare two sizes (``--mb 100`` then ``--mb 1000``). Asserts nothing.
+log: compare two sizes (``--mb 100`` then ``--mb 1000``), or, with ``--rss-every S``, read the
+samples taken every S seconds along one reader's pass (its RSS and how far into the log it has
+read, from the log's file offset in ``/proc/PID/fdinfo``). Asserts nothing.
 """
 
 from __future__ import annotations
@@ -84,17 +86,30 @@ def make_log(run_dir: Path, *, robots: int, mb: float) -> dict[str, float]:
     }
 
 
-def _vm_hwm_kb(pid: int) -> int:
+def _status_kb(pid: int, field: str) -> int:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1])
     except OSError:
         pass
     return 0
 
 
-def run_reader(name: str, run_dir: Path, tmp: Path) -> dict[str, float | str]:
+def _offset_in(pid: int, path: Path) -> int | None:
+    """How far process ``pid`` has read into ``path`` (the offset of its descriptor open on it)."""
+    try:
+        for fd in Path(f"/proc/{pid}/fd").iterdir():
+            if fd.resolve() == path.resolve():
+                for line in Path(f"/proc/{pid}/fdinfo/{fd.name}").read_text().splitlines():
+                    if line.startswith("pos:"):
+                        return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def run_reader(name: str, run_dir: Path, tmp: Path, *, rss_every_s: float | None = None) -> dict[str, object]:
     args = [a.format(dir=run_dir, log=run_dir / EVENTS_FILE, tmp=tmp) for a in READERS[name]]
     t0 = time.perf_counter()
     out_path, err_path = tmp / f"{name}.out", tmp / f"{name}.err"
@@ -103,8 +118,18 @@ def run_reader(name: str, run_dir: Path, tmp: Path) -> dict[str, float | str]:
         # The child's own high-water mark (VmHWM starts afresh at exec; wait4's ru_maxrss would
         # count this process's memory, which the child shares until its exec).
         peak_kb = 0
+        samples: list[dict[str, float]] = []
+        next_sample = t0 + (rss_every_s or 0.0)
         while proc.poll() is None:
-            peak_kb = max(peak_kb, _vm_hwm_kb(proc.pid))
+            peak_kb = max(peak_kb, _status_kb(proc.pid, "VmHWM"))
+            if rss_every_s is not None and time.perf_counter() >= next_sample:
+                next_sample += rss_every_s
+                read = _offset_in(proc.pid, run_dir / EVENTS_FILE)
+                if read is not None:
+                    rss_mb = _status_kb(proc.pid, "VmRSS") / 1024
+                    samples.append({"t_s": round(time.perf_counter() - t0, 1), "log_mb_read": round(read / 1e6, 1),
+                                    "rss_mb": round(rss_mb, 1)})  # fmt: skip
+                    print(f"bench_log: {name}: {samples[-1]}", file=sys.stderr, flush=True)
             time.sleep(0.1)
     wall = time.perf_counter() - t0
     out, err = out_path.read_text(errors="replace"), err_path.read_text(errors="replace")
@@ -115,6 +140,7 @@ def run_reader(name: str, run_dir: Path, tmp: Path) -> dict[str, float | str]:
         "wall_s": wall,
         "peak_rss_mb": peak_kb / 1024,
         "said": (out.strip().splitlines() or [""])[-1][:100] if code == 0 else err.strip()[-300:],
+        **({"samples": samples} if rss_every_s is not None else {}),
     }
 
 
@@ -124,6 +150,8 @@ def main() -> int:
     ap.add_argument("--mb", type=float, default=1000.0)
     ap.add_argument("--dir", type=Path, default=None, help="where the run is (reused if it holds a log)")
     ap.add_argument("--commands", default="summary,report,replay,record")
+    ap.add_argument("--rss-every", type=float, default=None, metavar="S",
+                    help="also sample each reader's RSS and position in the log every S seconds")  # fmt: skip
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-log-"))
     run_dir = args.dir or tmp / "run"
@@ -133,7 +161,7 @@ def main() -> int:
     else:
         print(json.dumps({"log_mb": (run_dir / EVENTS_FILE).stat().st_size / 1e6, "reused": str(run_dir)}))
     for name in args.commands.split(","):
-        print(json.dumps(run_reader(name, run_dir, tmp)), flush=True)
+        print(json.dumps(run_reader(name, run_dir, tmp, rss_every_s=args.rss_every)), flush=True)
     return 0
 
 

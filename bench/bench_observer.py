@@ -67,6 +67,7 @@ def bench(n: int, *, max_events: int, seed: int, tmp: Path) -> dict[str, float]:
         for ready in matcher.on_event(e):
             recorder.log_decision(ready.geometry, seq=ready.seq, t_s=ready.t_s)
             decision_cpu_s.append(time.thread_time() - c1)
+    recorder.flush()
     rec.flush()
     rec.disconnect()
     total_s = time.perf_counter() - t_all
