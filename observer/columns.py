@@ -7,7 +7,9 @@ wrote one chunk per entity and tick, so its memory grew with the run's length
 (docs/performance.md, "record in bounded memory"). :class:`ColumnBuffer` holds rows
 as plain arrays and sends them with ``send_columns``: one chunk for each run of
 consecutive rows of an entity with the same fields, at most ``max_rows`` rows an
-entity, so the chunks (and the sink's metadata) grow with the data, not the time.
+entity, and, when all entities together hold ``max_buffered_rows`` rows or
+``max_buffered_bytes`` bytes, the rows of the entity holding the most: so the chunks (and
+the sink's metadata) grow with the data, not the time, and the buffer's memory is bounded.
 
 Rows of one entity are sent in the order they were added (one Rerun row id after the
 other, as ``rr.log`` gives them), and a direct ``rr.log`` to an entity must come after
@@ -28,7 +30,11 @@ import rerun as rr
 MAX_ROWS = 4096
 """An entity's buffered rows are sent once it holds this many."""
 MAX_BUFFERED_ROWS = 16384
-"""Every entity's rows are sent once all together hold this many (bounds the buffer's memory)."""
+"""When all entities together hold this many rows, the largest entity's are sent."""
+MAX_BUFFERED_BYTES = 32 << 20
+"""When all entities' rows together hold about this many bytes, the largest entity's are sent."""
+_ITEM_BYTES = 64
+"""What a list item (a label, a strip) is counted for, besides a string's characters."""
 
 
 @dataclass
@@ -42,6 +48,7 @@ class _Row:
 class _Entity:
     archetype: Any
     rows: list[_Row] = field(default_factory=list)
+    nbytes: int = 0
 
 
 class ColumnBuffer:
@@ -58,17 +65,20 @@ class ColumnBuffer:
         *,
         max_rows: int = MAX_ROWS,
         max_buffered_rows: int = MAX_BUFFERED_ROWS,
+        max_buffered_bytes: int = MAX_BUFFERED_BYTES,
         max_age_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.rec = rec
         self.max_rows = max_rows
         self.max_buffered_rows = max_buffered_rows
+        self.max_buffered_bytes = max_buffered_bytes
         self.max_age_s = max_age_s
         self.clock = clock
         self.chunks_sent = 0
         self._entities: dict[str, _Entity] = {}
         self._buffered = 0
+        self._buffered_bytes = 0
         self._oldest_s: float | None = None
 
     def add(self, entity_path: str, archetype: Any, *, seq: int | None, t_s: float, **fields: Any) -> None:
@@ -81,15 +91,24 @@ class ColumnBuffer:
             entity = self._entities.setdefault(entity_path, _Entity(archetype))
             entity.archetype = archetype
         entity.rows.append(_Row(seq, t_s, fields))
+        nbytes = sum(_nbytes(v) for v in fields.values())
+        entity.nbytes += nbytes
         self._buffered += 1
+        self._buffered_bytes += nbytes
         if self._oldest_s is None:
             self._oldest_s = self.clock()
         if len(entity.rows) >= self.max_rows:
             self.send(entity_path)
         if self._buffered >= self.max_buffered_rows:
-            self.send_all()
-        else:
-            self.send_due()
+            self._send_largest(key=lambda e: len(e.rows))
+        elif self._buffered_bytes >= self.max_buffered_bytes:
+            self._send_largest(key=lambda e: e.nbytes)
+        self.send_due()
+
+    def _send_largest(self, *, key: Callable[[_Entity], int]) -> None:
+        """Send the rows of the entity that holds the most (by ``key``): a large chunk, not one per entity."""
+        path = max(self._entities, key=lambda p: key(self._entities[p]))
+        self._send_entity(path, self._entities[path])
 
     def send_due(self) -> None:
         """Send everything if the oldest buffered row is older than ``max_age_s``."""
@@ -118,6 +137,8 @@ class ColumnBuffer:
     def _send_entity(self, path: str, entity: _Entity) -> None:
         rows, entity.rows = entity.rows, []
         self._buffered -= len(rows)
+        self._buffered_bytes -= entity.nbytes
+        entity.nbytes = 0
         start = 0
         for end in range(1, len(rows) + 1):
             if end == len(rows) or _shape(rows[end]) != _shape(rows[start]):
@@ -143,6 +164,12 @@ class ColumnBuffer:
             columns += archetype.columns(**{name: data}).partition(lengths)
         self.rec.send_columns(path, indexes=indexes, columns=columns)
         self.chunks_sent += 1
+
+
+def _nbytes(value: Any) -> int:
+    if isinstance(value, np.ndarray):
+        return int(value.nbytes)
+    return sum(_ITEM_BYTES + (len(item) if isinstance(item, str) else _nbytes(item)) for item in value)
 
 
 def _shape(row: _Row) -> tuple[bool, tuple[str, ...]]:

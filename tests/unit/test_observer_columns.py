@@ -95,7 +95,30 @@ def test_a_long_runs_recording_has_few_chunks(tmp_path: Path) -> None:
     path = sim.run_dir / "recording.rrd"
     frames = len(rrd_rows(path, "/world/robots", "Points3D:positions"))
     decisions = len(rrd_rows(path, "/world/decision/points", "Points3D:positions"))
-    assert frames > 2000 and decisions > 1000, (frames, decisions)
+    assert frames > 2000, frames
+    assert decisions > 1000, decisions
     # At least a thousand rows a chunk (rr.log at its 0.2 s tick: one or two hundred in this rebuild).
     assert _chunks(path, "/world/robots") <= frames // 1000
     assert _chunks(path, "/world/decision/points") <= decisions // 1000
+
+
+def test_a_full_buffer_sends_its_largest_entity_alone(tmp_path: Path) -> None:
+    rec = rr.RecordingStream("test", recording_id="full")
+    rec.save(tmp_path / "full.rrd")
+    by_rows = ColumnBuffer(rec, max_buffered_rows=10)
+    for k in range(9):
+        by_rows.add("big" if k % 3 else "small", rr.Scalars, seq=k, t_s=k, scalars=np.array([1.0]))
+    assert by_rows.chunks_sent == 0
+    by_rows.add("small", rr.Scalars, seq=9, t_s=9.0, scalars=np.array([1.0]))  # 6 "big", 4 "small": "big" goes
+    assert by_rows.chunks_sent == 1
+    by_rows.send("big")
+    assert by_rows.chunks_sent == 1  # nothing left of "big"
+    by_bytes = ColumnBuffer(rec, max_buffered_bytes=1000)
+    by_bytes.add("small", rr.Points3D, seq=0, t_s=0.0, positions=np.zeros((10, 3), dtype=np.float32))  # 120 B
+    by_bytes.add("big", rr.Points3D, seq=0, t_s=0.0, positions=np.zeros((70, 3), dtype=np.float32))  # 840 B
+    assert by_bytes.chunks_sent == 0
+    by_bytes.add("small", rr.Points3D, seq=1, t_s=1.0, labels=["x" * 36])  # 100 B: 1,060 in all
+    assert by_bytes.chunks_sent == 1
+    by_bytes.send_all()
+    assert by_bytes.chunks_sent == 3  # "small" holds two runs of different fields: two chunks
+    rec.disconnect()
