@@ -505,20 +505,20 @@ def top_plane(zs: Sequence[float], eps: float) -> list[int]:
     # scan below (its only non-zero gaps are those between consecutive distinct heights);
     # a plane of many heights gets the sort.
     z_low = max(zs)
+    found = False
     for _ in range(TOP_WALK_STEPS):
         below = [z for z in zs if z < z_low]
-        if len(below) == 0:
-            return [t for t in range(n) if zs[t] >= z_low]
-        z_next = max(below)
-        if z_low - z_next > eps:
-            return [t for t in range(n) if zs[t] >= z_low]
-        z_low = z_next
-    heights = sorted([zs[t] for t in range(n)])
-    z_low = heights[0]
-    for t in range(n - 1, 0, -1):
-        if heights[t] - heights[t - 1] > eps:
-            z_low = heights[t]
+        if len(below) == 0 or z_low - max(below) > eps:
+            found = True
             break
+        z_low = max(below)
+    if not found:
+        heights = sorted([zs[t] for t in range(n)])
+        z_low = heights[0]
+        for t in range(n - 1, 0, -1):
+            if heights[t] - heights[t - 1] > eps:
+                z_low = heights[t]
+                break
     return [t for t in range(n) if zs[t] >= z_low]
 
 
