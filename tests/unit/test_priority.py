@@ -19,7 +19,10 @@ LOWER = """
 import os, sys
 from transport.priority import lower_priority
 lowered = lower_priority(int(sys.argv[1]))
-print(lowered, os.getpriority(os.PRIO_PROCESS, 0), open("/proc/self/autogroup").read().split()[-1], flush=True)
+# A process in the first session's group (never under setsid, as under some CI runners) reads an
+# empty file: the kernel shows only groups that sessions made.
+group = open("/proc/self/autogroup").read().split()
+print(lowered, os.getpriority(os.PRIO_PROCESS, 0), group[-1] if group else "none", flush=True)
 """
 
 SPIN = """
