@@ -33,6 +33,7 @@ carrying ``seq``) still read: :func:`read_events` takes either and
 from __future__ import annotations
 
 import math
+import operator
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -67,6 +68,7 @@ _MOVE_FIELDS = (
     "tm",
     "t_end_m",
 )
+_move_values = operator.itemgetter(*_MOVE_FIELDS)
 _FLOATY = frozenset({"time", "float", "point", "points", "positions"})
 
 
@@ -78,6 +80,15 @@ class _Layout:
     floaty: tuple[str, ...]
     optional: tuple[str, ...]
     allowed: frozenset[str]
+    values: Callable[[dict[str, Any]], tuple[Any, ...]]
+    """The stored fields' values of an event's map, in order (KeyError for a missing one)."""
+
+
+def _values_of(names: tuple[str, ...]) -> Callable[[dict[str, Any]], tuple[Any, ...]]:
+    if len(names) == 1:  # itemgetter of one name returns the value itself, not a tuple of it
+        (name,) = names
+        return lambda fields: (fields[name],)
+    return operator.itemgetter(*names)
 
 
 _LAYOUTS = {
@@ -86,6 +97,7 @@ _LAYOUTS = {
         floaty=tuple(name for name, tag in k.fields if tag in _FLOATY),
         optional=tuple(name for name, _ in k.optional),
         allowed=frozenset(k.names) | {name for name, _ in k.optional},
+        values=_values_of(k.names),
     )
     for k in BY_NAME.values()
 }
@@ -184,8 +196,7 @@ class EventLogWriter:
                 and fields["duration_s"] == fields["t_end_m"] - fields["tm"]
             ):
                 self._pending = None
-                merged = {**decision, **fields}
-                self._emit([MOVE_CODE, t_s, *[merged[name] for name in _MOVE_FIELDS]])
+                self._emit([MOVE_CODE, t_s, *_move_values({**decision, **fields})])
                 self._seq += 1
                 return self._seq - 1
             self._emit_pending()
@@ -223,7 +234,7 @@ class EventLogWriter:
     def _record(self, spec: Kind, t_s: float, fields: dict[str, Any]) -> list[Any]:
         layout = _LAYOUTS[spec.name]
         try:
-            record = [spec.code, t_s, *[fields[name] for name in layout.names]]
+            record = [spec.code, t_s, *layout.values(fields)]
         except KeyError as exc:
             raise ValueError(f"{spec.name} event without {exc.args[0]!r}") from None
         if len(fields) != len(layout.names):

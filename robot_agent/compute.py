@@ -42,9 +42,13 @@ def self_index_of(points_rel: Array) -> int:
     The world serves the asker as exactly ``[0, 0, 0]``; when that point is
     missing (a malformed snapshot) the robot is inserted by the caller.
     """
-    # Three column tests: at n = 1,000 a third of the cost of ``~points_rel.any(axis=1)``, same rows.
-    at_origin = np.flatnonzero((points_rel[:, 0] == 0.0) & (points_rel[:, 1] == 0.0) & (points_rel[:, 2] == 0.0))
-    return int(at_origin[0]) if len(at_origin) else -1
+    # One comparison and the ufunc's own reduce (no wrapper): at n = 10 about half the cost of three
+    # column tests and a flatnonzero, and less at n = 100; argmax is the first True row.
+    if len(points_rel) == 0:
+        return -1
+    at_origin = np.logical_and.reduce(points_rel == 0.0, axis=1)
+    first = int(at_origin.argmax())
+    return first if at_origin[first] else -1
 
 
 def plan_move(points_rel_in_world: Array, *, frame: LocalFrame, rule: Rule) -> Plan:

@@ -23,6 +23,11 @@ def _lst(p: Any) -> list[float]:
     return [float(v) for v in p]
 
 
+# The model's points (Look, MoveStart, MoveEnd) are tuples of plain floats already (world/model.py):
+# a list of the tuple is the same list, without a float() per coordinate four times a robot cycle.
+_pts = list
+
+
 def run_start(config: RunConfig, model: WorldModel, *, tm: float, wall_s: float | None) -> tuple[str, Fields]:
     """``tm``: the model time of the start; ``wall_s``: the wall clock then (None: the sim's runs)."""
     fields: Fields = {
@@ -50,7 +55,7 @@ def world_restarted(*, restart: int, down_s: float, torn_bytes: int, tm: float, 
 def look(seen: Look, *, with_snapshot: bool = False) -> tuple[str, Fields]:
     """``with_snapshot``: also the snapshot as served (the old format; a numpy array, which the
     log's writer converts, see :mod:`world.logwriter`), for tests that check the rebuilt one."""
-    fields: Fields = {"robot_id": seen.robot_id, "msg_id": seen.msg_id, "pos": _lst(seen.pos_in_world), "tm": seen.t_s}
+    fields: Fields = {"robot_id": seen.robot_id, "msg_id": seen.msg_id, "pos": _pts(seen.pos_in_world), "tm": seen.t_s}
     if with_snapshot:
         fields["snapshot"] = seen.snapshot_in_world
     return "look", fields
@@ -62,7 +67,7 @@ def decision(start: MoveStart, *, look_msg_id: int, case: str) -> tuple[str, Fie
         "msg_id": start.msg_id,
         "look_msg_id": look_msg_id,
         "case": case,
-        "destination": _lst(start.to),
+        "destination": _pts(start.to),
         "null_move": start.null_move,
     }
 
@@ -71,9 +76,9 @@ def move_start(start: MoveStart) -> tuple[str, Fields]:
     return "move_start", {
         "robot_id": start.robot_id,
         "msg_id": start.msg_id,
-        "from": _lst(start.from_),
-        "to": _lst(start.to),
-        "stop_at": _lst(start.stop_at),
+        "from": _pts(start.from_),
+        "to": _pts(start.to),
+        "stop_at": _pts(start.stop_at),
         "requested_distance": start.requested_distance,
         "actual_distance": start.actual_distance,
         "truncated": start.truncated,
@@ -89,7 +94,7 @@ def outcome(o: Outcome) -> tuple[str, Fields]:
         return "move_end", {
             "robot_id": o.robot_id,
             "msg_id": o.msg_id,
-            "pos": _lst(o.pos),
+            "pos": _pts(o.pos),
             "distance": o.distance,
             "snapped": o.snapped,
             "null_move": o.null_move,
