@@ -7,17 +7,23 @@ which yields the events as maps, one at a time (memory independent of the
 log's length).
 
 Format: a stream of msgpack values. The first is the header
-``{"format": "gather3d-events", "version": 1}``; every other is one record,
+``{"format": "gather3d-events", "version": 2}``; every other is one record,
 an array ``[code, t_s, v1, v2, ...]`` holding the values of the kind's fields
 in the schema's order (``seq`` is not stored: it is the record's index), then,
 if the event has any of the kind's optional fields, a map of them. A Move's
 ``decision`` and ``move_start`` (written together by the world, at one
 instant) are stored as one record of code :data:`MOVE_CODE`, from which both
 events are rebuilt exactly (the decision's ``destination`` is the move's
-``to``, ``duration_s`` is ``t_end_m - tm`` as the world computes it). Floats
-are stored as float64, so a log reads back bit for bit. A robot cycle
-(``look``, ``decision``, ``move_start``, ``move_end``) takes about 270 bytes,
-whatever the number of robots.
+``to``, ``duration_s`` is ``t_end_m - tm`` as the world computes it). A
+robot Looks and Moves standing still, where the log's last ``run_start``,
+``move_end`` or ``crash`` put it, so a ``look`` and a move whose ``pos`` or
+``from`` is that position, bit for bit, leave it out (codes
+:data:`LOOK_HERE_CODE`, :data:`MOVE_HERE_CODE`; the reader puts it back from
+:class:`RobotPositions`); the writer checks, and stores a position that is
+not there. Floats are stored as float64, so a log reads back bit for bit. A
+robot cycle (``look``, ``decision``, ``move_start``, ``move_end``) takes
+about 200 bytes, whatever the number of robots. Version 1 logs (every
+position stored: about 260 bytes a cycle) still read, but are not appended to.
 
 Crash consistency: a writer killed mid-record leaves a torn last record; the
 reader detects it (the stream ends inside a value) and skips it. Malformed data
@@ -49,9 +55,17 @@ from gather3d.events import BY_CODE, BY_NAME, EVENT_KINDS, Event, Kind, kind_of
 
 EVENTS_FILE = "events.msgpack"
 LEGACY_EVENTS_FILE = "events.jsonl"
-HEADER = {"format": "gather3d-events", "version": 1}
+FORMAT = "gather3d-events"
+VERSION = 2
+HEADER = {"format": FORMAT, "version": VERSION}
+READS_VERSIONS = (1, 2)
+"""Version 1 logs (before looks and moves left out the position the log already holds) read as well."""
 MOVE_CODE = 11
 """The record of a ``decision`` and its ``move_start`` together."""
+LOOK_HERE_CODE = 14
+"""A ``look`` whose ``pos`` is where the log has the robot (version 2): ``pos`` is not stored."""
+MOVE_HERE_CODE = 15
+"""A :data:`MOVE_CODE` record whose ``from`` is where the log has the robot (version 2): not stored."""
 
 _MOVE_FIELDS = (
     "robot_id",
@@ -69,6 +83,55 @@ _MOVE_FIELDS = (
     "t_end_m",
 )
 _move_values = operator.itemgetter(*_MOVE_FIELDS)
+_LOOK_POS = 4  # where ``pos`` sits in a look record: [code, t_s, robot_id, msg_id, pos, tm, ...]
+_MOVE_FROM = 2 + _MOVE_FIELDS.index("from")
+
+
+class RobotPositions:
+    """Where each robot stands according to the events so far: the ``run_start`` positions, then each
+    ``move_end`` and ``crash`` position (world frame, the logged floats themselves).
+
+    A robot Looks and Moves only while it stands still (the world refuses a Look while it moves,
+    and a Move answers the robot's latest Look), so a ``look``'s ``pos`` and a ``move_start``'s
+    ``from`` are this position: version 2 of the log stores them only when they are not (which the
+    world never logs, but the writer checks rather than assumes). The writer and the readers keep
+    one each, fed the same events in the same order.
+    """
+
+    def __init__(self) -> None:
+        self._at: list[list[float]] = []
+
+    def observe(self, kind: str, fields: dict[str, Any]) -> None:
+        """Take in one event (``kind`` and its fields, as written or as read)."""
+        if kind == "move_end" or kind == "crash":
+            robot_id = fields["robot_id"]
+            if type(robot_id) is int and 0 <= robot_id < len(self._at):
+                self._at[robot_id] = list(fields["pos"])
+        elif kind == "run_start":
+            self._at = [list(p) for p in fields["positions"]]
+
+    def holds(self, robot_id: Any, point: Any) -> bool:
+        """Whether ``point`` is bit for bit where the robot stands (``-0.0`` is not ``0.0`` here)."""
+        if type(robot_id) is not int or not 0 <= robot_id < len(self._at):
+            return False
+        here = self._at[robot_id]
+        try:
+            if list(point) != here:
+                return False
+        except TypeError:
+            return False
+        # == takes -0.0 for 0.0; a zero coordinate is told apart by its sign.
+        return 0.0 not in here or all(
+            math.copysign(1.0, a) == math.copysign(1.0, b) for a, b in zip(here, point, strict=True)
+        )
+
+    def at(self, robot_id: Any) -> list[float]:
+        """A copy of where the robot stands; ValueError for a robot the log has not placed."""
+        if type(robot_id) is not int or not 0 <= robot_id < len(self._at):
+            raise ValueError(f"a record that leaves out where robot {robot_id!r} is, before the log placed it")
+        return list(self._at[robot_id])
+
+
 _FLOATY = frozenset({"time", "float", "point", "points", "positions"})
 
 
@@ -154,8 +217,16 @@ class EventLogWriter:
     def __init__(self, path: Path, *, flush_each: bool = True) -> None:
         self.path = path
         self._seq = 0
+        self._positions = RobotPositions()
+        if path.exists() and path.stat().st_size > 0 and path.suffix != ".jsonl":
+            with path.open("rb") as f:
+                _, header = _unpacker(f)
+            if isinstance(header, dict) and _header_refusal(header) is None:
+                _check_appendable(path, header)
         if path.exists() and path.stat().st_size > 0:
-            self._seq = sum(1 for _ in read_events(path))
+            for event in read_events(path):  # appending (a restarted world): where the log left the robots
+                self._positions.observe(event["kind"], event)
+                self._seq += 1
         new = not path.exists() or path.stat().st_size == 0
         self._file: IO[bytes] = path.open("ab")
         self._packer = msgpack.Packer(use_bin_type=True, default=_plain_or_fail)
@@ -196,14 +267,22 @@ class EventLogWriter:
                 and fields["duration_s"] == fields["t_end_m"] - fields["tm"]
             ):
                 self._pending = None
-                self._emit([MOVE_CODE, t_s, *_move_values({**decision, **fields})])
+                move = [MOVE_CODE, t_s, *_move_values({**decision, **fields})]
+                if self._positions.holds(move[2], move[_MOVE_FROM]):
+                    del move[_MOVE_FROM]
+                    move[0] = MOVE_HERE_CODE
+                self._emit(move)
                 self._seq += 1
                 return self._seq - 1
             self._emit_pending()
         if kind == "decision":
             self._pending = (t_s, fields)
         else:
+            if kind == "look" and self._positions.holds(record[2], record[_LOOK_POS]):
+                del record[_LOOK_POS]
+                record[0] = LOOK_HERE_CODE
             self._emit(record)
+            self._positions.observe(kind, fields)
         self._seq += 1
         return self._seq - 1
 
@@ -319,10 +398,12 @@ def scan_events(
         unpacker, header = _unpacker(f)
         if header is None:
             return
-        if isinstance(header, Unreadable) or header != HEADER:
-            yield Unreadable(str(path), "not a gather3d event log (no header)", fatal=True)
+        refusal = _header_refusal(header)
+        if refusal is not None:
+            yield Unreadable(str(path), refusal, fatal=True)
             return
         seq = 0
+        positions = RobotPositions()
         for index, before, record in _framed(unpacker):
             if record is None:
                 return
@@ -334,11 +415,12 @@ def scan_events(
                 yield Unreadable(where, f"a record of {unpacker.tell() - before} bytes (limit {max_record_bytes})")
                 continue
             try:
-                decoded = _decode(record, seq=seq)
+                decoded = _decode(record, seq=seq, positions=positions)
             except ValueError as exc:
                 yield Unreadable(where, str(exc))
                 continue
             for event in decoded:
+                positions.observe(event["kind"], event)
                 yield event
                 seq += 1
                 if progress is not None and seq % PROGRESS_EVERY == 0:
@@ -373,10 +455,13 @@ def check_log(path: Path) -> LogTail:
         unpacker, header = _unpacker(f)
         if header is None:
             return LogTail(events=0, whole_bytes=0, torn_bytes=total)
-        if isinstance(header, Unreadable) or header != HEADER:
-            raise ConfigError(f"{path}: not a gather3d event log (no header)")
+        refusal = _header_refusal(header)
+        if refusal is not None:
+            raise ConfigError(f"{path}: {refusal}")
+        _check_appendable(path, header)
         seq = 0
         longest = 0
+        positions = RobotPositions()
         for index, before, record in _framed(unpacker):
             if record is None:
                 torn = total - before
@@ -390,7 +475,10 @@ def check_log(path: Path) -> LogTail:
             if isinstance(record, Unreadable):
                 raise ConfigError(f"{where}: {record.reason}: the log is damaged before its end")
             try:
-                seq += len(_decode(record, seq=seq))
+                decoded = _decode(record, seq=seq, positions=positions)
+                for event in decoded:
+                    positions.observe(event["kind"], event)
+                seq += len(decoded)
             except ValueError as exc:
                 raise ConfigError(f"{where}: {exc}: the log is damaged before its end") from None
             longest = max(longest, unpacker.tell() - before)
@@ -443,11 +531,40 @@ def _next(unpacker: msgpack.Unpacker) -> Any:
         return Unreadable("", f"not a gather3d event ({type(exc).__name__}: {exc})")
 
 
-def _decode(record: Any, *, seq: int) -> list[Event]:
-    """The events of one record (two for a move); ValueError when it is not one."""
+def _header_refusal(header: Any) -> str | None:
+    """Why ``header`` does not open a log this reader takes (None: it does)."""
+    if not isinstance(header, dict) or header.get("format") != FORMAT or set(header) != {"format", "version"}:
+        return "not a gather3d event log (no header)"
+    if header["version"] not in READS_VERSIONS:
+        known = ", ".join(map(str, READS_VERSIONS))
+        return (f"a gather3d event log of version {header['version']!r}, which this gather3d does not read "
+                f"(it reads versions {known}): read it with the gather3d that wrote it")  # fmt: skip
+    return None
+
+
+def _check_appendable(path: Path, header: dict[str, Any]) -> None:
+    """ConfigError unless a writer of this version may append to the log of ``header`` (its own version)."""
+    if header != HEADER:
+        raise ConfigError(f"{path}: a version {header['version']} log cannot be appended to (this gather3d "
+                          f"writes version {VERSION}): start a new run")  # fmt: skip
+
+
+def _decode(record: Any, *, seq: int, positions: RobotPositions) -> list[Event]:
+    """The events of one record (two for a move); ValueError when it is not one. ``positions``: where
+    the events before it left the robots (for the records that leave a robot's position out)."""
     if not isinstance(record, list) or len(record) < 2 or type(record[0]) is not int:
         raise ValueError("not a gather3d event")
     code, t_s, values = record[0], record[1], record[2:]
+    if code == LOOK_HERE_CODE:
+        if len(values) not in (3, 4):
+            raise ValueError(f"a look record of {len(values)} values, not 3")
+        values = [values[0], values[1], positions.at(values[0]), *values[2:]]
+        code = BY_NAME["look"].code
+    elif code == MOVE_HERE_CODE:
+        if len(values) != len(_MOVE_FIELDS) - 1:
+            raise ValueError(f"a move record of {len(values)} values, not {len(_MOVE_FIELDS) - 1}")
+        values.insert(_MOVE_FROM - 2, positions.at(values[0]))
+        code = MOVE_CODE
     if code == MOVE_CODE:
         if len(values) != len(_MOVE_FIELDS):
             raise ValueError(f"a move record of {len(values)} values, not {len(_MOVE_FIELDS)}")

@@ -22,7 +22,12 @@ from gather3d.eventlog import (
     EVENT_KINDS,
     EVENTS_FILE,
     LEGACY_EVENTS_FILE,
+    LOOK_HERE_CODE,
+    MOVE_CODE,
+    MOVE_HERE_CODE,
     EventLogWriter,
+    Unreadable,
+    check_log,
     read_events,
     scan_events,
     to_json_line,
@@ -187,13 +192,91 @@ def test_reading_streams_in_memory_independent_of_the_logs_length(tmp_path: Path
 
 
 @pytest.mark.parametrize("n", [10, 100])
-def test_a_robot_cycle_costs_under_300_bytes_whatever_the_number_of_robots(tmp_path: Path, n: int) -> None:
+def test_a_robot_cycle_costs_under_230_bytes_whatever_the_number_of_robots(tmp_path: Path, n: int) -> None:
+    # About 200 (version 2: a look and a move leave out the position the log holds; 260 before).
     config = make_config(n=n, scenario="ball", seed=3, truncation="min", delta=0.001)
     result = run_sim(config, out_dir=tmp_path, max_cycles_per_robot=20, write_summary=False)
     cycles = sum(1 for e in read_events(tmp_path / EVENTS_FILE) if e["kind"] == "move_end")
     assert cycles >= 10 * n, result
     size = (tmp_path / EVENTS_FILE).stat().st_size
-    assert size / cycles < 300, size / cycles
+    assert size / cycles < 230, size / cycles
+
+
+def _records(path: Path) -> list[list]:
+    """The raw records of a binary log after its header."""
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    return list(unpacker)[1:]
+
+
+def _move(writer: EventLogWriter, *, robot_id: int, from_: list[float], t_s: float) -> None:
+    to = [from_[0] + 1.0, from_[1], from_[2]]
+    writer.write("decision", t_s=t_s, robot_id=robot_id, msg_id=2, look_msg_id=1, case="x", destination=to,
+                 null_move=False)  # fmt: skip
+    writer.write("move_start", t_s=t_s, robot_id=robot_id, msg_id=2, **{"from": from_}, to=to, stop_at=to,
+                 requested_distance=1.0, actual_distance=1.0, truncated=False, duration_s=0.5, tm=t_s,
+                 t_end_m=t_s + 0.5)  # fmt: skip
+
+
+def test_looks_and_moves_leave_out_the_position_the_log_already_holds(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    with EventLogWriter(path) as writer:
+        writer.write("run_start", t_s=0.0, run_id="r", config={}, positions=[[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]],
+                     contact_tol=1e-9)  # fmt: skip
+        writer.write("look", t_s=0.1, robot_id=1, msg_id=1, pos=[1.0, 2.0, 3.0], tm=0.1)  # where it stands
+        writer.write("look", t_s=0.2, robot_id=0, msg_id=1, pos=[-0.0, 0.0, 0.0], tm=0.2)  # == 0.0, not its bits
+        writer.write("look", t_s=0.3, robot_id=1, msg_id=3, pos=[1.0, 2.0, 3.5], tm=0.3)  # elsewhere: stored
+        _move(writer, robot_id=1, from_=[1.0, 2.0, 3.0], t_s=0.4)
+        writer.write("move_end", t_s=0.9, robot_id=1, msg_id=2, pos=[2.0, 2.0, 3.0], distance=1.0, snapped=False,
+                     null_move=False)  # fmt: skip
+        writer.write("look", t_s=1.0, robot_id=1, msg_id=3, pos=[2.0, 2.0, 3.0], tm=1.0)  # where it ended
+        _move(writer, robot_id=1, from_=[2.0, 2.0, 3.5], t_s=1.1)  # not from where it stands: stored
+    codes = [r[0] for r in _records(path)]
+    assert codes == [1, LOOK_HERE_CODE, 3, 3, MOVE_HERE_CODE, 6, LOOK_HERE_CODE, MOVE_CODE]
+    events = list(read_events(path))
+    assert [e["pos"] for e in events if e["kind"] == "look"] == [[1.0, 2.0, 3.0], [-0.0, 0.0, 0.0],
+                                                                  [1.0, 2.0, 3.5], [2.0, 2.0, 3.0]]  # fmt: skip
+    assert math.copysign(1.0, events[2]["pos"][0]) == -1.0
+    assert [e["from"] for e in events if e["kind"] == "move_start"] == [[1.0, 2.0, 3.0], [2.0, 2.0, 3.5]]
+    assert check_log(path).torn_bytes == 0
+    # A writer appending to the log (a restarted world) knows where the robots are from the log itself.
+    with EventLogWriter(path) as writer:
+        writer.write("look", t_s=2.0, robot_id=1, msg_id=5, pos=[2.0, 2.0, 3.0], tm=2.0)
+    assert _records(path)[-1][0] == LOOK_HERE_CODE
+    assert list(read_events(path))[-1]["pos"] == [2.0, 2.0, 3.0]
+
+
+def _log_of_version(path: Path, version: int, *records: list) -> None:
+    path.write_bytes(b"".join(msgpack.packb(v) for v in [{"format": "gather3d-events", "version": version}, *records]))
+
+
+def test_a_version_1_log_still_reads_and_is_not_appended_to(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    _log_of_version(path, 1, [2, 0.0, 5], [3, 0.5, 5, 1, [1.0, 2.0, 3.0], 0.5])
+    assert [(e["kind"], e["robot_id"]) for e in read_events(path)] == [("join", 5), ("look", 5)]
+    before = path.read_bytes()
+    with pytest.raises(ConfigError, match="version 1 log cannot be appended to"):
+        EventLogWriter(path)
+    with pytest.raises(ConfigError, match="version 1 log cannot be appended to"):
+        check_log(path)
+    assert path.read_bytes() == before
+
+
+def test_a_log_of_a_version_this_gather3d_does_not_know_is_refused_clearly(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    _log_of_version(path, 3, [2, 0.0, 5])
+    with pytest.raises(ConfigError, match="version 3, which this gather3d does not read"):
+        list(read_events(path))
+
+
+def test_a_look_that_leaves_out_the_position_of_a_robot_never_placed_is_unreadable(tmp_path: Path) -> None:
+    path = tmp_path / EVENTS_FILE
+    _log_of_version(path, 2, [LOOK_HERE_CODE, 0.1, 0, 1, 0.1], [2, 0.2, 0])
+    first, second = scan_events(path)
+    assert isinstance(first, Unreadable)
+    assert "before the log placed it" in first.reason
+    assert not first.fatal  # the reading goes on
+    assert second["kind"] == "join"
 
 
 def test_gather3d_events_prints_the_log_as_json_lines(tmp_path: Path) -> None:
