@@ -49,10 +49,17 @@ class ProcessGroup:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.children: list[Child] = []
 
-    def start(self, name: str, module: str, args: Sequence[str], *, log_name: str | None = None) -> Child:
+    def start(
+        self, name: str, module: str, args: Sequence[str], *, log_name: str | None = None, nice: int = 0
+    ) -> Child:
         """Run ``python -m module args`` as child ``name``, output to ``logs/<log_name or name>.log``
-        (a process started again under its name, a restarted world, keeps the first one's log)."""
+        (a process started again under its name, a restarted world, keeps the first one's log).
+
+        ``nice`` > 0: at that CPU priority from its first instruction, its autogroup too
+        (:mod:`transport.lowered`), not only once it has imported what it needs."""
         cmd = [sys.executable, "-m", module, *args]
+        if nice > 0:
+            cmd = [sys.executable, "-m", "transport.lowered", str(nice), "--", *cmd]
         with (self.log_dir / f"{log_name or name}.log").open("wb") as out:
             popen = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True

@@ -175,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
             write_credentials(creds_path, creds)
             child = base.with_credentials(creds_path)
         args_k = [*child.to_args(), "--spec", str(spec_path), "--nice", str(args.nice)]
-        group.start(f"robot-{spec.robot_id}", "robot_agent", args_k)
+        group.start(f"robot-{spec.robot_id}", "robot_agent", args_k, nice=args.nice)
     group.write_pids()
     ids = ", ".join(str(spec.robot_id) for spec, _ in claimed)
     print(f"gather3d robots: robots {ids} of run {keys.run_id} started (logs in {work}/logs)", file=sys.stderr)

@@ -213,10 +213,7 @@ class RunDriver:
         if not world.running():
             raise TransportError(f"the world exited with status {world.popen.returncode} (see logs/world.log)")
         RobotSpec.save_all(config, out)  # what each robot may know: its own share, no positions
-        robots = [
-            group.start(f"robot-{k}", "robot_agent", [*as_(f"robot-{k}").to_args(), *self._robot_args(k)])
-            for k in range(n)
-        ]
+        robots = [self._start_robot(group, k, as_=as_) for k in range(n)]
         group.write_pids()
         ready_timeout_s = 20.0 + 0.3 * n  # ~0.25 s of CPU to start each interpreter, on a shared machine
         self.progress.message(f"started the world and {n} robots; waiting for them (up to {ready_timeout_s:.0f} s)")
@@ -244,8 +241,7 @@ class RunDriver:
         if config.chaos:
 
             def restart_robot(robot_id: int) -> Child:
-                name = f"robot-{robot_id}"
-                child = group.start(name, "robot_agent", [*as_(name).to_args(), *self._robot_args(robot_id)])
+                child = self._start_robot(group, robot_id, as_=as_)
                 group.write_pids()
                 return child
 
@@ -265,6 +261,12 @@ class RunDriver:
             busy=None if self.chaos is None else self.chaos.busy,
             world_restarting=lambda: keeper.restarting,
         )
+
+    def _start_robot(self, group: ProcessGroup, robot_id: int, *, as_: Callable[[str], SessionSpec]) -> Child:
+        """Robot ``robot_id``'s process, logged in as itself (``as_``), below the world's priority from its
+        first instruction: a swarm starting must not starve the world, or the robots of a run beside it."""
+        name = f"robot-{robot_id}"
+        return group.start(name, "robot_agent", [*as_(name).to_args(), *self._robot_args(robot_id)], nice=ROBOT_NICE)
 
     def _robot_args(self, robot_id: int) -> list[str]:
         """Robot ``robot_id``'s flags: its spec file (written before the robots start) and more."""

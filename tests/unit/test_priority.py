@@ -93,3 +93,48 @@ def test_a_lowered_process_in_its_own_session_yields_the_core_to_one_at_nice_0()
     if normal_cpu_s < 0.3:  # other work took the core: the shares of two loops say nothing then
         pytest.skip(f"the machine is too busy to judge: the nice-0 loop got {normal_cpu_s:.2f} s of {spin_s} s")
     assert lowered_cpu_s < 0.25 * normal_cpu_s, (normal_cpu_s, lowered_cpu_s)
+
+
+SHOW = """
+import os, sys
+group = open("/proc/self/autogroup").read().split()
+print(os.getpriority(os.PRIO_PROCESS, 0), group[-1] if group else "none", "numpy" in sys.modules, flush=True)
+"""
+
+
+@needs_autogroup
+def test_the_launcher_runs_its_program_lowered_from_the_first_instruction() -> None:
+    # The program's first line already runs at the launcher's nice value and in a lowered group,
+    # and the launcher loaded nothing heavy before (a robot's imports then all run lowered).
+    child = subprocess.Popen([sys.executable, "-m", "transport.lowered", "7", "--", sys.executable, "-c", SHOW],
+                             cwd=REPO, stdout=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    out, _ = child.communicate(timeout=60.0)
+    assert child.returncode == 0
+    assert out.split() == ["7", "7", "False"]
+
+
+def test_the_launcher_keeps_its_pid_for_the_program() -> None:
+    # exec, not a child of its own: the orchestrator signals and reaps the pid it started.
+    program = [sys.executable, "-c", "import os; print(os.getpid())"]
+    child = subprocess.Popen([sys.executable, "-m", "transport.lowered", "0", "--", *program], cwd=REPO,
+                             stdout=subprocess.PIPE, text=True)  # fmt: skip
+    out, _ = child.communicate(timeout=60.0)
+    assert int(out) == child.pid
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "said"),
+    [
+        (["x", "--", "true"], 2, "INCREMENT must be an int"),
+        (["-3", "--", "true"], 2, "INCREMENT must be an int >= 0"),
+        (["3", "true"], 2, "usage:"),
+        (["3", "--", "/nonexistent/program"], 127, "cannot run '/nonexistent/program'"),
+    ],
+)
+def test_the_launcher_refuses_bad_arguments_in_one_line(args: list[str], code: int, said: str) -> None:
+    done = subprocess.run([sys.executable, "-m", "transport.lowered", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=60.0, check=False)  # fmt: skip
+    assert done.returncode == code
+    assert said in done.stderr
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
