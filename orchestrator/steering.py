@@ -26,6 +26,7 @@ from gather3d.metrics import summarize
 from observer.legibility import point_text
 from orchestrator.progress import Progress, log_progress, status_line
 from orchestrator.world_client import WorldClient
+from transport.priority import starved_note
 
 log = logging.getLogger(__name__)
 
@@ -59,10 +60,12 @@ def wait_for_robots(
     abort: threading.Event,
     progress: Progress,
     world_failure: Callable[[], str | None],
+    robot_nice: int | None = None,
 ) -> bool:
     """Wait until every robot has shown its token (up, or up and already lost), with a progress line.
 
-    False on ``abort``; TransportError when the world fails or after ``timeout_s``.
+    False on ``abort``; TransportError when the world fails or after ``timeout_s`` (with robots on this
+    machine at ``robot_nice``, saying so when it was too busy for them to start).
     """
     deadline = time.monotonic() + timeout_s
 
@@ -81,6 +84,7 @@ def wait_for_robots(
         if left_s <= 0.0:
             raise TransportError(
                 f"only {len(client.robots_up)} of {n_robots} robots were ready after {timeout_s:.0f} s"
+                + ("" if robot_nice is None else starved_note(robot_nice))
             )
         progress.show(f"waiting for robots: {len(client.robots_up)}/{n_robots} up ({left_s:.0f} s left)")
 

@@ -228,6 +228,7 @@ class RunDriver:
                 abort=self.abort,
                 progress=self.progress,
                 world_failure=world_failure,
+                robot_nice=ROBOT_NICE,
             )
         except TransportError as exc:
             dead = [r.name for r in robots if not r.running()]

@@ -45,3 +45,17 @@ def lower_priority(increment: int, *, autogroup: Path = AUTOGROUP) -> bool:
         log.info("could not lower the autogroup's priority: %s", exc)
         return False
     return True
+
+
+def starved_note(nice: int) -> str:
+    """A clause for an error about processes at ``nice`` that did not come up in time: the load
+    average when it is above the number of cores (they then wait for work at normal priority), else ""."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return ""
+    cores = len(os.sched_getaffinity(0))
+    if load <= cores:
+        return ""
+    return (f" (the machine's load average is {load:.1f} on {cores} cores: they run at nice {nice} and wait for "
+            "work at normal priority)")  # fmt: skip

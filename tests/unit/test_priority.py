@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from transport.priority import AUTOGROUP, lower_priority
+from transport.priority import AUTOGROUP, lower_priority, starved_note
 
 REPO = Path(__file__).resolve().parents[2]
 needs_autogroup = pytest.mark.skipif(not AUTOGROUP.exists(), reason="this kernel has no autogroup scheduling")
@@ -138,3 +138,11 @@ def test_the_launcher_refuses_bad_arguments_in_one_line(args: list[str], code: i
     assert said in done.stderr
     assert "Traceback" not in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_start_that_timed_out_on_a_busy_machine_says_why(monkeypatch: pytest.MonkeyPatch) -> None:
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores + 0.5, 0.0, 0.0))
+    assert f"load average is {cores + 0.5:.1f} on {cores} cores: they run at nice 19" in starved_note(19)
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores - 0.5, 0.0, 0.0))
+    assert starved_note(19) == ""
