@@ -99,22 +99,26 @@ class RobotPositions:
     """
 
     def __init__(self) -> None:
-        self._at: list[list[float]] = []
+        self._at: list[list[float] | None] = []  # None: a position the log gave as no point (damage)
 
     def observe(self, kind: str, fields: dict[str, Any]) -> None:
-        """Take in one event (``kind`` and its fields, as written or as read)."""
+        """Take in one event (``kind`` and its fields, as written or as read; a read one is untrusted:
+        a position that is no point leaves the robot unplaced, so what leaves it out is unreadable)."""
         if kind == "move_end" or kind == "crash":
-            robot_id = fields["robot_id"]
+            robot_id = fields.get("robot_id")
             if type(robot_id) is int and 0 <= robot_id < len(self._at):
-                self._at[robot_id] = list(fields["pos"])
+                self._at[robot_id] = _point_or_none(fields.get("pos"))
         elif kind == "run_start":
-            self._at = [list(p) for p in fields["positions"]]
+            positions = fields.get("positions")
+            self._at = [_point_or_none(p) for p in positions] if isinstance(positions, list) else []
 
     def holds(self, robot_id: Any, point: Any) -> bool:
         """Whether ``point`` is bit for bit where the robot stands (``-0.0`` is not ``0.0`` here)."""
         if type(robot_id) is not int or not 0 <= robot_id < len(self._at):
             return False
         here = self._at[robot_id]
+        if here is None:
+            return False
         try:
             if list(point) != here:
                 return False
@@ -127,9 +131,16 @@ class RobotPositions:
 
     def at(self, robot_id: Any) -> list[float]:
         """A copy of where the robot stands; ValueError for a robot the log has not placed."""
-        if type(robot_id) is not int or not 0 <= robot_id < len(self._at):
+        here = self._at[robot_id] if type(robot_id) is int and 0 <= robot_id < len(self._at) else None
+        if here is None:
             raise ValueError(f"a record that leaves out where robot {robot_id!r} is, before the log placed it")
-        return list(self._at[robot_id])
+        return list(here)
+
+
+def _point_or_none(value: Any) -> list[float] | None:
+    if isinstance(value, list | tuple) and len(value) == 3:
+        return list(value)
+    return None
 
 
 _FLOATY = frozenset({"time", "float", "point", "points", "positions"})

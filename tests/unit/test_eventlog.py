@@ -269,10 +269,14 @@ def test_a_log_of_a_version_this_gather3d_does_not_know_is_refused_clearly(tmp_p
         list(read_events(path))
 
 
-def test_a_look_that_leaves_out_the_position_of_a_robot_never_placed_is_unreadable(tmp_path: Path) -> None:
+@pytest.mark.parametrize("placed", ["never", "by a move_end whose pos is no point"])
+def test_a_look_that_leaves_out_the_position_of_a_robot_not_placed_is_unreadable(tmp_path: Path, placed: str) -> None:
     path = tmp_path / EVENTS_FILE
-    _log_of_version(path, 2, [LOOK_HERE_CODE, 0.1, 0, 1, 0.1], [2, 0.2, 0])
-    first, second = scan_events(path)
+    before = (
+        [] if placed == "never" else [[1, 0.0, "r", {}, [[0.0, 0.0, 0.0]], 1e-9], [6, 0.05, 0, 2, 7, 1.0, False, False]]
+    )
+    _log_of_version(path, 2, *before, [LOOK_HERE_CODE, 0.1, 0, 1, 0.1], [2, 0.2, 0])
+    *_, first, second = scan_events(path)
     assert isinstance(first, Unreadable)
     assert "before the log placed it" in first.reason
     assert not first.fatal  # the reading goes on
