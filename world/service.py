@@ -35,7 +35,6 @@ Exit status 0 after a stop, 2 on a bad configuration or an unreachable router.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import logging
 import sys
@@ -114,12 +113,16 @@ class ZenohSink:
             self._events.put(messages.encode("event", event=event))
 
 
-def _answer(query: zenoh.Query, handler: Callable[[bytes, Respond], None]) -> None:
-    """The query's payload to ``handler``, its answer back as the query's reply."""
+def _payload(query: zenoh.Query) -> bytes:
+    """The query's payload (empty when it has none, or it cannot be read: the handler refuses it)."""
     try:
-        payload = query.payload.to_bytes() if query.payload is not None else b""
+        return query.payload.to_bytes() if query.payload is not None else b""
     except Exception:
-        payload = b""
+        return b""
+
+
+def _responder(query: zenoh.Query) -> Respond:
+    """``respond(ok, data)`` for ``query``: its reply, or its error reply."""
 
     def respond(ok: bool, data: bytes) -> None:
         if ok:
@@ -127,27 +130,41 @@ def _answer(query: zenoh.Query, handler: Callable[[bytes, Respond], None]) -> No
         else:
             query.reply_err(data)
 
-    try:
-        handler(payload, respond)
-    except Exception:  # the core answers its own errors; this is the last guard of Zenoh's thread
-        log.exception("error while serving %s", query.key_expr)
+    return respond
 
 
 def _serve(handler: Callable[[bytes, Respond], None]) -> Callable[[zenoh.Query], None]:
     """A queryable callback answering with ``handler``."""
-    return lambda query: _answer(query, handler)
+
+    def serve(query: zenoh.Query) -> None:
+        try:
+            handler(_payload(query), _responder(query))
+        except Exception:  # the core answers its own errors; this is the last guard of Zenoh's thread
+            log.exception("error while serving %s", query.key_expr)
+
+    return serve
 
 
 def _serve_robot(
-    keys: RunKeys, n_robots: int, handler: Callable[[int | None, bytes, Respond], None]
+    robot_key: Callable[[int], str], n_robots: int, handler: Callable[[int | None, bytes, Respond], None]
 ) -> Callable[[zenoh.Query], None]:
-    """A queryable callback for ``.../robot/*/<leaf>``: the robot named by the query's key to ``handler``."""
+    """A queryable callback for ``.../robot/*/<leaf>``: the robot named by the query's key (``robot_key(k)``
+    is robot k's key; None for a key naming no robot of the run) and its payload to ``handler``.
 
-    def with_robot(query: zenoh.Query) -> None:
-        robot_id = keys.robot_id_of(str(query.key_expr), n_robots=n_robots)
-        _answer(query, functools.partial(handler, robot_id))
+    The robot is looked up in a table of the run's keys made here once, not parsed per query: the keys
+    it holds are exactly those :meth:`~gather3d.keys.RunKeys.robot_id_of` accepts (canonical ids below
+    ``n_robots``), so any other key (a leading zero, a wildcard, robot ``n_robots``) is None, as before.
+    A Look is served on Zenoh's thread in this one frame (issue 10: every Python step before the
+    reply is on each robot's round trip)."""
+    robot_of = {robot_key(k): k for k in range(n_robots)}
 
-    return with_robot
+    def serve(query: zenoh.Query) -> None:
+        try:
+            handler(robot_of.get(str(query.key_expr)), _payload(query), _responder(query))
+        except Exception:  # the core answers its own errors; this is the last guard of Zenoh's thread
+            log.exception("error while serving %s", query.key_expr)
+
+    return serve
 
 
 def _scheduler(core: WorldCore) -> None:
@@ -276,8 +293,8 @@ def run(
     handle_look = core.handle_look if timing is None else timing[0].wrap(core.handle_look)
     handle_move = core.handle_move if timing is None else timing[0].wrap(core.handle_move, is_move=True)
     robot_facing: list[Any] = [
-        session.declare_queryable(keys.look_pattern, _serve_robot(keys, n, handle_look)),
-        session.declare_queryable(keys.move_pattern, _serve_robot(keys, n, handle_move)),
+        session.declare_queryable(keys.look_pattern, _serve_robot(keys.look, n, handle_look)),
+        session.declare_queryable(keys.move_pattern, _serve_robot(keys.move, n, handle_move)),
         session.declare_queryable(keys.claim, _serve(_serve_fixed(desk.handle))),
         session.liveliness().declare_subscriber(keys.robot_alive_pattern, on_token, history=True),
         session.liveliness().declare_subscriber(keys.orchestrator_alive, on_orchestrator, history=True),

@@ -255,6 +255,28 @@ def test_bad_messages_get_errors_are_logged_and_change_nothing(start_world: Call
     assert snap["type"] == "snapshot"
 
 
+def test_a_wildcard_on_a_robots_keys_names_no_robot(start_world: Callable[..., World]) -> None:
+    """A Look on ``.../robot/0/*`` reaches the Look and the Move queryables: the Look's refuses it
+    ``unknown_robot`` (the world's table of robot keys holds only whole keys; the Move's reads a Look
+    first, ``bad_message``); both log it with no robot, and no Look is recorded for robot 0."""
+    world = start_world()
+    assert world.control("start")[0]
+    payload = messages.encode("look", robot_id=0, msg_id=1)
+    replies = world.session.get(
+        f"{world.keys.prefix}/robot/0/*", payload=payload, timeout=10.0, consolidation=zenoh.ConsolidationMode.NONE
+    )
+    codes = sorted(messages.decode(r.err.payload.to_bytes())["code"] for r in replies if r.err is not None)
+    assert codes == ["bad_message", "unknown_robot"]
+    rejected = wait_for(lambda: len(r := world.kinds("rejected")) == 2 and r, what="two rejected events")
+    assert {e["request"]: (e["code"], e["robot_id"]) for e in rejected} == {
+        "look": ("unknown_robot", None),
+        "move": ("bad_message", None),
+    }
+    assert world.look(0, 2)[0]  # robot 0 itself is served as before
+    looks = wait_for(lambda: world.kinds("look"), what="the look event")
+    assert [e["msg_id"] for e in looks] == [2]
+
+
 def test_a_killed_robot_process_is_a_crash_mid_move(
     start_world: Callable[..., World], spawn: Callable[..., Child], router: Router
 ) -> None:
