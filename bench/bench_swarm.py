@@ -43,9 +43,10 @@ reads too, so each of the prober's Looks splits into stages: ``to_world``
 (the router, the world's Zenoh thread and its waits for the GIL and a core),
 ``lock_wait``, ``handler`` and ``back`` (from the world's ``query.reply`` to
 the prober holding it, its wait for a core included), and ``after_reply`` (the
-rest of the callback). The prober, like a robot (``robot_agent/zenoh_link.py``),
-takes the first reply of each query and does not wait for the query's final,
-which Zenoh sends when the callback returns.
+rest of the callback). The prober asks all three queries as a robot asks
+(``robot_agent/zenoh_link.py``: consolidation ``REQUEST_CONSOLIDATION``, the
+first reply taken as it arrives, not held until the query's final, which
+Zenoh sends when the callback returns).
 
 The prober runs at the world's CPU priority (nice 0) unless ``--probe-nice``
 says otherwise (lowered with :func:`transport.priority.lower_priority`,
@@ -131,6 +132,7 @@ PROBE = r"""
 import json, os, struct, sys, threading, time
 from pathlib import Path
 from gather3d import messages
+from robot_agent.zenoh_link import REQUEST_CONSOLIDATION
 from transport.priority import lower_priority
 from transport.session import SessionSpec, open_session
 run_endpoint, credentials, router_credentials, bare_endpoint, echo_key, run_echo_key, look_key = sys.argv[1:8]
@@ -138,8 +140,8 @@ duration_s, period_s = float(sys.argv[8]), float(sys.argv[9])
 lower_priority(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
 def spec(endpoint, creds):
     return SessionSpec(mode="client", connect=(endpoint,), credentials=Path(creds) if creds else None)
-def first(replies):  # as a robot reads its Look (robot_agent/zenoh_link.py): the first reply, not the final
-    return next(iter(replies), None)
+def ask(session, key, payload):  # as a robot asks (robot_agent/zenoh_link.py): its first reply, not the final
+    return next(iter(session.get(key, payload=payload, timeout=5.0, consolidation=REQUEST_CONSOLIDATION)), None)
 with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
       open_session(spec(run_endpoint, router_credentials)) as beside):
     for session, key in ((plain, echo_key), (beside, run_echo_key)):
@@ -156,7 +158,7 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
         for session, key, into, way in echoes:
             sent = time.monotonic()
             t0 = time.perf_counter()
-            reply = first(session.get(key, payload=b"ping", timeout=5.0))
+            reply = ask(session, key, b"ping")
             if reply is not None and reply.ok is not None:
                 into.append(time.perf_counter() - t0)
                 arrived = struct.unpack("<d", reply.ok.payload.to_bytes()[:8])[0]
@@ -166,7 +168,7 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
         look = messages.encode("look", robot_id=0, msg_id=msg_id)
         sent = time.monotonic()
         t0 = time.perf_counter()
-        reply = first(run.get(look_key, payload=look, timeout=5.0))
+        reply = ask(run, look_key, look)
         if reply is not None and reply.ok is not None:
             looks.append(time.perf_counter() - t0)
             look_times.append((sent, time.monotonic()))

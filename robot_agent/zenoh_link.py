@@ -38,6 +38,12 @@ STOP_POLL_S = 0.1
 WORLD_GONE_S = 60.0
 """How long a robot waits for a world whose token vanished (without a ``stop``) to come back before it
 stops: a world restarted from its log (``gather3d run`` restarts one that dies) takes a few seconds."""
+REQUEST_CONSOLIDATION = zenoh.ConsolidationMode.NONE
+"""How a robot's Look and Move queries are consolidated: not at all, so that the world's reply is handed
+over as it arrives. Zenoh's default (``AUTO``, i.e. ``LATEST``) holds every reply until the query's final,
+which the world sends only when its callback returns: measured, a queryable that replied and then held
+its GIL for 2 ms gave a 2.6 ms round trip by default and 0.35-0.37 ms with ``NONE``. Only the world may
+answer these keys (the access control), and the robot takes the first reply (:func:`_first_reply`)."""
 
 
 def _first_reply(replies: Any, *, expect: str) -> messages.Message | Refusal | NoReply:
@@ -210,7 +216,8 @@ class ZenohWorldLink:
         """Query ``key`` (the robot's ``what`` request); the first reply decoded, its round trip in ``rtt_s``."""
         t0 = time.perf_counter()
         try:
-            got = _first_reply(self._session.get(key, payload=payload, timeout=timeout_s), expect=expect)
+            replies = self._session.get(key, payload=payload, timeout=timeout_s, consolidation=REQUEST_CONSOLIDATION)
+            got = _first_reply(replies, expect=expect)
         except zenoh.ZError as exc:
             return NoReply(f"{what} failed: {exc}")
         rtt_s.append(time.perf_counter() - t0)
