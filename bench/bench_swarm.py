@@ -35,6 +35,10 @@ Beside the swarm a prober process takes turns at a real Look and two bare querie
   asks. Look / beside is what the world adds; beside / bare what the loaded
   router adds. What the security alone costs is measured by
   ``bench/bench_authority.py``, on the robots' own Looks.
+- after each Look, a *held* Look: the same query with Zenoh's default
+  consolidation, whose reply Zenoh hands over only with the query's final
+  (when the world's callback has returned): what robots waited before they
+  asked with ``REQUEST_CONSOLIDATION``. Not matched to stages.
 
 The run's world is started with ``GATHER3D_LOOK_TIMES`` (``world/look_timing.py``):
 it timestamps every Look query (callback entered, world lock free, reply
@@ -43,7 +47,7 @@ reads too, so each of the prober's Looks splits into stages: ``to_world``
 (the router, the world's Zenoh thread and its waits for the GIL and a core),
 ``lock_wait``, ``handler`` and ``back`` (from the world's ``query.reply`` to
 the prober holding it, its wait for a core included), and ``after_reply`` (the
-rest of the callback). The prober asks all three queries as a robot asks
+rest of the callback). The prober asks the Look and both echoes as a robot asks
 (``robot_agent/zenoh_link.py``: consolidation ``REQUEST_CONSOLIDATION``, the
 first reply taken as it arrives, not held until the query's final, which
 Zenoh sends when the callback returns).
@@ -131,6 +135,7 @@ with open_session(spec) as session:
 PROBE = r"""
 import json, os, struct, sys, threading, time
 from pathlib import Path
+import zenoh
 from gather3d import messages
 from robot_agent.zenoh_link import REQUEST_CONSOLIDATION
 from transport.priority import lower_priority
@@ -140,8 +145,8 @@ duration_s, period_s = float(sys.argv[8]), float(sys.argv[9])
 lower_priority(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
 def spec(endpoint, creds):
     return SessionSpec(mode="client", connect=(endpoint,), credentials=Path(creds) if creds else None)
-def ask(session, key, payload):  # as a robot asks (robot_agent/zenoh_link.py): its first reply, not the final
-    return next(iter(session.get(key, payload=payload, timeout=5.0, consolidation=REQUEST_CONSOLIDATION)), None)
+def ask(session, key, payload, consolidation=REQUEST_CONSOLIDATION):  # as a robot asks (robot_agent/zenoh_link.py)
+    return next(iter(session.get(key, payload=payload, timeout=5.0, consolidation=consolidation)), None)
 with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
       open_session(spec(run_endpoint, router_credentials)) as beside):
     for session, key in ((plain, echo_key), (beside, run_echo_key)):
@@ -149,7 +154,7 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
         sub = session.liveliness().declare_subscriber(key + "/alive", lambda s: seen.set(), history=True)
         seen.wait(20.0)
         sub.undeclare()
-    bare, beside_s, looks, look_times, refused, reasons = [], [], [], [], 0, {}
+    bare, beside_s, looks, look_times, refused, reasons, held = [], [], [], [], 0, {}, []
     bare_way, beside_way = [], []  # (to the echo, back) of each bare query
     msg_id = 10**9
     end = time.monotonic() + duration_s
@@ -182,8 +187,14 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
                     why = bytes(reply.err.payload)[:40].decode("utf-8", "replace")
             reasons[why] = reasons.get(why, 0) + 1
         time.sleep(period_s)
+        msg_id += 1  # the same Look with Zenoh's default consolidation: its reply is held until the final
+        t0 = time.perf_counter()
+        reply = ask(run, look_key, messages.encode("look", robot_id=0, msg_id=msg_id), zenoh.ConsolidationMode.AUTO)
+        if reply is not None and reply.ok is not None:
+            held.append(time.perf_counter() - t0)
+        time.sleep(period_s)
 print(json.dumps({"bare": bare, "beside": beside_s, "bare_way": bare_way, "beside_way": beside_way,
-                  "looks": looks, "look_times": look_times, "refused": refused,
+                  "looks": looks, "look_times": look_times, "refused": refused, "held": held,
                   "reasons": reasons}))
 """
 
@@ -331,6 +342,7 @@ def bench_one(
         "bare_queries": len(bare),
         "beside_p50_ms": 1e3 * pct(beside, 0.50),
         "beside_p99_ms": 1e3 * pct(beside, 0.99),
+        "held_look_p50_ms": 1e3 * pct(probed["held"], 0.50),
         "look_over_beside_p50": pct(probe_looks, 0.5) / pct(beside, 0.5) if beside else float("nan"),
         "stage_p50_ms": {k: 1e3 * pct(v, 0.5) for k, v in stages.items()},
         "beside_to_echo_p50_ms": 1e3 * pct([w[0] for w in probed["beside_way"]], 0.5),
@@ -411,7 +423,8 @@ def main() -> int:
                 f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (to it {r['beside_to_echo_p50_ms']:.2f}, "
                 f"back {r['beside_back_p50_ms']:.2f}; bare: to {r['bare_to_echo_p50_ms']:.2f}, back "
                 f"{r['bare_back_p50_ms']:.2f}; look / it "
-                f"{r['look_over_beside_p50']:.2f}); look stage p50s (ms, {r['stages_matched']} looks): {split}; "
+                f"{r['look_over_beside_p50']:.2f}); look held to its final p50 {r['held_look_p50_ms']:.2f} ms; "
+                f"look stage p50s (ms, {r['stages_matched']} looks): {split}; "
                 f"router cpu {100 * r['router_cpu_share']:.0f}%; wait for a core: world "
                 f"{r['world_core_wait_ms_per_slice']:.2f} ms, router "
                 f"{r['router_core_wait_ms_per_slice']:.2f} ms a time; "
