@@ -65,8 +65,9 @@ router's) CPU time, their waits for a core (``schedstat``: the mean wait each
 time one of their threads was given a core) and every robot's memory
 (resident, proportional share, private).
 
-Prints per N one table row, a line of the beside-the-world query, the stage
-p50s, router CPU, waits for a core and the load average, and one JSON line:
+Prints per N one table row, a line of the beside-the-world query, the held
+Look's p50, the stage p50s, router CPU, waits for a core and the load average,
+and one JSON line:
 Look p50/p99 as the robots measured them (this includes each robot's own wait
 for a core: with 100 Python robots on two cores they queue for the CPU), the
 prober's bare query and Look p50s and their ratio, swarm cycles per second
