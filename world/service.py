@@ -151,9 +151,10 @@ def _serve_robot(
     """A queryable callback for ``.../robot/*/<leaf>``: the robot named by the query's key (``robot_key(k)``
     is robot k's key; None for a key naming no robot of the run) and its payload to ``handler``.
 
-    The robot is looked up in a table of the run's keys made here once, not parsed per query: the keys
-    it holds are exactly those :meth:`~gather3d.keys.RunKeys.robot_id_of` accepts (canonical ids below
-    ``n_robots``), so any other key (a leading zero, a wildcard, robot ``n_robots``) is None, as before.
+    The robot is looked up in a table of the run's keys made here once, not parsed per query: robot k's
+    own key, for the canonical ids below ``n_robots`` that :meth:`~gather3d.keys.RunKeys.robot_id_of`
+    accepts; any other key is None (a leading zero, robot ``n_robots``, and a wildcard leaf such as
+    ``robot/0/*``, which the parse took for robot 0).
     A Look is served on Zenoh's thread in this one frame (issue 10: every Python step before the
     reply is on each robot's round trip)."""
     robot_of = {robot_key(k): k for k in range(n_robots)}
