@@ -174,8 +174,8 @@ def run(args: argparse.Namespace) -> int:
             creds_path = work / "secrets" / f"{creds.user}.json"
             write_credentials(creds_path, creds)
             child = base.with_credentials(creds_path)
-        args_k = [*child.to_args(), "--spec", str(spec_path), "--nice", str(args.nice)]
-        group.start(f"robot-{spec.robot_id}", "robot_agent", args_k, nice=args.nice)
+        args_k = [*child.to_args(), "--spec", str(spec_path)]
+        group.start(f"robot-{spec.robot_id}", "robot_agent", args_k, nice=args.nice)  # lowered from its start
     group.write_pids()
     ids = ", ".join(str(spec.robot_id) for spec, _ in claimed)
     print(f"gather3d robots: robots {ids} of run {keys.run_id} started (logs in {work}/logs)", file=sys.stderr)

@@ -271,7 +271,7 @@ class RunDriver:
 
     def _robot_args(self, robot_id: int) -> list[str]:
         """Robot ``robot_id``'s flags: its spec file (written before the robots start) and more."""
-        args = ["--spec", str(RobotSpec.path_in(self.out, robot_id)), "--nice", str(ROBOT_NICE)]
+        args = ["--spec", str(RobotSpec.path_in(self.out, robot_id))]  # its priority: set by _start_robot
         if self.robot_stats:
             args += ["--stats-out", str(self.out / "stats" / f"robot-{robot_id}.json")]
         return args

@@ -1,8 +1,8 @@
 """``python -m transport.lowered INCREMENT -- PROGRAM [ARGS...]``: PROGRAM at a lower CPU priority from the start.
 
 A robot process imports numpy and Zenoh before it can read its ``--nice``
-(about 0.17 s of CPU here, at the priority it was started with): a hundred
-robots starting beside a running swarm were 17 CPU seconds at nice 0, enough
+(0.20 s of CPU here, at the priority it was started with; this launcher
+0.03 s): a hundred robots starting beside a running swarm were 20 CPU seconds at nice 0, enough
 to starve the swarm's own robots (at nice 19) past their lease on two cores.
 This launcher imports nothing heavy: it lowers its priority and its
 autogroup's (:func:`transport.priority.lower_priority`: it must lead its own

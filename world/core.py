@@ -461,15 +461,9 @@ class WorldCore:
     def _now(self) -> float:
         """Model time now, with everything due by then done (lock held): move ends, planned crashes and
         robots unreachable for longer than the grace, each at its own time, in time order."""
-        model = self.model
-        now = max(self._clock() - self._origin, model.now_s)
+        now = max(self._clock() - self._origin, self.model.now_s)
         if self.closed:
             return now
-        if not self._vanished_at:  # nobody unreachable (the usual case, three times a robot cycle)
-            due = model.next_due_s()
-            if due is None or due > now:
-                model.complete_due(now)  # nothing falls due: it only brings the model's clock to now
-                return now
         while True:
             due, robot_id = self._next_unreachable()
             if due is None or due > now:

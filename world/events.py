@@ -19,12 +19,8 @@ from world.model import Crash, Gathered, Look, MoveEnd, MoveStart, Outcome, Worl
 Fields = dict[str, Any]
 
 
-def _lst(p: Any) -> list[float]:
-    return [float(v) for v in p]
-
-
-# The model's points (Look, MoveStart, MoveEnd) are tuples of plain floats already (world/model.py):
-# a list of the tuple is the same list, without a float() per coordinate four times a robot cycle.
+# The model's points (every outcome's and request's) are tuples of plain floats already
+# (world/model.py): a list of the tuple is the event's point, without a float() per coordinate.
 _pts = list
 
 
@@ -102,14 +98,14 @@ def outcome(o: Outcome) -> tuple[str, Fields]:
     if isinstance(o, Crash):
         return "crash", {
             "robot_id": o.robot_id,
-            "pos": _lst(o.pos),
+            "pos": _pts(o.pos),
             "cause": o.cause,
             "mid_move": o.mid_move,
             "move_msg_id": o.move_msg_id,
             "tm": o.t_s,
         }
     if isinstance(o, Gathered):
-        return "gathered", {"point": _lst(o.point)}
+        return "gathered", {"point": _pts(o.point)}
     raise TypeError(f"not an outcome: {o!r}")
 
 
