@@ -10,6 +10,13 @@ units). Z is never rotated or flipped, since all robots agree on "up".
     p_in_world = origin_in_world + unit_length * M.T @ p_in_local
 
 with M orthonormal (a rotation about Z, composed with a flip of Y when mirrored).
+
+M's rows are ``(c, s, 0)``, ``(a, b, 0)`` and ``(0, 0, 1)``, and the maps are
+written out element by element (:func:`local_from_world_rows`,
+:func:`world_from_local_vector`) rather than as matrix products: BLAS may
+fuse or reorder a product's sums, numba cannot call it, and the sim engine's
+compiled pass runs these very functions. So a robot process, the sim engine
+and ``replay`` map a snapshot to the same bits.
 """
 
 from __future__ import annotations
@@ -21,6 +28,31 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+
+
+def local_from_world_rows(v: Array, c: float, s: float, a: float, b: float, unit_length: float) -> Array:
+    """World-axes displacements (rows of ``v``, shape ``(n, 3)``) in the local axes of the frame whose
+    rotation rows are ``(c, s, 0)`` and ``(a, b, 0)``, in its unit (a new array)."""
+    out = np.empty_like(v)
+    x = v[:, 0]
+    y = v[:, 1]
+    out[:, 0] = (x * c + y * s) / unit_length
+    out[:, 1] = (x * a + y * b) / unit_length
+    out[:, 2] = v[:, 2] / unit_length
+    return out
+
+
+def world_from_local_vector(
+    x: float, y: float, z: float, c: float, s: float, a: float, b: float, unit_length: float
+) -> tuple[float, float, float]:
+    """A local displacement ``(x, y, z)`` in world axes and units (the inverse of :func:`local_from_world_rows`)."""
+    ux = x * unit_length
+    uy = y * unit_length
+    return ux * c + uy * a, ux * s + uy * b, z * unit_length
+
+
+FRAME_FUNCTIONS = ("local_from_world_rows", "world_from_local_vector")
+"""The functions the sim's compiled pass compiles (:mod:`gather3d.compiled`)."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +80,12 @@ class LocalFrame:
         object.__setattr__(self, "_local_from_world_rot", rot)
 
     @property
+    def rotation_terms(self) -> tuple[float, float, float, float]:
+        """``(c, s, a, b)``: M's first two rows, ``(c, s, 0)`` and ``(a, b, 0)``."""
+        m = self._local_from_world_rot
+        return float(m[0, 0]), float(m[0, 1]), float(m[1, 0]), float(m[1, 1])
+
+    @property
     def local_from_world_rotation(self) -> Array:
         """The 3x3 orthonormal M: directions in world -> directions in local."""
         return np.array(self._local_from_world_rot, dtype=np.float64)
@@ -55,23 +93,27 @@ class LocalFrame:
     def local_from_world(self, points_in_world: ArrayLike) -> Array:
         """Map points (shape ``(3,)`` or ``(n, 3)``) from world to this frame."""
         p = np.asarray(points_in_world, dtype=np.float64)
-        rel: Array = p - np.asarray(self.origin_in_world, dtype=np.float64)
-        return (rel @ self._local_from_world_rot.T) / self.unit_length
+        return self.local_from_world_vectors(p - np.asarray(self.origin_in_world, dtype=np.float64))
 
     def world_from_local(self, points_in_local: ArrayLike) -> Array:
         """Map points (shape ``(3,)`` or ``(n, 3)``) from this frame to world."""
-        p = np.asarray(points_in_local, dtype=np.float64)
-        return np.asarray(self.origin_in_world) + (p * self.unit_length) @ self._local_from_world_rot
+        return np.asarray(self.origin_in_world) + self.world_from_local_vectors(points_in_local)
 
     def local_from_world_vectors(self, vectors_in_world: ArrayLike) -> Array:
         """Map displacements (no origin shift) from world to this frame."""
         v = np.asarray(vectors_in_world, dtype=np.float64)
-        return (v @ self._local_from_world_rot.T) / self.unit_length
+        out = local_from_world_rows(v.reshape(-1, 3), *self.rotation_terms, self.unit_length)
+        return out.reshape(v.shape)
 
     def world_from_local_vectors(self, vectors_in_local: ArrayLike) -> Array:
         """Map displacements (no origin shift) from this frame to world."""
         v = np.asarray(vectors_in_local, dtype=np.float64)
-        return (v * self.unit_length) @ self._local_from_world_rot
+        rows = v.reshape(-1, 3)
+        out = np.empty_like(rows)
+        terms = self.rotation_terms
+        for i in range(len(rows)):
+            out[i] = world_from_local_vector(*rows[i].tolist(), *terms, self.unit_length)
+        return out.reshape(v.shape)
 
     @classmethod
     def random(

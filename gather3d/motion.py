@@ -33,12 +33,16 @@ def positions_at(start: Array, stop: Array, t0: Array, t1: Array, moving: NDArra
     ``start[k]`` (at ``t0[k]``) to ``stop[k]`` (at ``t1[k]``) at constant speed,
     ``start + (stop - start) * (t - t0) / (t1 - t0)``, and is at ``stop[k]``
     from ``t1[k]`` on. Rows of robots not moving need no meaningful ``t0``, ``t1``.
+    Compiled by numba for the sim's async pass (:mod:`gather3d.compiled`), to the same bits.
     """
     if not moving.any():
         return stop.copy()  # static robots: stop point == position
-    # Whole-array arithmetic (no fancy indexing): cheaper for the sizes a world holds.
+    # Whole-array arithmetic that numba also compiles (the sim's async pass runs this very function):
+    # the fraction is 1 where a move has no duration, and clipped to [0, 1].
     dur = t1 - t0
-    frac = np.divide(t - t0, dur, out=np.ones(len(stop)), where=dur > 0.0)
+    has_dur = dur > 0.0
+    frac = np.ones(len(stop))
+    frac[has_dur] = (t - t0[has_dur]) / dur[has_dur]
     en_route = moving & (frac < 1.0)
     interp = start + (stop - start) * np.clip(frac, 0.0, 1.0)[:, None]
     out: Array = np.where(en_route[:, None], interp, stop)

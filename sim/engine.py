@@ -24,7 +24,6 @@ scheduler give the same event log, byte for byte.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,6 +39,7 @@ from gather3d.rule import RULES, rule_for
 from robot_agent.clock import RobotClock, robot_frame_and_clock
 from robot_agent.compute import TELEMETRY_FRAME, Plan, plan_move, telemetry_decision
 from robot_agent.link import Accepted, Snapshot
+from world import rules
 from world.core import WorldCore
 
 PROGRESS_EVERY = 500
@@ -242,7 +242,7 @@ class SimEngine:
         """
         robot = self.robots[robot_id]
         if length is not None:
-            full = math.hypot(*pending.plan.displacement_in_world)  # as the world measures it
+            full = rules.move_length(*pending.plan.displacement_in_world)  # as the world measures it
             if not length >= min(self.config.delta, full):  # NaN fails too
                 raise ValueError(f"robot {robot_id}: a move of {full!r} cannot stop after {length!r} (delta "
                                  f"{self.config.delta!r})")  # fmt: skip

@@ -33,6 +33,7 @@ from gather3d.geometry import snapshot_scale
 from gather3d.motion import TRUNCATION_STREAM, WORLD_STREAM_TAG, shuffle_rng
 from gather3d.motion import positions_at as _positions_at
 from gather3d.tolerance import REL_TOL
+from world import rules
 
 Array = NDArray[np.float64]
 Point = tuple[float, float, float]
@@ -220,6 +221,7 @@ class WorldModel:
         self.n_robots = n
         self.delta = float(delta)
         self.truncation = truncation
+        self._truncation_code = rules.TRUNCATION_CODES[truncation]
         self.speed = float(speed)
         self.contact_tol = contact_tolerance(pos)
         scale = snapshot_scale(pos)
@@ -359,15 +361,8 @@ class WorldModel:
         decided from a Look of the current configuration (made after the last
         change of any robot's position).
         """
-        live = np.nonzero(self._alive)[0]
-        if len(live) == 0 or self._moving[live].any():
-            return None
-        if not np.all(self._null_epoch[live] == self._epoch):
-            return None
-        point = self._pos[live[0]]
-        if float(np.max(np.linalg.norm(self._pos[live] - point, axis=1))) > self.contact_tol:
-            return None
-        return _pt(point)
+        first = rules.gathered_at(self._pos, self._alive, self._moving, self._null_epoch, self._epoch, self.contact_tol)
+        return None if first < 0 else _pt(self._pos[first])
 
     # ----------------------------------------------------------------- actions
 
@@ -451,7 +446,7 @@ class WorldModel:
             latest = "none open" if look is None else f"the open one is {look.msg_id}"
             raise Refused("stale_look", f"move {msg_id} names Look {look_msg_id}; {latest}")
         sx, sy, sz = start = look.pos_in_world
-        full = math.hypot(dx, dy, dz)  # no underflow for tiny displacements (unlike a sum of squares)
+        full = rules.move_length(dx, dy, dz)
         null_move = dx == 0.0 and dy == 0.0 and dz == 0.0
         to = (sx + dx, sy + dy, sz + dz)
         if not (math.isfinite(full) and all(math.isfinite(v) for v in to)):
@@ -461,14 +456,7 @@ class WorldModel:
         # Checks done: from here on nothing raises, every change is committed.
         actual = self._truncated_length(full)
         truncated = actual < full
-        stop: Point
-        if null_move:
-            stop = start
-        elif truncated:
-            f = actual / full
-            stop = (sx + dx * f, sy + dy * f, sz + dz * f)
-        else:
-            stop = to
+        stop = rules.stop_point(sx, sy, sz, dx, dy, dz, full, actual, null_move)
         duration = actual / self.speed
         move = MoveStart(
             robot_id=robot_id,
@@ -587,11 +575,7 @@ class WorldModel:
         scripted, self.next_move_length = self.next_move_length, None
         if scripted is not None:
             return min(full, scripted)
-        if full <= self.delta or self.truncation == "rigid":
-            return full
-        if self.truncation == "min":
-            return self.delta
-        return float(self._trunc_rng.uniform(self.delta, full))
+        return rules.truncated_length(full, self.delta, self._truncation_code, self._trunc_rng)
 
     def _end_move(self, robot_id: int, *, t_s: float) -> MoveEnd:
         pos = self._pos
@@ -601,15 +585,9 @@ class WorldModel:
         null_move = bool(self._move_null[robot_id])
         snapped = False
         if not null_move and self.n_robots > 1:
-            # Distances to every robot, the moving ones (itself included) ruled out: the nearest static one.
-            # np.linalg.norm(pos - stop, axis=1), bit for bit ((x*x + y*y) + z*z, then the root), in
-            # 0.75x its time at n = 10 and 0.4x at n = 1,000.
-            sq = pos - stop_row
-            sq *= sq
-            dist = np.sqrt(sq[:, 0] + sq[:, 1] + sq[:, 2])
-            dist[self._moving] = math.inf
-            best = int(dist.argmin())
-            if dist[best] <= self.contact_tol:
+            # The nearest static robot (the moving ones, itself included, ruled out), if it is in contact.
+            best = rules.snap_index(pos, *stop_row.tolist(), self._moving, self.contact_tol)
+            if best >= 0:
                 stop_row = pos[best]
                 snapped = True
         stop = stop_row.tolist()
@@ -623,13 +601,12 @@ class WorldModel:
             self._epoch += 1
         msg_id = int(self._move_msg[robot_id])
         self._move_msg[robot_id] = -1
-        travelled = np.subtract(stop, start)
         return MoveEnd(
             robot_id=robot_id,
             msg_id=msg_id,
             t_s=t_s,
             pos=(stop[0], stop[1], stop[2]),
-            distance=math.sqrt(travelled.dot(travelled)),  # np.linalg.norm of a vector, as it computes it
+            distance=rules.move_length(stop[0] - start[0], stop[1] - start[1], stop[2] - start[2]),
             snapped=snapped,
             null_move=null_move,
         )

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.tolerance import REL_TOL
 from world.model import Crash, Gathered, MoveEnd, Refused, WorldModel, contact_tolerance
+from world.rules import move_length
 
 LINE = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 0.0, 5.0]])
 
@@ -342,7 +343,8 @@ def test_every_move_obeys_its_policy_and_moves_along_its_segment(
 ) -> None:
     m = model(truncation, delta=delta, seed=seed)
     start, done = move(m, 0, displacement, t_s=0.0)
-    full = math.hypot(*displacement)
+    full = move_length(*displacement)  # the world's own length, the policy's input
+    assert full == pytest.approx(math.hypot(*displacement), rel=1e-15)
     if start.null_move:
         assert [type(o) for o in done] == [MoveEnd]  # ended at once
         assert m.positions_at(1.0)[0].tolist() == LINE[0].tolist()
