@@ -129,6 +129,10 @@ class RobotPositions:
             math.copysign(1.0, a) == math.copysign(1.0, b) for a, b in zip(here, point, strict=True)
         )
 
+    def place(self, robot_id: int, point: list[float]) -> None:
+        """Robot ``robot_id`` now stands at ``point`` (a record that placed it, written elsewhere)."""
+        self._at[robot_id] = list(point)
+
     def at(self, robot_id: Any) -> list[float]:
         """A copy of where the robot stands; ValueError for a robot the log has not placed."""
         here = self._at[robot_id] if type(robot_id) is int and 0 <= robot_id < len(self._at) else None
@@ -296,6 +300,28 @@ class EventLogWriter:
             self._positions.observe(kind, fields)
         self._seq += 1
         return self._seq - 1
+
+    def append_records(self, records: list[list[Any]], *, events: int, placed: dict[int, list[float]]) -> None:
+        """Append records already in this format's layout (the sim's compiled pass builds them: ``look``,
+        the move's record, ``move_end``, each compacted as :meth:`append` would), holding ``events`` events;
+        ``placed``: where their ``move_end`` records left robots (the positions the next records leave out).
+
+        The caller vouches for the records (their numbers finite, their compaction against where this
+        writer has the robots): they are packed as they are.
+        """
+        self._emit_pending()
+        pack = self._packer.pack
+        self._file.write(b"".join([pack(record) for record in records]))
+        if self._flush_each:
+            self._file.flush()
+        self._seq += events
+        for robot_id, point in placed.items():
+            self._positions.place(robot_id, point)
+
+    @property
+    def positions(self) -> RobotPositions:
+        """Where the records so far leave each robot (read by the sim's compiled pass, which continues them)."""
+        return self._positions
 
     def flush(self) -> None:
         """Everything appended so far on disk (a decision still waiting for its move is written alone)."""

@@ -110,9 +110,9 @@ class LocalFrame:
         v = np.asarray(vectors_in_local, dtype=np.float64)
         rows = v.reshape(-1, 3)
         out = np.empty_like(rows)
-        terms = self.rotation_terms
-        for i in range(len(rows)):
-            out[i] = world_from_local_vector(*rows[i].tolist(), *terms, self.unit_length)
+        c, s, a, b = self.rotation_terms
+        for i, (x, y, z) in enumerate(rows.tolist()):
+            out[i] = world_from_local_vector(x, y, z, c, s, a, b, self.unit_length)
         return out.reshape(v.shape)
 
     @classmethod

@@ -93,10 +93,21 @@ class AsyncScheduler:
 
     name = "async"
 
-    def __init__(self, config: RunConfig) -> None:
+    def __init__(self, config: RunConfig, *, compiled: bool = True) -> None:
         self.config = config
+        self.compiled = compiled
+        """Drive the run with the compiled pass (:mod:`sim.async_pass`) when it can: the same log, faster."""
 
     def drive(self, engine: SimEngine) -> str:
+        if self.compiled:
+            from sim.async_pass import compiled_pass_for
+
+            fast = compiled_pass_for(engine)
+            if fast is not None:
+                return fast.drive()
+        return self._drive_interpreted(engine)
+
+    def _drive_interpreted(self, engine: SimEngine) -> str:
         queue: list[tuple[float, int, int]] = []  # (t_s, tie-break, robot_id): robot_id's next action is due
         loops: dict[int, Loop] = {}
         due: dict[int, Look | Move] = {}  # each robot's next request

@@ -376,6 +376,16 @@ class WorldCore:
                     state.restarts + 1, now - state.last_m, torn_bytes)  # fmt: skip
 
     @property
+    def event_log(self) -> AsyncEventLog:
+        """The run's event log (the sim's compiled pass writes its records there, in its thread)."""
+        return self._log
+
+    @property
+    def start_t(self) -> float | None:
+        """Model time of the ``start`` command (None before it): event time is model time minus this."""
+        return self._start_t
+
+    @property
     def log_failure(self) -> str | None:
         """Why the event log stopped being whole (the first failed write), or None."""
         return self._log.failure

@@ -65,6 +65,23 @@ class AsyncEventLog:
         self._items.append((kind, t_s, fields))
         self._queued += 1
 
+    def put_records(self, records: list[list[Any]], *, events: int, placed: dict[int, list[float]]) -> None:
+        """Write records built elsewhere (:meth:`gather3d.eventlog.EventLogWriter.append_records`), at once:
+        only for a log written in the caller's thread (the sim engine); a failed write is raised (LogError)."""
+        if self._thread is not None:
+            raise RuntimeError("records are written at once only by a log without its own thread")
+        if self._closing:
+            return
+        try:
+            self._writer.append_records(records, events=events, placed=placed)
+        except (OSError, ValueError, TypeError) as exc:
+            self._failed(f"could not write {events} events: {exc}")
+
+    @property
+    def writer(self) -> EventLogWriter:
+        """The writer underneath (its positions are where the log leaves the robots)."""
+        return self._writer
+
     def flush(self) -> None:
         """Wait until every event queued so far is written and flushed."""
         if self._thread is None:

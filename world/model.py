@@ -586,7 +586,8 @@ class WorldModel:
         snapped = False
         if not null_move and self.n_robots > 1:
             # The nearest static robot (the moving ones, itself included, ruled out), if it is in contact.
-            best = rules.snap_index(pos, *stop_row.tolist(), self._moving, self.contact_tol)
+            x, y, z = stop_row.tolist()
+            best = rules.snap_index(pos, x, y, z, self._moving, self.contact_tol)
             if best >= 0:
                 stop_row = pos[best]
                 snapped = True
