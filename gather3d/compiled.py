@@ -64,10 +64,12 @@ def will_compile_async_pass() -> bool:
 
 
 def warm(notice: Callable[[str], None]) -> None:
-    """Compile the rule now if that is needed (or load it), telling ``notice`` first when it will take a while."""
-    if will_compile():
-        notice(f"compiling the rule for the sim engine (once per machine, about 20 s; cached in {cache_dir()})")
+    """Compile the rule and the sim's async pass now if that is needed (or load them), telling ``notice``
+    first when it will take a while."""
+    if will_compile() or will_compile_async_pass():
+        notice(f"compiling the rule and the sim engine (once per machine, about a minute; cached in {cache_dir()})")
     compiled_decide()
+    compiled_async_pass()
 
 
 def compiled_decide() -> Callable[..., kernel.KernelDecision] | None:

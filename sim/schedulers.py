@@ -104,7 +104,9 @@ class AsyncScheduler:
 
             fast = compiled_pass_for(engine)
             if fast is not None:
+                engine.stats.extra["async_driver"] = "compiled"
                 return fast.drive()
+        engine.stats.extra["async_driver"] = "interpreted"
         return self._drive_interpreted(engine)
 
     def _drive_interpreted(self, engine: SimEngine) -> str:

@@ -1,8 +1,13 @@
-"""Shared pytest set-up: hypothesis profiles.
+"""Shared pytest set-up: hypothesis profiles, and numba's cache warmed once.
 
 ``HYPOTHESIS_PROFILE=ci`` (the default) keeps the property suite to a few
 seconds on a busy two-core machine and is derandomised, so CI runs are
 reproducible; ``HYPOTHESIS_PROFILE=dev`` runs many more examples.
+
+The rule's kernel and the sim's compiled async pass are compiled (or loaded
+from numba's cache) before the first test: on a fresh machine that takes
+about a minute, which a test that starts ``gather3d`` in a subprocess under a
+timeout must not pay.
 """
 
 from __future__ import annotations
@@ -27,3 +32,9 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_sessionstart(session: object) -> None:
+    from gather3d.compiled import warm
+
+    warm(lambda text: print(f"\n{text}", flush=True))
