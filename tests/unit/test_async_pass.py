@@ -40,7 +40,9 @@ def _run(config: RunConfig, out: Path, *, compiled: bool, **engine_kw: Any) -> t
 
 CASES = {
     "cocircular top, rigid": (dict(n=8), {}, {}),
-    "ball of 10, min, long": (dict(scenario="ball", n=10, truncation="min", delta=0.001), {}, dict(max_cycles_per_robot=400)),
+    "ball of 10, min, long": (
+        dict(scenario="ball", n=10, truncation="min", delta=0.001), {}, dict(max_cycles_per_robot=400),
+    ),
     "ball of 60, random": (dict(scenario="ball", n=60, truncation="random"), {}, dict(max_cycles_per_robot=60)),
     "crashes at times and after gathering": (
         dict(scenario="ball", n=20, truncation="random",
