@@ -17,7 +17,14 @@ swarm keeps cycling: null moves once gathered). n = 1,000 is not run on the
 zenoh engine: 1,000 robot processes need ~40 GB of RSS and a router refuses
 sessions past about 350 (docs/performance.md).
 
-``--breakdown``: after the rates, one more async run per n under cProfile,
+``async`` runs the compiled pass (:mod:`sim.async_pass`) and ``async-interp`` the same run
+through the interpreted loop; after the table, one line per n gives the compiled pass's cycles per
+CPU second against issue 10's target and the interpreted loop, and its CPU per cycle split into
+the rule (the bare compiled kernel's time per decision, measured apart), the log (the Python side
+writing the pass's records, timed in the run) and the rest (the world and the robots' loops, in
+the pass).
+
+``--breakdown``: after the rates, one more interpreted async run per n under cProfile,
 its time split by where it was spent (each function's own time, by the file
 it is in: :data:`PARTS`), printed as CPU microseconds per cycle scaled to the
 unprofiled run's CPU per cycle, and as shares. cProfile's cost per call
@@ -42,12 +49,17 @@ from pathlib import Path
 
 import numpy as np
 
+from gather3d.compiled import compiled_decide
 from gather3d.eventlog import EVENTS_FILE
 from gather3d.rule import gathering3d
 from gather3d.scenarios import SCENARIOS
+from gather3d.tolerance import REL_TOL
 from orchestrator.run_options import RunRequest, resolve
 from sim.engine import SimEngine
-from sim.schedulers import make_scheduler
+from sim.schedulers import AsyncScheduler, make_scheduler
+
+INTERPRETED = "async-interp"
+"""The async scheduler's interpreted loop (the compiled pass turned off): ``--schedulers async,async-interp``."""
 
 PARTS: dict[str, tuple[str, ...]] = {
     "rule": ("gather3d/kernel.py", "gather3d/rule.py", "robot_agent/compute.py", "gather3d/frames.py"),
@@ -60,12 +72,16 @@ Python wrappers, builtins, C methods: "other"). The sim engine's own calls into 
 count as the world's."""
 
 
+TARGETS = {10: 50_000, 100: 20_000, 1000: 2_000}
+"""Issue 10's targets: async cycles per CPU second, the full event log on."""
+
+
 def breakdown(n: int, *, cycles: int, cpu_us_per_cycle: float) -> dict[str, float]:
     """CPU microseconds per cycle by part (:data:`PARTS`, then "other"), from one profiled async run
     of n robots, scaled so that the parts add up to ``cpu_us_per_cycle`` (the unprofiled figure)."""
     prof = cProfile.Profile()
     prof.enable()
-    sim_rate(n, "async", cycles=cycles)
+    sim_rate(n, INTERPRETED, cycles=cycles)  # the compiled pass is one call: cProfile sees into the loop only
     prof.disable()
     spent = dict.fromkeys([*PARTS, "other"], 0.0)
     for (path, _, _), (_, _, own_s, _, _) in pstats.Stats(prof).stats.items():  # type: ignore[attr-defined]
@@ -94,21 +110,47 @@ def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
         engine = SimEngine(config, out_dir=out, max_cycles_per_robot=max(1, cycles // n))
         engine.start()
         t0, c0 = time.perf_counter(), time.process_time()
-        make_scheduler(scheduler, config).drive(engine)
+        if scheduler == INTERPRETED:
+            AsyncScheduler(config, compiled=False).drive(engine)
+        else:
+            make_scheduler(scheduler, config).drive(engine)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         engine.stop("stopped")
         moves = engine.stats.moves
         log_mb = (out / EVENTS_FILE).stat().st_size / 1e6
     finally:
         shutil.rmtree(out, ignore_errors=True)
+    compiled = engine.stats.extra.get("async_driver") == "compiled"
+    # The compiled pass times no Compute step of its own: its rule figure is the bare compiled kernel's.
+    rule_s = compiled_rule_us(n) * 1e-6 * engine.stats.looks if compiled else engine.stats.rule_cpu_s
+    log_s = float(engine.stats.extra.get("log_write_cpu_s", 0.0))
     return {
         "cycles": moves,
         "cycles_per_s": moves / wall,
         "cycles_per_cpu_s": moves / cpu,
-        "rule_us": engine.stats.rule_cpu_s / max(engine.stats.looks, 1) * 1e6,
-        "other_us": (cpu - engine.stats.rule_cpu_s) / max(moves, 1) * 1e6,
+        "rule_us": rule_s / max(engine.stats.looks, 1) * 1e6,
+        "other_us": (cpu - rule_s) / max(moves, 1) * 1e6,
+        "log_write_us": log_s / max(moves, 1) * 1e6,
         "log_mb": log_mb,
+        "compiled": compiled,
     }
+
+
+_compiled_rule_us: dict[int, float] = {}
+
+
+def compiled_rule_us(n: int) -> float:
+    """CPU microseconds per call of the compiled kernel alone (what the compiled pass calls), on ``ball``
+    snapshots of n robots, each robot deciding in turn."""
+    if n not in _compiled_rule_us:
+        fast = compiled_decide()
+        flat = np.ascontiguousarray(SCENARIOS["ball"].positions(n, seed=1), dtype=np.float64).reshape(-1)
+        calls = max(50, 50_000 // n)
+        t0 = time.process_time()
+        for k in range(calls):
+            fast(flat, k % n, True, REL_TOL)  # type: ignore[misc]
+        _compiled_rule_us[n] = (time.process_time() - t0) / calls * 1e6
+    return _compiled_rule_us[n]
 
 
 def zenoh_rate(n: int, *, seconds: float) -> dict[str, float] | str:
@@ -132,7 +174,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="10,100,1000")
     ap.add_argument("--zenoh-sizes", default="10,100")
-    ap.add_argument("--schedulers", default="async,fsync,midmove")
+    ap.add_argument("--schedulers", default=f"async,{INTERPRETED},fsync,midmove")
     ap.add_argument("--cycles", type=int, default=20_000, help="sim cycles per measurement (n = 10; scaled down)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--zenoh-seconds", type=float, default=10.0)
@@ -143,6 +185,9 @@ def main() -> int:
     print(f"{'engine':<8} {'scheduler':<9} {'n':>5} {'cycles/s':>10} {'per CPU s':>10} {'rule us':>9} {'other us':>9} "
           f"{'bare rule us':>12} {'cycles':>7} {'log MB':>7} {'log B/cycle':>11}")  # fmt: skip
     sim_at: dict[int, float] = {}
+    per_cpu: dict[int, list[float]] = {}
+    per_cpu_interp: dict[int, list[float]] = {}
+    split: dict[int, tuple[float, float, float]] = {}  # n -> compiled pass: rule, log, whole CPU us per cycle
     cpu_at: dict[int, tuple[int, float]] = {}  # n -> (cycles measured, CPU us per async cycle)
     for n in sizes:
         bare = bare_rule_us(n)
@@ -157,6 +202,10 @@ def main() -> int:
             if sched == "async":
                 sim_at[n] = statistics.median(spread)
                 cpu_at[n] = (cycles, 1e6 / med["cycles_per_cpu_s"])
+                per_cpu[n] = [r["cycles_per_cpu_s"] for r in runs]
+                split[n] = (med["rule_us"], med["log_write_us"], 1e6 / med["cycles_per_cpu_s"])
+            if sched == INTERPRETED:
+                per_cpu_interp[n] = [r["cycles_per_cpu_s"] for r in runs]
             print(
                 f"{'sim':<8} {sched:<9} {n:>5} {med['cycles_per_s']:>10,.0f} {med['cycles_per_cpu_s']:>10,.0f} "
                 f"{med['rule_us']:>9.0f} "
@@ -164,6 +213,19 @@ def main() -> int:
                 f"{med['log_mb'] * 1e6 / max(med['cycles'], 1):>11,.0f}"
                 + (f"   (min..max {min(spread):,.0f}..{max(spread):,.0f})" if len(runs) > 1 else "")
             )
+    for n, rates in per_cpu.items():
+        target = TARGETS.get(n)
+        line = f"async n = {n}: {statistics.median(rates):,.0f} cycles per CPU s (median of {len(rates)})"
+        if target:
+            line += f", target {target:,}: {'met' if statistics.median(rates) >= target else 'NOT met'}"
+        if n in per_cpu_interp:
+            ratio = statistics.median(rates) / statistics.median(per_cpu_interp[n])
+            line += f"; {ratio:.2f}x the interpreted loop"
+        if n in split:
+            rule_us, log_us, whole_us = split[n]
+            line += (f"; per cycle {whole_us:.1f} us = rule {rule_us:.1f} + log {log_us:.1f} "
+                     f"+ world and loop {whole_us - rule_us - log_us:.1f}")  # fmt: skip
+        print(line)
     if args.breakdown:
         print(f"{'async cycle, CPU us':<22} {'n':>5} " + " ".join(f"{p:>14}" for p in [*PARTS, "other"]))
         for n, (cycles, cpu_us) in cpu_at.items():

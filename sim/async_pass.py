@@ -33,6 +33,7 @@ refills, and calls it again; the state lives in arrays that both sides hold.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -750,6 +751,8 @@ class CompiledAsyncRun:
                           np.zeros((max(_RECORD_CAP_MIN, 8 * n + 64), RECORD_WIDTH)), np.zeros((2 * n + 8, 3)),
                           iv, fv)  # fmt: skip
         self._cases = _case_names()
+        self.write_cpu_s = 0.0
+        """CPU seconds spent here writing the pass's records to the log (the log's share of a cycle)."""
         self._refill()
 
     def drive(self) -> str:
@@ -759,7 +762,9 @@ class CompiledAsyncRun:
         while True:
             code = self._run(a.world, a.crashes, a.gathered, a.robots, a.clocks, a.queue, a.recs, a.notices,
                              a.iv, a.fv, engine.model._shuffle_rng, engine.model._trunc_rng)  # fmt: skip
+            t0 = time.process_time()
             self._write_records()
+            self.write_cpu_s += time.process_time() - t0
             if code == NEED_DOUBLES:
                 self._refill()
             elif code == NEED_FLUSH:
@@ -770,6 +775,7 @@ class CompiledAsyncRun:
                     engine.on_progress(engine)
             else:
                 self._sync()
+                engine.stats.extra["log_write_cpu_s"] = self.write_cpu_s
                 if code in END_REASONS:
                     return END_REASONS[code]
                 what = {ERROR_RULE: "the rule gave no finite destination",
