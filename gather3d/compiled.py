@@ -69,7 +69,10 @@ def warm(notice: Callable[[str], None]) -> None:
     if will_compile() or will_compile_async_pass():
         notice(f"compiling the rule and the sim engine (once per machine, about a minute; cached in {cache_dir()})")
     compiled_decide()
-    compiled_async_pass()
+    if compiled_async_pass() is not None:
+        from sim.async_pass import warm_up
+
+        warm_up()
 
 
 def compiled_decide() -> Callable[..., kernel.KernelDecision] | None:

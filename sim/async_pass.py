@@ -164,7 +164,10 @@ def _notice(notices: NDArray[np.float64], iv: NDArray[np.int64], r: int, msg: in
 def _judge(world: Any, crashes: Any, gathered: NDArray[np.float64], recs: NDArray[np.float64],
            iv: NDArray[np.int64], fv: NDArray[np.float64], t: float, ended: int) -> bool:  # fmt: skip
     """``WorldModel._judge``: False when the gathered points' room is full (the run cannot go on)."""
-    pos, moving, alive, null_epoch = world[0], world[4], world[8], world[10]
+    pos = world[0]
+    moving = world[4]
+    alive = world[8]
+    null_epoch = world[10]
     armed_t, armed_r, plan_at, plan_r = crashes
     if ended >= 0 and null_epoch[ended] != iv[I_EPOCH]:
         return True
@@ -193,16 +196,9 @@ def _judge(world: Any, crashes: Any, gathered: NDArray[np.float64], recs: NDArra
 def _end_move(world: Any, recs: NDArray[np.float64], iv: NDArray[np.int64], fv: NDArray[np.float64],
               k: int, t: float) -> int:  # fmt: skip
     """``WorldModel._end_move`` and its ``move_end`` record; returns the move's message id."""
-    pos, stop, moving, move_msg, move_null, move_look_epoch, cycles, null_epoch = (
-        world[0],
-        world[1],
-        world[4],
-        world[5],
-        world[6],
-        world[7],
-        world[9],
-        world[10],
-    )
+    pos, stop = world[0:2]
+    moving, move_msg, move_null, move_look_epoch = world[4:8]
+    cycles, null_epoch = world[9:11]
     logged = world[14]
     sx, sy, sz = pos[k, 0], pos[k, 1], pos[k, 2]
     x, y, z = stop[k, 0], stop[k, 1], stop[k, 2]
@@ -236,7 +232,8 @@ def _end_move(world: Any, recs: NDArray[np.float64], iv: NDArray[np.int64], fv: 
 def _crash(world: Any, recs: NDArray[np.float64], notices: NDArray[np.float64], iv: NDArray[np.int64],
            fv: NDArray[np.float64], r: int, t: float) -> None:  # fmt: skip
     """``WorldModel._crash`` (cause ``plan``) and its ``crash`` record; a mover's robot is told its move ended."""
-    pos, stop, t0, t1, moving, move_msg, alive = world[0], world[1], world[2], world[3], world[4], world[5], world[8]
+    pos, stop, t0, t1, moving, move_msg = world[0:6]
+    alive = world[8]
     logged = world[14]
     mid = moving[r]
     mm = -1
@@ -266,7 +263,9 @@ def _complete_due(world: Any, crashes: Any, gathered: NDArray[np.float64], recs:
                   notices: NDArray[np.float64], iv: NDArray[np.int64], fv: NDArray[np.float64],
                   t: float) -> bool:  # fmt: skip
     """``WorldModel.complete_due(t)`` with ``WorldCore._apply``: False when the run cannot go on."""
-    moving, t1, alive = world[4], world[3], world[8]
+    moving = world[4]
+    t1 = world[3]
+    alive = world[8]
     armed_t, armed_r = crashes[0], crashes[1]
     while True:
         due = _next_due(moving, t1, armed_t, iv[I_NARMED])
@@ -304,7 +303,8 @@ def _advance_to(world: Any, crashes: Any, gathered: NDArray[np.float64], recs: N
                 t: float) -> bool:  # fmt: skip
     """``SimEngine.advance_to(t)``: every tick due by ``t`` at its own time; the move ends told are in
     ``notices`` (from row 0)."""
-    moving, t1 = world[4], world[3]
+    moving = world[4]
+    t1 = world[3]
     armed_t = crashes[0]
     iv[I_NNOTICE] = 0
     while True:
@@ -372,7 +372,8 @@ def _draw(clocks: Any, iv: NDArray[np.int64], k: int, which: int) -> float:
 def _ended(robots: Any, clocks: Any, queue: NDArray[np.float64], notices: NDArray[np.float64],
            iv: NDArray[np.int64]) -> None:  # fmt: skip
     """The scheduler's ``ended``: each robot waiting for a move end told is resumed (idle, then a Look)."""
-    next_id, due_kind, due_msg, waiting = robots[1], robots[2], robots[3], robots[8]
+    next_id, due_kind, due_msg = robots[1:4]
+    waiting = robots[8]
     for i in range(iv[I_NNOTICE]):
         r = int(notices[i, 0])
         if waiting[r] == int(notices[i, 1]):
@@ -400,18 +401,10 @@ def _look(world: Any, robots: Any, clocks: Any, queue: NDArray[np.float64], recs
           iv: NDArray[np.int64], fv: NDArray[np.float64], shuffle_rng: Any, k: int, t: float) -> int:  # fmt: skip
     """Robot ``k``'s Look at ``t`` (``WorldCore._look``, ``WorldModel.look``), then its Compute (``plan_move``):
     its Move is due after its two waits. Returns 0, or an error code."""
-    pos, stop, t0, t1, moving = world[0], world[1], world[2], world[3], world[4]
-    alive, open_msg, open_epoch, open_pos, logged = world[8], world[11], world[12], world[13], world[14]
-    frames, next_id, due_kind, due_msg, due_look, plan, plan_case, plan_null = (
-        robots[0],
-        robots[1],
-        robots[2],
-        robots[3],
-        robots[4],
-        robots[5],
-        robots[6],
-        robots[7],
-    )
+    pos, stop, t0, t1, moving = world[0:5]
+    alive = world[8]
+    open_msg, open_epoch, open_pos, logged = world[11:15]
+    frames, next_id, due_kind, due_msg, due_look, plan, plan_case, plan_null = robots[0:8]
     now = max(fv[F_CLOCK], fv[F_MODEL_NOW])
     fv[F_MODEL_NOW] = now  # complete_due(now): nothing is due by now, the scheduler advanced to it
     if not alive[k]:
@@ -476,27 +469,9 @@ def _move(world: Any, crashes: Any, gathered: NDArray[np.float64], robots: Any, 
           iv: NDArray[np.int64], fv: NDArray[np.float64], trunc_rng: Any, k: int, t: float) -> int:  # fmt: skip
     """Robot ``k``'s Move at ``t`` (``WorldCore._move``, ``WorldModel.begin_move``, a null move's end), then
     the robot's next step. Returns 0, or an error code."""
-    stop, t0, t1, moving, move_msg, move_null, move_look_epoch, alive = (
-        world[1],
-        world[2],
-        world[3],
-        world[4],
-        world[5],
-        world[6],
-        world[7],
-        world[8],
-    )
-    open_msg, open_epoch, open_pos, logged = world[11], world[12], world[13], world[14]
-    next_id, due_kind, due_msg, due_look, plan, plan_case, plan_null, waiting = (
-        robots[1],
-        robots[2],
-        robots[3],
-        robots[4],
-        robots[5],
-        robots[6],
-        robots[7],
-        robots[8],
-    )
+    stop, t0, t1, moving, move_msg, move_null, move_look_epoch, alive = world[1:9]
+    open_msg, open_epoch, open_pos, logged = world[11:15]
+    next_id, due_kind, due_msg, due_look, plan, plan_case, plan_null, waiting = robots[1:9]
     now = max(fv[F_CLOCK], fv[F_MODEL_NOW])
     fv[F_MODEL_NOW] = now
     if not alive[k]:
@@ -567,7 +542,9 @@ def run_pass(world: Any, crashes: Any, gathered: NDArray[np.float64], robots: An
     """The async scheduler's loop (``AsyncScheduler.drive``) from where the state stands, until the run
     ends (an ``END_*`` code) or Python must act (``NEED_*``) or something failed (``ERROR_*``)."""
     n = len(world[0])
-    moving, t1, alive = world[4], world[3], world[8]
+    moving = world[4]
+    t1 = world[3]
+    alive = world[8]
     armed_t = crashes[0]
     due_kind = robots[2]
     room = 4 * n + 16  # the most records one step writes: every robot's move end and a judgement, a crash
@@ -915,3 +892,22 @@ def compiled_pass_for(engine: SimEngine) -> CompiledAsyncRun | None:
     if run is None:
         return None
     return CompiledAsyncRun(engine, run)
+
+
+def warm_up() -> None:
+    """Compile the pass now (or load it from numba's cache): a three-robot run of a few cycles in a
+    temporary directory, through the same types as every run (numba compiles at the first call)."""
+    import tempfile
+    from pathlib import Path
+
+    from gather3d.config import RunConfig
+    from sim.engine import SimEngine
+
+    points = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.5))
+    config = RunConfig(run_id="warm-up", seed=1, positions=points, delta=0.1)
+    with tempfile.TemporaryDirectory(prefix="gather3d-warm-") as out:
+        engine = SimEngine(config, out_dir=Path(out), max_cycles_per_robot=3)
+        engine.start()
+        fast = compiled_pass_for(engine)
+        reason = fast.drive() if fast is not None else "stopped"
+        engine.stop(reason)
