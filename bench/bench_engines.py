@@ -123,7 +123,7 @@ def sim_rate(n: int, scheduler: str, *, cycles: int) -> dict[str, float]:
     compiled = engine.stats.extra.get("async_driver") == "compiled"
     # The compiled pass times no Compute step of its own: its rule figure is the bare compiled kernel's.
     rule_s = compiled_rule_us(n) * 1e-6 * engine.stats.looks if compiled else engine.stats.rule_cpu_s
-    log_s = float(engine.stats.extra.get("log_write_cpu_s", 0.0))
+    log_s = engine.stats.records_cpu_s
     return {
         "cycles": moves,
         "cycles_per_s": moves / wall,

@@ -752,7 +752,7 @@ class CompiledAsyncRun:
                     engine.on_progress(engine)
             else:
                 self._sync()
-                engine.stats.extra["log_write_cpu_s"] = self.write_cpu_s
+                engine.stats.records_cpu_s = self.write_cpu_s
                 if code in END_REASONS:
                     return END_REASONS[code]
                 what = {ERROR_RULE: "the rule gave no finite destination",

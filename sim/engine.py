@@ -121,7 +121,10 @@ class SimStats:
     moves: int = 0
     refusals: int = 0
     rule_cpu_s: float = 0.0
-    """CPU seconds spent in the Compute step (plan_move: frame maps and the rule), for profiling."""
+    """CPU seconds spent in the Compute step (plan_move: frame maps and the rule), for profiling; the
+    compiled async pass (``extra["async_driver"]`` ``compiled``) does not time it."""
+    records_cpu_s: float = 0.0
+    """CPU seconds the compiled async pass's records took to write (the Python side of its log), for profiling."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 

@@ -74,7 +74,8 @@ def run_sim(
         summary["sim"] = {
             "looks": engine.stats.looks,
             "moves": engine.stats.moves,
-            "rule_cpu_s": engine.stats.rule_cpu_s,
+            # The compiled async pass does not time its Compute steps: no figure rather than a zero.
+            "rule_cpu_s": None if engine.stats.extra.get("async_driver") == "compiled" else engine.stats.rule_cpu_s,
             "cycles_per_wall_s": engine.stats.moves / wall_s if wall_s > 0 else 0.0,
             # A run ended by the Look budget says "stopped", as one where nothing can happen does.
             "look_budget_exhausted": engine.exhausted(),
