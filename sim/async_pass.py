@@ -32,6 +32,7 @@ refills, and calls it again; the state lives in arrays that both sides hold.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass
@@ -728,12 +729,27 @@ class CompiledAsyncRun:
                           np.zeros((max(_RECORD_CAP_MIN, 8 * n + 64), RECORD_WIDTH)), np.zeros((2 * n + 8, 3)),
                           iv, fv)  # fmt: skip
         self._cases = _case_names()
+        self._written = 0  # rows of the record buffer already written (see _write_records)
         self.write_cpu_s = 0.0
         """CPU seconds spent here writing the pass's records to the log (the log's share of a cycle)."""
         self._refill()
 
     def drive(self) -> str:
-        """Run to the end; returns the end reason for ``run_end`` (the state written back to the engine)."""
+        """Run to the end; returns the end reason for ``run_end`` (the state written back to the engine).
+
+        Whatever ends it early (Ctrl-C, a failed write) leaves the log and the engine as the pass left
+        them at its last return: the records it made are written, the state is written back, so that
+        ``engine.stop`` ends a whole log.
+        """
+        try:
+            return self._drive()
+        except BaseException:
+            with contextlib.suppress(Exception):  # the log may be what failed: the first error is the one
+                self._write_records()
+            self._sync(final=True)
+            raise
+
+    def _drive(self) -> str:
         a = self._a
         engine = self._engine
         while True:
@@ -747,11 +763,11 @@ class CompiledAsyncRun:
             elif code == NEED_FLUSH:
                 pass
             elif code == NEED_PROGRESS:
-                self._sync()
                 if engine.on_progress is not None:
+                    self._sync(final=False)
                     engine.on_progress(engine)
             else:
-                self._sync()
+                self._sync(final=True)
                 engine.stats.records_cpu_s = self.write_cpu_s
                 if code in END_REASONS:
                     return END_REASONS[code]
@@ -781,14 +797,17 @@ class CompiledAsyncRun:
         the writer's own ``append`` (crash, gathered, rejected)."""
         a = self._a
         count = int(a.iv[I_NREC])
-        if count == 0:
+        if count == self._written:
+            a.iv[I_NREC] = self._written = 0
             return
         log = self._engine.core.event_log
         cases = self._cases
         batch: list[list[Any]] = []
         events = 0
         placed: dict[int, list[float]] = {}
-        for v in a.recs[:count].tolist():
+        # Rows before self._written are on disk: it moves on after each write, so that an interrupted
+        # call, called again, writes each record once.
+        for row, v in enumerate(a.recs[self._written : count].tolist(), start=self._written):
             code = int(v[0])
             if code == REC_LOOK_HERE:
                 batch.append([code, v[1], int(v[2]), int(v[3]), v[7]])
@@ -812,11 +831,13 @@ class CompiledAsyncRun:
                 if batch:
                     log.put_records(batch, events=events, placed=placed)
                     batch, events, placed = [], 0, {}
+                    self._written = row
                 kind, t_s, fields = self._rare(code, v)
                 log.put(kind, t_s=t_s, fields=fields)
+                self._written = row + 1
         if batch:
             log.put_records(batch, events=events, placed=placed)
-        a.iv[I_NREC] = 0
+        a.iv[I_NREC] = self._written = 0
 
     @staticmethod
     def _rare(code: int, v: list[float]) -> tuple[str, float, dict[str, Any]]:
@@ -835,8 +856,10 @@ class CompiledAsyncRun:
                                       "request": request}  # fmt: skip
         raise RuntimeError(f"the compiled async pass wrote a record of unknown code {code}")
 
-    def _sync(self) -> None:
-        """The pass's state written back into the model, the world core, the engine and the robots."""
+    def _sync(self, *, final: bool) -> None:
+        """The pass's state written back into the model, the world core and the engine; ``final`` (the
+        run is over) also into the robots, their clocks included (n batches of doubles: not for every
+        progress call)."""
         import heapq
 
         from world.model import _STALE, _OpenLook, _PlannedCrash
@@ -866,6 +889,8 @@ class CompiledAsyncRun:
         engine.stats.looks, engine.stats.moves = int(iv[I_LOOKS]), int(iv[I_MOVES])
         engine.stats.refusals = int(iv[I_REFUSALS])
         engine.clock.t_s = float(fv[F_CLOCK])
+        if not final:
+            return
         next_id, done = a.robots[1], a.robots[9]
         doubles, used, filled = a.clocks[0], a.clocks[1], a.clocks[2]
         for k, robot in enumerate(engine.robots):

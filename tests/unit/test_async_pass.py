@@ -98,3 +98,32 @@ def test_telemetry_and_other_rules_run_interpreted(tmp_path: Path) -> None:
     result = run_sim(config, out_dir=tmp_path, record_telemetry=True)
     assert result.stats.extra["async_driver"] == "interpreted"  # the pass keeps no decisions
     assert result.telemetry
+
+
+def test_a_run_interrupted_from_its_progress_call_ends_a_whole_log(tmp_path: Path) -> None:
+    """Ctrl-C reaches the compiled run when the pass returns to Python (here: raised by the progress
+    call): the records it made are written, ``run_end`` closes the log, and it is the log that the
+    interpreted loop, interrupted at the same progress call, writes."""
+    config = make_config(scenario="ball", n=10, truncation="min", delta=0.001)
+    logs = []
+    for compiled in (True, False):
+        out = tmp_path / ("compiled" if compiled else "interpreted")
+        out.mkdir()
+        engine = SimEngine(config, out_dir=out, max_cycles_per_robot=400)
+        calls = []
+
+        def interrupt(e: SimEngine, calls: list[int] = calls) -> None:
+            calls.append(e.stats.looks)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+
+        engine.on_progress = interrupt
+        engine.start()
+        with pytest.raises(KeyboardInterrupt):
+            AsyncScheduler(config, compiled=compiled).drive(engine)
+        engine.stop("stopped")
+        events = list(read_events(out / EVENTS_FILE))
+        assert events[-1]["kind"] == "run_end"
+        assert sum(e["kind"] == "look" for e in events) == 1000
+        logs.append((out / EVENTS_FILE).read_bytes())
+    assert logs[0] == logs[1]
