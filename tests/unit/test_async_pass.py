@@ -127,3 +127,34 @@ def test_a_run_interrupted_from_its_progress_call_ends_a_whole_log(tmp_path: Pat
         assert sum(e["kind"] == "look" for e in events) == 1000
         logs.append((out / EVENTS_FILE).read_bytes())
     assert logs[0] == logs[1]
+
+
+def _random_case(seed: int) -> tuple[RunConfig, dict[str, Any]]:
+    """A seeded mix: scenario, size, truncation, delta, crashes at times or after gathering, time limit."""
+    rng = np.random.default_rng([seed, 0xA5])
+    scenario = str(rng.choice(["ball", "cocircular-top", "unique-top", "two-top", "cube"]))
+    n = 8 if scenario == "cube" else int(rng.integers(5, 25))  # the cube has 8; the others take 5 or more
+    crashes = tuple(
+        CrashSpec(robot_id=int(rng.integers(n)), at_s=float(rng.uniform(0.0, 0.3)), after_gathering=bool(rng.random() < 0.3))
+        for _ in range(int(rng.integers(0, 4)))
+    )  # fmt: skip
+    config = make_config(
+        scenario=scenario,
+        n=n,
+        seed=seed,
+        truncation=str(rng.choice(["rigid", "min", "random"])),
+        delta=float(rng.choice([0.01, 0.05, 0.3])),
+        crashes=crashes,
+    )
+    config = dataclasses.replace(config, time_limit_s=float(rng.choice([0.2, 2.0, 30.0])))
+    return config, dict(max_cycles_per_robot=int(rng.integers(5, 80)), until_gathered=bool(rng.random() < 0.8))
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_seeded_runs_of_every_kind_give_the_same_log_both_ways(seed: int, tmp_path: Path) -> None:
+    config, engine_kw = _random_case(seed)
+    fast, fast_reason, _ = _run(config, tmp_path / "compiled", compiled=True, **engine_kw)
+    slow, slow_reason, _ = _run(config, tmp_path / "interpreted", compiled=False, **engine_kw)
+    assert fast.stats.extra["async_driver"] == "compiled"
+    assert (tmp_path / "compiled" / EVENTS_FILE).read_bytes() == (tmp_path / "interpreted" / EVENTS_FILE).read_bytes()
+    assert fast_reason == slow_reason
