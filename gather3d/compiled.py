@@ -70,7 +70,7 @@ def warm(notice: Callable[[str], None]) -> None:
         notice(f"compiling the rule and the sim engine (once per machine, about a minute; cached in {cache_dir()})")
     compiled_decide()
     if compiled_async_pass() is not None:
-        from sim.async_pass import warm_up
+        from sim.compiled_async import warm_up
 
         warm_up()
 

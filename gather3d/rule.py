@@ -68,7 +68,7 @@ class Circle3:
     kind: CircleKind
 
 
-_CASES = (
+CASES_BY_CODE = (
     Case.STAY_UNIQUE_TOP,
     Case.TO_UNIQUE_TOP,
     Case.TO_TRIANGLE_PEAK,
@@ -127,7 +127,7 @@ class Decision:
         decision = object.__new__(cls)
         vars(decision).update(
             destination=np.array((dx, dy, dz)),
-            case=_CASES[case],
+            case=CASES_BY_CODE[case],
             self_index=me,
             top_count=(len(indices) - n_cand) // 2,
             top_height=top_height,

@@ -100,7 +100,7 @@ class AsyncScheduler:
 
     def drive(self, engine: SimEngine) -> str:
         if self.compiled:
-            from sim.async_pass import compiled_pass_for
+            from sim.compiled_async import compiled_pass_for
 
             fast = compiled_pass_for(engine)
             if fast is not None:

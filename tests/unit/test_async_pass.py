@@ -135,7 +135,8 @@ def _random_case(seed: int) -> tuple[RunConfig, dict[str, Any]]:
     scenario = str(rng.choice(["ball", "cocircular-top", "unique-top", "two-top", "cube"]))
     n = 8 if scenario == "cube" else int(rng.integers(5, 25))  # the cube has 8; the others take 5 or more
     crashes = tuple(
-        CrashSpec(robot_id=int(rng.integers(n)), at_s=float(rng.uniform(0.0, 0.3)), after_gathering=bool(rng.random() < 0.3))
+        CrashSpec(robot_id=int(rng.integers(n)), at_s=float(rng.uniform(0.0, 0.3)),
+                  after_gathering=bool(rng.random() < 0.3))
         for _ in range(int(rng.integers(0, 4)))
     )  # fmt: skip
     config = make_config(
@@ -154,7 +155,7 @@ def _random_case(seed: int) -> tuple[RunConfig, dict[str, Any]]:
 def test_seeded_runs_of_every_kind_give_the_same_log_both_ways(seed: int, tmp_path: Path) -> None:
     config, engine_kw = _random_case(seed)
     fast, fast_reason, _ = _run(config, tmp_path / "compiled", compiled=True, **engine_kw)
-    slow, slow_reason, _ = _run(config, tmp_path / "interpreted", compiled=False, **engine_kw)
+    _, slow_reason, _ = _run(config, tmp_path / "interpreted", compiled=False, **engine_kw)
     assert fast.stats.extra["async_driver"] == "compiled"
     assert (tmp_path / "compiled" / EVENTS_FILE).read_bytes() == (tmp_path / "interpreted" / EVENTS_FILE).read_bytes()
     assert fast_reason == slow_reason
