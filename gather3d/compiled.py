@@ -56,23 +56,11 @@ def will_compile() -> bool:
     return not any(cache_dir().rglob("kernel.decide-*.nbi"))
 
 
-def will_compile_async_pass() -> bool:
-    """True when asking for the sim's compiled async pass would compile it now (no cache for it yet)."""
-    if "async_pass" in _compiled or importlib.util.find_spec("numba") is None:
-        return False
-    return not any(cache_dir().rglob("async_pass.run_pass-*.nbi"))
-
-
 def warm(notice: Callable[[str], None]) -> None:
-    """Compile the rule and the sim's async pass now if that is needed (or load them), telling ``notice``
-    first when it will take a while."""
-    if will_compile() or will_compile_async_pass():
-        notice(f"compiling the rule and the sim engine (once per machine, about a minute; cached in {cache_dir()})")
+    """Compile the rule now if that is needed (or load it), telling ``notice`` first when it will take a while."""
+    if will_compile():
+        notice(f"compiling the rule for the sim engine (once per machine, about 20 s; cached in {cache_dir()})")
     compiled_decide()
-    if compiled_async_pass() is not None:
-        from sim.compiled_async import warm_up
-
-        warm_up()
 
 
 def compiled_decide() -> Callable[..., kernel.KernelDecision] | None:
@@ -94,20 +82,29 @@ def compiled_decide() -> Callable[..., kernel.KernelDecision] | None:
         return None
     # In case numba was imported before the variable was set (its config module is untyped).
     setattr(numba_config, "CACHE_DIR", str(directory))  # noqa: B010
-    scope = _jit_functions(numba, kernel, kernel.KERNEL_FUNCTIONS, {})
+    scope = jit_functions(numba, kernel, kernel.KERNEL_FUNCTIONS, {})
     import numpy as np
 
     decide: Callable[..., kernel.KernelDecision] = scope["decide"]
     decide(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]), 0, True, 1e-9)
     _compiled["decide"] = decide
-    _scopes["kernel"] = scope
+    _kernel_scope.update(scope)
     return decide
 
 
-_scopes: dict[str, dict[str, Any]] = {}
+_kernel_scope: dict[str, Any] = {}
 
 
-def _jit_functions(
+def compiled_kernel_function(name: str) -> Callable[..., Any] | None:
+    """The kernel's function ``name`` compiled (:data:`gather3d.kernel.KERNEL_FUNCTIONS`), for compiled code
+    elsewhere that calls it; None without numba."""
+    if compiled_decide() is None:
+        return None
+    function: Callable[..., Any] = _kernel_scope[name]
+    return function
+
+
+def jit_functions(
     numba: Any, module: types.ModuleType, names: tuple[str, ...], overrides: dict[str, Any]
 ) -> dict[str, Any]:
     """``module``'s functions ``names`` compiled, each from its own code object, in a copy of the module's
@@ -121,34 +118,3 @@ def _jit_functions(
         clone.__module__ = fn.__module__
         scope[name] = numba.njit(cache=True)(clone)
     return scope
-
-
-def compiled_async_pass() -> Callable[..., int] | None:
-    """:func:`sim.async_pass.run_pass` compiled, with the functions it shares compiled too (the world's
-    arithmetic, :func:`gather3d.motion.positions_at`, the frame maps, the rule's kernel); None without numba.
-
-    Cached on disk like the kernel; the first process on a machine compiles (about a minute).
-    """
-    if "async_pass" in _compiled:
-        return _compiled["async_pass"]
-    if compiled_decide() is None:
-        _compiled["async_pass"] = None
-        return None
-    import numba
-
-    from gather3d import frames, motion
-    from sim import async_pass
-    from world import rules
-
-    kernel_scope = _scopes["kernel"]
-    shared = _jit_functions(numba, rules, rules.RULE_FUNCTIONS, {"_norm3": kernel_scope["_norm3"]})
-    overrides = {name: shared[name] for name in rules.RULE_FUNCTIONS}
-    overrides.update(
-        {name: _jit_functions(numba, frames, frames.FRAME_FUNCTIONS, {})[name] for name in frames.FRAME_FUNCTIONS}
-    )
-    overrides["positions_at"] = _jit_functions(numba, motion, ("positions_at",), {})["positions_at"]
-    overrides["kernel_decide"] = kernel_scope["decide"]
-    scope = _jit_functions(numba, async_pass, async_pass.PASS_FUNCTIONS, overrides)
-    run: Callable[..., int] = scope["run_pass"]
-    _compiled["async_pass"] = run
-    return run

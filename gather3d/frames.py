@@ -52,7 +52,7 @@ def world_from_local_vector(
 
 
 FRAME_FUNCTIONS = ("local_from_world_rows", "world_from_local_vector")
-"""The functions the sim's compiled pass compiles (:mod:`gather3d.compiled`)."""
+"""The functions the sim's compiled pass compiles (:func:`sim.compiled_async.compiled_async_pass`)."""
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ def positions_at(start: Array, stop: Array, t0: Array, t1: Array, moving: NDArra
     ``start[k]`` (at ``t0[k]``) to ``stop[k]`` (at ``t1[k]``) at constant speed,
     ``start + (stop - start) * (t - t0) / (t1 - t0)``, and is at ``stop[k]``
     from ``t1[k]`` on. Rows of robots not moving need no meaningful ``t0``, ``t1``.
-    Compiled by numba for the sim's async pass (:mod:`gather3d.compiled`), to the same bits.
+    Compiled by numba for the sim's async pass (:func:`sim.compiled_async.compiled_async_pass`), same bits.
     """
     if not moving.any():
         return stop.copy()  # static robots: stop point == position

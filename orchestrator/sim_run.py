@@ -14,11 +14,11 @@ import sys
 import time
 from pathlib import Path
 
-from gather3d.compiled import warm
 from gather3d.config import ENGINES, SCHEDULERS, SUMMARY_FILE, RunConfig
 from gather3d.errors import ConfigError, LogError
 from gather3d.geometry import diameter
 from observer.legibility import point_text
+from sim.compiled_async import warm
 from sim.engine import SimEngine
 from sim.run import run_sim
 

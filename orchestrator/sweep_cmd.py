@@ -47,11 +47,11 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
-from gather3d.compiled import warm
 from gather3d.config import CONFIG_FILE, SUMMARY_FILE
 from gather3d.errors import ConfigError
 from gather3d.eventlog import has_log
 from orchestrator.sweep_grid import RunParams, SweepSpec, builtin_campaigns, load_sweep, resolve_run
+from sim.compiled_async import warm
 
 RESULTS_JSONL = "results.jsonl"
 RESULTS_CSV = "results.csv"
@@ -304,7 +304,7 @@ def _submit_all(spec: SweepSpec, todo: list[RunParams], runs_dir: Path) -> Itera
             executors.append(zpool)
             futures |= {zpool.submit(execute_row, p, runs_dir) for p in zen}
         if sim and spec.workers > 0:
-            # The compiled rule once here, so the workers load it from the cache instead of each compiling it.
+            # The compiled rule and async pass once here: the workers load them from the cache, not each compiling.
             warm(lambda text: print(text, file=sys.stderr, flush=True))
             # spawn: never fork a process that may hold threads (and, for zenoh rows, sessions).
             ctx = multiprocessing.get_context("spawn")

@@ -4,7 +4,7 @@
 (the robot loop's generator, :class:`world.core.WorldCore`, the event writer),
 some 380 Python calls a robot cycle. This module runs the same run in one
 function, :func:`run_pass`, that numba compiles
-(:func:`gather3d.compiled.compiled_async_pass`): the robots' Look -> Compute
+(:func:`sim.compiled_async.compiled_async_pass`): the robots' Look -> Compute
 -> Move cycles on their own clocks, the world's Look, Move, move ends,
 planned crashes and gathering judgement, and the log's records, on arrays.
 It calls the very functions the interpreted engines call, compiled: the
@@ -609,4 +609,4 @@ PASS_FUNCTIONS = (
     "_move",
     "run_pass",
 )
-"""Every function of the pass, as :func:`gather3d.compiled.compiled_async_pass` compiles them."""
+"""Every function of the pass, as :func:`sim.compiled_async.compiled_async_pass` compiles them."""

@@ -17,14 +17,18 @@ the result to the interpreted engine's, byte for byte.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from gather3d.compiled import cache_dir, compiled_decide, compiled_kernel_function, jit_functions
+from gather3d.compiled import will_compile as kernel_will_compile
 from sim.async_pass import (
     END_REASONS,
     ERROR_GATHERED_CAP,
@@ -360,11 +364,58 @@ class CompiledAsyncRun:
             robot.clock._next = 0
 
 
+_compiled: dict[str, Callable[..., int] | None] = {}
+
+
+def compiled_async_pass() -> Callable[..., int] | None:
+    """:func:`sim.async_pass.run_pass` compiled, with the functions it shares compiled too (the world's
+    arithmetic, :func:`gather3d.motion.positions_at`, the frame maps, the rule's kernel); None without
+    numba. Cached on disk beside the kernel (:mod:`gather3d.compiled`); numba compiles at the first call
+    (:func:`warm`)."""
+    if "run_pass" in _compiled:
+        return _compiled["run_pass"]
+    decide = compiled_kernel_function("decide")
+    if decide is None:
+        _compiled["run_pass"] = None
+        return None
+    import numba
+
+    from gather3d import frames, motion
+    from sim import async_pass
+    from world import rules
+
+    shared = jit_functions(numba, rules, rules.RULE_FUNCTIONS, {"_norm3": compiled_kernel_function("_norm3")})
+    overrides = {name: shared[name] for name in rules.RULE_FUNCTIONS}
+    frame_scope = jit_functions(numba, frames, frames.FRAME_FUNCTIONS, {})
+    overrides.update({name: frame_scope[name] for name in frames.FRAME_FUNCTIONS})
+    overrides["positions_at"] = jit_functions(numba, motion, ("positions_at",), {})["positions_at"]
+    overrides["kernel_decide"] = decide
+    run: Callable[..., int] = jit_functions(numba, async_pass, async_pass.PASS_FUNCTIONS, overrides)["run_pass"]
+    _compiled["run_pass"] = run
+    return run
+
+
+def will_compile() -> bool:
+    """True when the rule or the pass would be compiled now (numba is there, its cache holds neither)."""
+    if "run_pass" in _compiled or importlib.util.find_spec("numba") is None:
+        return False
+    return kernel_will_compile() or not any(cache_dir().rglob("async_pass.run_pass-*.nbi"))
+
+
+def warm(notice: Callable[[str], None]) -> None:
+    """Compile the rule and the pass now, or load them from numba's cache, telling ``notice`` first when
+    that takes a while (a minute, once per machine): a process about to run the sim calls it."""
+    if will_compile():
+        notice(f"compiling the rule and the sim engine (once per machine, about a minute; cached in {cache_dir()})")
+    compiled_decide()
+    if compiled_async_pass() is not None:
+        warm_up()
+
+
 def compiled_pass_for(engine: SimEngine) -> CompiledAsyncRun | None:
     """The compiled pass for this run, or None when it cannot drive it (then the interpreted loop does):
     no numba, a rule other than the two built-in ones, telemetry asked for (the pass keeps no decisions),
     or a scripted move length pending."""
-    from gather3d.compiled import compiled_async_pass
     from gather3d.rule import RULES, gathering3d, gathering3d_mec
 
     builtin = {"gathering3d": gathering3d, "gathering3d-mec": gathering3d_mec}

@@ -35,6 +35,6 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def pytest_sessionstart(session: object) -> None:
-    from gather3d.compiled import warm
+    from sim.compiled_async import warm
 
     warm(lambda text: print(f"\n{text}", flush=True))

@@ -3,7 +3,7 @@
 :class:`world.model.WorldModel` calls these interpreted (numpy does the work
 of the array ones); the sim engine's compiled async pass
 (:mod:`sim.async_pass`) calls the very same functions compiled by numba
-(:func:`gather3d.compiled.compiled_async_pass`). So a move's length, its
+(:func:`sim.compiled_async.compiled_async_pass`). So a move's length, its
 truncation, where it stops, the snap onto a static robot and the gathering
 judgement are computed by one implementation, to the same bits, whichever
 engine runs. Everything is in the world frame; nothing here keeps state,
@@ -130,4 +130,4 @@ RULE_FUNCTIONS = (
     "same_point",
     "same_bits",
 )
-"""Every function of this module, as :mod:`gather3d.compiled` compiles them."""
+"""Every function of this module, as :func:`sim.compiled_async.compiled_async_pass` compiles them."""

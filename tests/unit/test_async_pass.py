@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gather3d.compiled import compiled_async_pass
 from gather3d.config import CrashSpec, RunConfig
 from gather3d.eventlog import EVENTS_FILE, read_events
+from sim.compiled_async import compiled_async_pass
 from sim.engine import SimEngine
 from sim.run import run_sim
 from sim.schedulers import AsyncScheduler
