@@ -367,30 +367,49 @@ class CompiledAsyncRun:
 _compiled: dict[str, Callable[..., int] | None] = {}
 
 
-def compiled_async_pass() -> Callable[..., int] | None:
-    """:func:`sim.async_pass.run_pass` compiled, with the functions it shares compiled too (the world's
-    arithmetic, :func:`gather3d.motion.positions_at`, the frame maps, the rule's kernel); None without
-    numba. Cached on disk beside the kernel (:mod:`gather3d.compiled`); numba compiles at the first call
-    (:func:`warm`)."""
-    if "run_pass" in _compiled:
-        return _compiled["run_pass"]
+def compiled_shared() -> dict[str, Callable[..., Any]] | None:
+    """The functions the pass shares with the interpreted engines, compiled, by name: the world's
+    arithmetic (:data:`world.rules.RULE_FUNCTIONS`), the frame maps (:data:`gather3d.frames.FRAME_FUNCTIONS`),
+    ``positions_at`` and the kernel's ``decide`` (as ``kernel_decide``); None without numba."""
+    if "shared" in _shared:
+        return _shared["shared"]
     decide = compiled_kernel_function("decide")
     if decide is None:
-        _compiled["run_pass"] = None
+        _shared["shared"] = None
         return None
     import numba
 
     from gather3d import frames, motion
-    from sim import async_pass
     from world import rules
 
     shared = jit_functions(numba, rules, rules.RULE_FUNCTIONS, {"_norm3": compiled_kernel_function("_norm3")})
-    overrides = {name: shared[name] for name in rules.RULE_FUNCTIONS}
+    functions = {name: shared[name] for name in rules.RULE_FUNCTIONS}
     frame_scope = jit_functions(numba, frames, frames.FRAME_FUNCTIONS, {})
-    overrides.update({name: frame_scope[name] for name in frames.FRAME_FUNCTIONS})
-    overrides["positions_at"] = jit_functions(numba, motion, ("positions_at",), {})["positions_at"]
-    overrides["kernel_decide"] = decide
-    run: Callable[..., int] = jit_functions(numba, async_pass, async_pass.PASS_FUNCTIONS, overrides)["run_pass"]
+    functions.update({name: frame_scope[name] for name in frames.FRAME_FUNCTIONS})
+    functions["positions_at"] = jit_functions(numba, motion, ("positions_at",), {})["positions_at"]
+    functions["kernel_decide"] = decide
+    _shared["shared"] = functions
+    return functions
+
+
+_shared: dict[str, dict[str, Callable[..., Any]] | None] = {}
+
+
+def compiled_async_pass() -> Callable[..., int] | None:
+    """:func:`sim.async_pass.run_pass` compiled, calling the shared functions compiled
+    (:func:`compiled_shared`); None without numba. Cached on disk beside the kernel
+    (:mod:`gather3d.compiled`); numba compiles at the first call (:func:`warm`)."""
+    if "run_pass" in _compiled:
+        return _compiled["run_pass"]
+    shared = compiled_shared()
+    if shared is None:
+        _compiled["run_pass"] = None
+        return None
+    import numba
+
+    from sim import async_pass
+
+    run: Callable[..., int] = jit_functions(numba, async_pass, async_pass.PASS_FUNCTIONS, shared)["run_pass"]
     _compiled["run_pass"] = run
     return run
 
