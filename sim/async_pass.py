@@ -561,25 +561,22 @@ def run_pass(world: Any, crashes: Any, gathered: NDArray[np.float64], robots: An
             return END_STOPPED
         world_due = _next_due(moving, t1, armed_t, iv[I_NARMED])
         t_next = queue[0, 0] if iv[I_NQ] > 0 else math.inf
-        if world_due < math.inf and world_due <= t_next:
-            if world_due > fv[F_LIMIT]:
-                if not _advance_to(world, crashes, gathered, recs, notices, iv, fv, fv[F_LIMIT]):
-                    return ERROR_GATHERED_CAP
-                return END_TIME_LIMIT
-            if not _advance_to(world, crashes, gathered, recs, notices, iv, fv, world_due):
-                return ERROR_GATHERED_CAP
-            _ended(robots, clocks, queue, notices, iv)
-            continue
-        if iv[I_NQ] == 0:
+        world_first = world_due < math.inf and world_due <= t_next  # move ends before Looks at one instant
+        if not world_first and iv[I_NQ] == 0:
             return END_STOPPED
-        t, k = _q_pop(queue, iv)
+        t = world_due if world_first else t_next
         if t > fv[F_LIMIT]:
             if not _advance_to(world, crashes, gathered, recs, notices, iv, fv, fv[F_LIMIT]):
                 return ERROR_GATHERED_CAP
             return END_TIME_LIMIT
+        k = -1
+        if not world_first:
+            t, k = _q_pop(queue, iv)
         if not _advance_to(world, crashes, gathered, recs, notices, iv, fv, t):
             return ERROR_GATHERED_CAP
         _ended(robots, clocks, queue, notices, iv)
+        if k < 0:  # the world's own step: nobody's request was due first
+            continue
         kind = due_kind[k]
         due_kind[k] = 0
         if kind == LOOK:
