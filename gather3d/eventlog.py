@@ -52,6 +52,7 @@ import orjson
 
 from gather3d.errors import ConfigError
 from gather3d.events import BY_CODE, BY_NAME, EVENT_KINDS, Event, Kind, kind_of
+from gather3d.motion import same_bits
 
 EVENTS_FILE = "events.msgpack"
 LEGACY_EVENTS_FILE = "events.jsonl"
@@ -120,14 +121,10 @@ class RobotPositions:
         if here is None:
             return False
         try:
-            if list(point) != here:
-                return False
-        except TypeError:
+            x, y, z = point
+            return same_bits(x, y, z, *here)
+        except (TypeError, ValueError):  # not three numbers
             return False
-        # == takes -0.0 for 0.0; a zero coordinate is told apart by its sign.
-        return 0.0 not in here or all(
-            math.copysign(1.0, a) == math.copysign(1.0, b) for a, b in zip(here, point, strict=True)
-        )
 
     def place(self, robot_id: int, point: list[float]) -> None:
         """Robot ``robot_id`` now stands at ``point`` (a record that placed it, written elsewhere)."""

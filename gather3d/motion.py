@@ -5,10 +5,14 @@ snapshot from the event log (:mod:`gather3d.replay`) call the same pure
 function on the same floats, so the rebuilt snapshot is the served one, bit
 for bit. Times are *model* times (the world's own clock, logged as ``tm`` and
 ``t_end_m``), not the log's ``t_s``: ``t_s`` is model time minus the start
-time, and interpolating from it would round differently.
+time, and interpolating from it would round differently. Points compare here
+too (:func:`same_point`, :func:`same_bits`): the world's "a robot moved", and
+the event log's "the robot is where the log has it", which leaves a position out.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,3 +51,23 @@ def positions_at(start: Array, stop: Array, t0: Array, t1: Array, moving: NDArra
     interp = start + (stop - start) * np.clip(frac, 0.0, 1.0)[:, None]
     out: Array = np.where(en_route[:, None], interp, stop)
     return out
+
+
+def same_point(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> bool:
+    """Whether two points are equal as floats compare (``-0.0`` equals ``0.0``)."""
+    return ax == bx and ay == by and az == bz
+
+
+def same_bits(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> bool:
+    """Whether two points are equal bit for bit (``-0.0`` is not ``0.0``; a NaN equals nothing)."""
+    if not same_point(ax, ay, az, bx, by, bz):
+        return False
+    return (
+        math.copysign(1.0, ax) == math.copysign(1.0, bx)
+        and math.copysign(1.0, ay) == math.copysign(1.0, by)
+        and math.copysign(1.0, az) == math.copysign(1.0, bz)
+    )
+
+
+MOTION_FUNCTIONS = ("positions_at", "same_point", "same_bits")
+"""The functions the sim's compiled pass compiles (:func:`sim.compiled_async.compiled_async_pass`)."""

@@ -41,8 +41,8 @@ from numpy.typing import NDArray
 from gather3d.frames import local_from_world_rows, world_from_local_vector
 from gather3d.kernel import NOT_FINITE
 from gather3d.kernel import decide as kernel_decide
-from gather3d.motion import positions_at
-from world.rules import gathered_at, move_length, same_bits, same_point, snap_index, stop_point, truncated_length
+from gather3d.motion import positions_at, same_bits, same_point
+from world.rules import gathered_at, move_length, snap_index, stop_point, truncated_length
 
 # ---------------------------------------------------------------- layout shared with the Python side
 
@@ -267,18 +267,15 @@ def _complete_due(world: Any, crashes: Any, gathered: NDArray[np.float64], recs:
         if due > t:
             break
         fv[F_MODEL_NOW] = max(fv[F_MODEL_NOW], due)
-        ending = False
+        ended = False  # move ends first, robots by id, the judgement after each; else the armed crash
         for k in range(len(t1)):
             if moving[k] and t1[k] == due:
-                ending = True
-                break
-        if ending:  # move ends first, robots by id, the judgement after each
-            for k in range(len(t1)):
-                if moving[k] and t1[k] == due:
-                    msg = _end_move(world, recs, iv, fv, k, due)
-                    _notice(notices, iv, k, msg, fv[F_CLOCK])
-                    if not _judge(world, crashes, gathered, recs, iv, fv, due, k):
-                        return False
+                msg = _end_move(world, recs, iv, fv, k, due)
+                _notice(notices, iv, k, msg, fv[F_CLOCK])
+                if not _judge(world, crashes, gathered, recs, iv, fv, due, k):
+                    return False
+                ended = True
+        if ended:
             continue
         r = armed_r[0]
         for i in range(1, iv[I_NARMED]):
@@ -428,11 +425,8 @@ def _look(world: Any, robots: Any, clocks: Any, queue: NDArray[np.float64], recs
         if rel[i, 0] == 0.0 and rel[i, 1] == 0.0 and rel[i, 2] == 0.0:
             me = i
             break
-    if me < 0:  # as plan_move: the robot put first (the world always serves it, so never here)
-        grown = np.zeros((len(rel) + 1, 3))
-        grown[1:] = rel
-        rel = grown
-        me = 0
+    if me < 0:  # the world serves the asker as exactly 0 (p - p): a snapshot without it is no Look of its
+        return ERROR_WORLD
     c, s, a, b, unit = frames[k, 0], frames[k, 1], frames[k, 2], frames[k, 3], frames[k, 4]
     local = local_from_world_rows(rel, c, s, a, b, unit)
     flat: Any = local.reshape(-1)  # compiled, the kernel takes the array

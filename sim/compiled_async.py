@@ -80,6 +80,7 @@ from sim.async_pass import (
     REC_REJECTED,
     RECORD_WIDTH,
 )
+from world.model import crashed_refusal
 
 if TYPE_CHECKING:
     from sim.engine import SimEngine
@@ -194,8 +195,6 @@ class CompiledAsyncRun:
                           iv, fv)  # fmt: skip
         self._cases = _case_names()
         self._written = 0  # rows of the record buffer already written (see _write_records)
-        self.write_cpu_s = 0.0
-        """CPU seconds spent here writing the pass's records to the log (the log's share of a cycle)."""
         self._refill()
 
     def drive(self) -> str:
@@ -221,7 +220,7 @@ class CompiledAsyncRun:
                              a.iv, a.fv, engine.model._shuffle_rng, engine.model._trunc_rng)  # fmt: skip
             t0 = time.process_time()
             self._write_records()
-            self.write_cpu_s += time.process_time() - t0
+            engine.stats.records_cpu_s += time.process_time() - t0
             if code == NEED_DOUBLES:
                 self._refill()
             elif code == NEED_FLUSH:
@@ -232,11 +231,10 @@ class CompiledAsyncRun:
                     engine.on_progress(engine)
             else:
                 self._sync(final=True)
-                engine.stats.records_cpu_s = self.write_cpu_s
                 if code in END_REASONS:
                     return END_REASONS[code]
                 what = {ERROR_RULE: "the rule gave no finite destination",
-                        ERROR_WORLD: "a robot's Move was not one the world accepts",
+                        ERROR_WORLD: "a Look or Move the world would not serve",
                         ERROR_GATHERED_CAP: f"more than {_GATHERED_CAP} gathering points"}  # fmt: skip
                 raise RuntimeError(f"the compiled async pass stopped: {what.get(code, f'code {code}')}")
 
@@ -315,8 +313,9 @@ class CompiledAsyncRun:
             return "gathered", v[1], {"point": v[2:5]}
         if code == REC_REJECTED:
             r = int(v[2])
+            refusal = crashed_refusal(r)
             request = "look" if int(v[3]) == LOOK else "move"
-            return "rejected", v[1], {"robot_id": r, "code": "crashed", "reason": f"robot {r} has crashed",
+            return "rejected", v[1], {"robot_id": r, "code": refusal.code, "reason": refusal.reason,
                                       "request": request}  # fmt: skip
         raise RuntimeError(f"the compiled async pass wrote a record of unknown code {code}")
 
@@ -326,7 +325,7 @@ class CompiledAsyncRun:
         progress call)."""
         import heapq
 
-        from world.model import _STALE, _OpenLook, _PlannedCrash
+        from world.model import _STALE, _OpenLook, _PlannedCrash  # the model's bookkeeping, written back
 
         a = self._a
         engine = self._engine
@@ -370,7 +369,8 @@ _compiled: dict[str, Callable[..., int] | None] = {}
 def compiled_shared() -> dict[str, Callable[..., Any]] | None:
     """The functions the pass shares with the interpreted engines, compiled, by name: the world's
     arithmetic (:data:`world.rules.RULE_FUNCTIONS`), the frame maps (:data:`gather3d.frames.FRAME_FUNCTIONS`),
-    ``positions_at`` and the kernel's ``decide`` (as ``kernel_decide``); None without numba."""
+    where the robots are and how points compare (:data:`gather3d.motion.MOTION_FUNCTIONS`) and the
+    kernel's ``decide`` (as ``kernel_decide``); None without numba."""
     if "shared" in _shared:
         return _shared["shared"]
     decide = compiled_kernel_function("decide")
@@ -386,7 +386,8 @@ def compiled_shared() -> dict[str, Callable[..., Any]] | None:
     functions = {name: shared[name] for name in rules.RULE_FUNCTIONS}
     frame_scope = jit_functions(numba, frames, frames.FRAME_FUNCTIONS, {})
     functions.update({name: frame_scope[name] for name in frames.FRAME_FUNCTIONS})
-    functions["positions_at"] = jit_functions(numba, motion, ("positions_at",), {})["positions_at"]
+    motion_scope = jit_functions(numba, motion, motion.MOTION_FUNCTIONS, {})
+    functions.update({name: motion_scope[name] for name in motion.MOTION_FUNCTIONS})
     functions["kernel_decide"] = decide
     _shared["shared"] = functions
     return functions

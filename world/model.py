@@ -145,6 +145,11 @@ class Gathered:
 Outcome = MoveEnd | Crash | Gathered
 
 
+def crashed_refusal(robot_id: int) -> Refused:
+    """What a crashed robot's Look or Move is refused with (the sim's compiled pass logs the same)."""
+    return Refused("crashed", f"robot {robot_id} has crashed")
+
+
 def _check_msg_id(value: int, *, name: str) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value <= MAX_MSG_ID:
         raise Refused("bad_message", f"{name} must be an int in [0, {MAX_MSG_ID}], got {value!r}")
@@ -680,4 +685,4 @@ class WorldModel:
     def _check_live(self, robot_id: int) -> None:
         self._check_id(robot_id)
         if not self._alive[robot_id]:
-            raise Refused("crashed", f"robot {robot_id} has crashed")
+            raise crashed_refusal(robot_id)

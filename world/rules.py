@@ -13,8 +13,6 @@ with no reduction whose order numba could choose differently.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -105,29 +103,11 @@ def gathered_at(
     return first
 
 
-def same_point(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> bool:
-    """Whether two points are equal as floats compare (``-0.0`` equals ``0.0``)."""
-    return ax == bx and ay == by and az == bz
-
-
-def same_bits(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> bool:
-    """Whether two points are equal bit for bit (``-0.0`` is not ``0.0``; no NaN reaches here)."""
-    if not same_point(ax, ay, az, bx, by, bz):
-        return False
-    return (
-        math.copysign(1.0, ax) == math.copysign(1.0, bx)
-        and math.copysign(1.0, ay) == math.copysign(1.0, by)
-        and math.copysign(1.0, az) == math.copysign(1.0, bz)
-    )
-
-
 RULE_FUNCTIONS = (
     "move_length",
     "truncated_length",
     "stop_point",
     "snap_index",
     "gathered_at",
-    "same_point",
-    "same_bits",
 )
 """Every function of this module, as :func:`sim.compiled_async.compiled_async_pass` compiles them."""

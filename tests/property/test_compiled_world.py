@@ -108,5 +108,5 @@ def test_snap_and_gathering_judgement_compiled_decide_alike() -> None:
         args = (pos, alive, moving, null_epoch, epoch, tol)
         assert _c("gathered_at")(*args) == rules.gathered_at(*args)
         p, q = pos[0].tolist(), (pos[0] * np.where(rng.random(3) < 0.5, 1.0, -1.0)).tolist()
-        assert _c("same_bits")(*p, *q) == rules.same_bits(*p, *q)
-        assert _c("same_point")(*p, *q) == rules.same_point(*p, *q)
+        assert _c("same_bits")(*p, *q) == motion.same_bits(*p, *q)
+        assert _c("same_point")(*p, *q) == motion.same_point(*p, *q)
