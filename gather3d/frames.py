@@ -97,7 +97,8 @@ class LocalFrame:
 
     def world_from_local(self, points_in_local: ArrayLike) -> Array:
         """Map points (shape ``(3,)`` or ``(n, 3)``) from this frame to world."""
-        return np.asarray(self.origin_in_world) + self.world_from_local_vectors(points_in_local)
+        origin: Array = np.asarray(self.origin_in_world, dtype=np.float64)
+        return origin + self.world_from_local_vectors(points_in_local)
 
     def local_from_world_vectors(self, vectors_in_world: ArrayLike) -> Array:
         """Map displacements (no origin shift) from world to this frame."""

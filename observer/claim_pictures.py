@@ -42,6 +42,11 @@ def _geometry(claim: str, failure: dict[str, Any]) -> list[np.ndarray[Any, Any]]
     return lines
 
 
+def _scatter(ax: Any, coords: list[np.ndarray[Any, Any]], **style: Any) -> None:
+    """``ax.scatter`` of 2 or 3 coordinate arrays: a 3D axes takes the third where a 2D one takes sizes."""
+    ax.scatter(*coords, **style)
+
+
 def draw_failure(claim: str, failure: dict[str, Any], *, run_dir: Path, path: Path, title: str) -> None:
     """Write ``path`` (PNG): the run's paths, the configuration at ``failure`` and ``claim``'s geometry."""
     import matplotlib
@@ -57,12 +62,13 @@ def draw_failure(claim: str, failure: dict[str, Any], *, run_dir: Path, path: Pa
         positions = failure.get("positions")
         if positions:
             pts = np.array(positions, dtype=np.float64)
-            ax.scatter(*[pts[:, d] for d in dims], color=CONFIG_COLOUR, s=18, zorder=6)
+            _scatter(ax, [pts[:, d] for d in dims], color=CONFIG_COLOUR, s=18, zorder=6)
         for line in _geometry(claim, failure):
             ax.plot(*[line[:, d] for d in dims], color=CLAIM_COLOUR, linewidth=1.2)
         point = failure.get("point")
         if claim == "collisions" and point is not None:
-            ax.scatter(*[[point[d]] for d in dims], s=200, facecolors="none", edgecolors=CLAIM_COLOUR, linewidths=2)
+            coords = [np.array([point[d]]) for d in dims]
+            _scatter(ax, coords, s=200, facecolors="none", edgecolors=CLAIM_COLOUR, linewidths=2)
     axes[0].set_title("3D paths")
     axes[1].set_title("seen from the side (x, z up)")
     axes[1].set_aspect("equal", adjustable="datalim")

@@ -241,8 +241,10 @@ def parse_sweep(data: dict[str, Any], *, default_name: str = "sweep") -> SweepSp
     runs: list[RunParams] = []
     dropped = 0
     seen: set[str] = set()
-    for engine, alg, n, f, crash, delta, trunc, sched, scen, seed, chaos in itertools.product(
-        engines, algorithms, ns, fs, crashes, deltas, truncations, schedulers, scenarios, seeds, chaos_plans
+    # Two products of at most six, so that each name keeps its type; the order is the flat product's.
+    for (engine, alg, n, f, crash, delta), (trunc, sched, scen, seed, chaos) in itertools.product(
+        itertools.product(engines, algorithms, ns, fs, crashes, deltas),
+        itertools.product(truncations, schedulers, scenarios, seeds, chaos_plans),
     ):
         scenario = SCENARIOS[scen]
         f_int = n - 1 if f == "n-1" else int(f)
