@@ -10,9 +10,11 @@ unless ``--insecure``), kept cycling for ``--window`` seconds after the start
 (``--until time-limit``), with ``--robot-stats`` so that every robot records
 the round trip of each of its Look and Move queries.
 
-Beside the swarm a prober process takes turns at a real Look and two bare queries:
+Beside the swarm a prober process takes turns at a real Look and three bare queries:
 
-- the Look goes through the run's router as robot 0 (``keys.look(0)``,
+- the Look goes where the robots' go, to the world's own router
+  (``zenoh.json`` ``robots_connect``: one hop, the robot's process to the
+  world's; the run's router when the run has none), as robot 0 (``keys.look(0)``,
   payload ``robot_id`` 0), logged in with ``RUN_DIR/secrets/robot-0.json``
   when the run has credentials: holding robot 0's credentials is being robot
   0, and robot 0's own keys are the only Look key the access control lets a
@@ -25,7 +27,11 @@ Beside the swarm a prober process takes turns at a real Look and two bare querie
   once with a payload of the size of an N-robot snapshot (two client hops,
   like a Look, but no world behind it), through a **second, plain router**
   that this bench opens in its own process (no authentication, no access
-  control), idle but for the prober.
+  control), idle but for the prober. This is the baseline of issue 10's
+  target, as measured since the issue was filed.
+- the *one-hop* query (``direct``) goes to a third echo process whose own
+  session is a router listening for the prober, as the world's is for the
+  robots: the Look's path with an idle echo instead of the world.
 - the query *beside the world* goes to a second echo process on the **run's
   own router**, loaded by the swarm and enforcing its access control: the
   echo and the prober's second session log in as the run's ``router``
@@ -119,12 +125,15 @@ ECHO_KEY = "bench/echo"
 ECHO = r"""
 import signal, struct, sys, threading, time
 from pathlib import Path
-from transport.session import SessionSpec, open_session
-endpoint, credentials, key, size = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+from transport.session import SessionSpec, open_session, router_spec
+endpoint, credentials, key, size, mode = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
 pad = b"x" * max(0, size - 8)
 stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: stop.set())
-spec = SessionSpec(mode="client", connect=(endpoint,), credentials=Path(credentials) if credentials else None)
+if mode == "router":  # listening for the prober itself, as the world's router does for the robots
+    spec = router_spec([endpoint])
+else:
+    spec = SessionSpec(mode="client", connect=(endpoint,), credentials=Path(credentials) if credentials else None)
 def answer(query):  # the reply starts with the query's arrival time, on the machine's monotonic clock
     query.reply(query.key_expr, struct.pack("<d", time.monotonic()) + pad)
 with open_session(spec) as session:
@@ -143,24 +152,27 @@ from transport.priority import lower_priority
 from transport.session import SessionSpec, open_session
 run_endpoint, credentials, router_credentials, bare_endpoint, echo_key, run_echo_key, look_key = sys.argv[1:8]
 duration_s, period_s = float(sys.argv[8]), float(sys.argv[9])
+robots_endpoint, direct_endpoint = sys.argv[11], sys.argv[12]
 lower_priority(int(sys.argv[10]))  # the robots' priority: every round trip waits for a core alike
 def spec(endpoint, creds):
     return SessionSpec(mode="client", connect=(endpoint,), credentials=Path(creds) if creds else None)
 def ask(session, key, payload, consolidation=REQUEST_CONSOLIDATION):  # as a robot asks (robot_agent/zenoh_link.py)
     return next(iter(session.get(key, payload=payload, timeout=5.0, consolidation=consolidation)), None)
-with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
-      open_session(spec(run_endpoint, router_credentials)) as beside):
-    for session, key in ((plain, echo_key), (beside, run_echo_key)):
+with (open_session(spec(robots_endpoint, credentials)) as run, open_session(spec(bare_endpoint, "")) as plain,
+      open_session(spec(run_endpoint, router_credentials)) as beside,
+      open_session(spec(direct_endpoint, "")) as direct):
+    for session, key in ((plain, echo_key), (beside, run_echo_key), (direct, echo_key)):
         seen = threading.Event()
         sub = session.liveliness().declare_subscriber(key + "/alive", lambda s: seen.set(), history=True)
         seen.wait(20.0)
         sub.undeclare()
     bare, beside_s, looks, look_times, refused, reasons, held = [], [], [], [], 0, {}, []
-    bare_way, beside_way = [], []  # (to the echo, back) of each bare query
+    direct_s, bare_way, beside_way, direct_way = [], [], [], []  # (to the echo, back) of each bare query
     msg_id = 10**9
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
-        echoes = ((plain, echo_key, bare, bare_way), (beside, run_echo_key, beside_s, beside_way))
+        echoes = ((plain, echo_key, bare, bare_way), (beside, run_echo_key, beside_s, beside_way),
+                  (direct, echo_key, direct_s, direct_way))
         for session, key, into, way in echoes:
             sent = time.monotonic()
             t0 = time.perf_counter()
@@ -195,6 +207,7 @@ with (open_session(spec(run_endpoint, credentials)) as run, open_session(spec(ba
             held.append(time.perf_counter() - t0)
         time.sleep(period_s)
 print(json.dumps({"bare": bare, "beside": beside_s, "bare_way": bare_way, "beside_way": beside_way,
+                  "direct": direct_s, "direct_way": direct_way,
                   "looks": looks, "look_times": look_times, "refused": refused, "held": held,
                   "reasons": reasons}))
 """
@@ -277,8 +290,12 @@ def bench_one(
         router_credentials = str(out / SECRETS_DIR / f"{ROUTER}.json") if secured else ""
         run_echo_key = f"{keys.prefix}/{ECHO_KEY}"
         snapshot_bytes = 8 * 3 * n + 40  # the packed snapshot: float64s
-        helpers.append(spawn(["-c", ECHO, bare_endpoint, "", ECHO_KEY, str(snapshot_bytes)], tmp / f"echo-{n}.log"))
-        beside_args = ["-c", ECHO, attach["connect"], router_credentials, run_echo_key, str(snapshot_bytes)]
+        echo_args = ["-c", ECHO, bare_endpoint, "", ECHO_KEY, str(snapshot_bytes), "client"]
+        helpers.append(spawn(echo_args, tmp / f"echo-{n}.log"))
+        direct_endpoint = free_loopback_endpoint()
+        direct_args = ["-c", ECHO, direct_endpoint, "", ECHO_KEY, str(snapshot_bytes), "router"]
+        helpers.append(spawn(direct_args, tmp / f"echo-direct-{n}.log"))
+        beside_args = ["-c", ECHO, attach["connect"], router_credentials, run_echo_key, str(snapshot_bytes), "client"]
         helpers.append(spawn(beside_args, tmp / f"echo-beside-{n}.log"))
         t_start = time.monotonic()
         # The prober's Looks (as robot 0) would keep the world from judging robot 0's cycles:
@@ -292,7 +309,8 @@ def bench_one(
         os.kill(robot_0, signal.SIGSTOP)
         frozen = robot_0
         probe_args = ["-c", PROBE, attach["connect"], credentials, router_credentials, bare_endpoint, ECHO_KEY,
-                      run_echo_key, keys.look(0), str(probe_s), "0.005", str(probe_nice)]  # fmt: skip
+                      run_echo_key, keys.look(0), str(probe_s), "0.005", str(probe_nice),
+                      attach.get("robots_connect") or attach["connect"], direct_endpoint]  # fmt: skip
         world_pid = pids["world"]
         queue_before = run_queue_wait(world_pid), run_queue_wait(run.pid)
         probe = spawn(probe_args, tmp / f"probe-{n}.log")
@@ -342,6 +360,13 @@ def bench_one(
         "bare_p99_ms": 1e3 * pct(bare, 0.99),
         "bare_queries": len(bare),
         "beside_p50_ms": 1e3 * pct(beside, 0.50),
+        "direct_p50_ms": 1e3 * pct(probed["direct"], 0.50),
+        "direct_to_echo_p50_ms": 1e3 * pct([w[0] for w in probed["direct_way"]], 0.5),
+        "direct_back_p50_ms": 1e3 * pct([w[1] for w in probed["direct_way"]], 0.5),
+        "look_over_direct_p50": pct(probe_looks, 0.5) / pct(probed["direct"], 0.5)
+        if probed["direct"]
+        else float("nan"),
+        "look_hops": "world's router" if "robots_connect" in attach else "run's router",
         "beside_p99_ms": 1e3 * pct(beside, 0.99),
         "held_look_p50_ms": 1e3 * pct(probed["held"], 0.50),
         "look_over_beside_p50": pct(probe_looks, 0.5) / pct(beside, 0.5) if beside else float("nan"),
@@ -424,7 +449,10 @@ def main() -> int:
                 f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (to it {r['beside_to_echo_p50_ms']:.2f}, "
                 f"back {r['beside_back_p50_ms']:.2f}; bare: to {r['bare_to_echo_p50_ms']:.2f}, back "
                 f"{r['bare_back_p50_ms']:.2f}; look / it "
-                f"{r['look_over_beside_p50']:.2f}); look held to its final p50 {r['held_look_p50_ms']:.2f} ms; "
+                f"{r['look_over_beside_p50']:.2f}); one-hop echo p50 {r['direct_p50_ms']:.2f} ms (to it "
+                f"{r['direct_to_echo_p50_ms']:.2f}, back {r['direct_back_p50_ms']:.2f}; look / it "
+                f"{r['look_over_direct_p50']:.2f}); the look through the {r['look_hops']}; "
+                f"look held to its final p50 {r['held_look_p50_ms']:.2f} ms; "
                 f"look stage p50s (ms, {r['stages_matched']} looks): {split}; "
                 f"router cpu {100 * r['router_cpu_share']:.0f}%; wait for a core: world "
                 f"{r['world_core_wait_ms_per_slice']:.2f} ms, router "

@@ -6,7 +6,12 @@ configuration; ``orchestrator/sim_run.py`` is the sim engine's counterpart).
 It creates the run's credentials (``OUT/secrets/``, one Zenoh user per
 process) and opens an embedded Zenoh router on a free loopback port that
 authenticates every session and enforces the run's access control
-(``transport/security.py``; ``insecure`` turns both off). Each robot gets its
+(``transport/security.py``; ``insecure`` turns both off). The world's own
+session is a second router of the run, linked to that one and listening on
+another loopback port: the robots connect to it, that router's port second
+(a robot whose world died reconnects there and reaches the restarted world
+through it), so that a Look or a Move crosses only the robot's process and the
+world's (``world --robots-listen``). Each robot gets its
 own share of the run in ``OUT/robots/robot-K.json`` (no positions). It starts
 ``python -m world`` and one ``python -m robot_agent`` per robot, waits until
 every one has declared its liveliness token, starts the run, shows progress,
@@ -24,6 +29,7 @@ OUT`` then rebuilds the summary from the log.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import signal
@@ -50,8 +56,8 @@ from orchestrator.progress import Progress
 from orchestrator.steering import Outcome, report, stop_world, wait_for_robots, watch, write_summary
 from orchestrator.world_client import WorldClient
 from orchestrator.world_keeper import DEFAULT_WORLD_RESTARTS, WorldKeeper
-from transport.security import SECRETS_DIR, RunSecrets, router_security_settings
-from transport.session import SessionSpec, free_loopback_endpoint, open_session, router_spec
+from transport.security import ROUTER, SECRETS_DIR, RunSecrets, router_security_settings
+from transport.session import SessionSpec, fleet_settings, free_loopback_endpoint, open_session, router_spec
 
 log = logging.getLogger(__name__)
 
@@ -67,14 +73,6 @@ at 100 robots on 2 cores: the world got a quarter of a core and Looks queued). E
 robot leads its own session, so it lowers its autogroup's priority too
 (:func:`transport.priority.lower_priority`): until it did, its nice value changed
 nothing, and at 100 robots Looks queued in front of the world while it waited for a core."""
-
-
-def fleet_settings(n_robots: int) -> dict[str, Any]:
-    """Router settings so that n robot sessions (plus world, observer) connect at once."""
-    return {
-        "transport/unicast/accept_pending": max(100, 2 * n_robots),
-        "transport/unicast/max_sessions": max(1000, 2 * n_robots + 10),
-    }
 
 
 STARTUP_GRACE_S = 1.0
@@ -119,6 +117,8 @@ class RunDriver:
         self.outcome = Outcome()
         self.world_restarts = world_restarts
         self.keeper: WorldKeeper | None = None
+        self.robots_endpoint: str | None = None
+        """Where the robots connect first: the world's own router (embedded runs), None: the run's router."""
         self.chaos: ChaosMonkey | None = None
         self._pids: list[int] = []
         self._steering: Any = None  # the orchestrator's liveliness token (keys.orchestrator_alive)
@@ -176,10 +176,13 @@ class RunDriver:
             yield self.router.with_credentials(None), secrets
             return
         endpoint = free_loopback_endpoint()
+        self.robots_endpoint = free_loopback_endpoint()
         secrets = None if self.insecure else RunSecrets.create(self.out, n_robots=n)
         settings = fleet_settings(n)
         if secrets is not None:
             settings.update(router_security_settings(secrets, self.keys, n_robots=n))
+            # The world's router opens the link to this one, so it knows this one by its id only.
+            settings["id"] = secrets.router_ids()[0]
         router = open_session(router_spec([endpoint], **settings))
         try:
             self._write_attach((endpoint,), secrets)
@@ -190,6 +193,8 @@ class RunDriver:
     def _write_attach(self, endpoints: tuple[str, ...], secrets: RunSecrets | None) -> None:
         """Where to attach to this run (a viewer, a debugging client, the tests): ``zenoh.json``."""
         attach: dict[str, Any] = {"connect": endpoints[0] if endpoints else None, "run_id": self.config.run_id}
+        if self.robots_endpoint is not None:  # the world's router, where the robots connect
+            attach["robots_connect"] = self.robots_endpoint
         if secrets is not None:
             attach["credentials_dir"] = str(secrets.directory)
         (self.out / ZENOH_FILE).write_text(json.dumps(attach) + "\n", encoding="utf-8")
@@ -198,7 +203,11 @@ class RunDriver:
     def _drive(self, client: WorldClient, group: ProcessGroup, as_: Callable[[str], SessionSpec]) -> None:
         config, out = self.config, self.out
         n = config.n_robots
-        world_args = ["--config", str(out / CONFIG_FILE), "--out", str(out), *as_("world").to_args()]
+        world_args = ["--config", str(out / CONFIG_FILE), "--out", str(out)]
+        if self.robots_endpoint is None:
+            world_args += as_("world").to_args()
+        else:  # the robots' router, a router of the run: it logs in to the run's router as one
+            world_args += [*as_(ROUTER).to_args(), "--robots-listen", self.robots_endpoint]
         self.keeper = keeper = WorldKeeper(group, client, world_args=world_args, max_restarts=self.world_restarts)
         world = keeper.child
         if self.observer is not None:
@@ -267,7 +276,10 @@ class RunDriver:
         """Robot ``robot_id``'s process, logged in as itself (``as_``), below the world's priority from its
         first instruction: a swarm starting must not starve the world, or the robots of a run beside it."""
         name = f"robot-{robot_id}"
-        return group.start(name, "robot_agent", [*as_(name).to_args(), *self._robot_args(robot_id)], nice=ROBOT_NICE)
+        spec = as_(name)
+        if self.robots_endpoint is not None:  # the world's router first; the run's if the world is down
+            spec = dataclasses.replace(spec, connect=(self.robots_endpoint, *spec.connect))
+        return group.start(name, "robot_agent", [*spec.to_args(), *self._robot_args(robot_id)], nice=ROBOT_NICE)
 
     def _robot_args(self, robot_id: int) -> list[str]:
         """Robot ``robot_id``'s flags: its spec file (written before the robots start) and more."""

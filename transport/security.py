@@ -269,6 +269,11 @@ def acl_settings(keys: RunKeys, n_robots: int, *, router_ids: Sequence[str] = ()
       every key of the run. The routers of a run each enforce this same table
       for their own clients, so a link forwards only what some row allowed.
 
+    On one machine (``gather3d run``) the world's session is itself a router of
+    the run (``world --robots-listen``), logged in to the embedded router as
+    ``router`` and enforcing this table for the robots that connect to it; the
+    world's row applies where the world is a client (a deployment's routers).
+
     Every rule allows one flow, so no rule grants more than its row (a rule
     allows all its messages x flows x keys). The world, observer and
     orchestrator rules are per run; robots share the rules on keys without an

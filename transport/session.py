@@ -1,8 +1,11 @@
 """Zenoh configuration and sessions shared by every gather3d process.
 
 On one machine the orchestrator opens a ``router`` session listening on a free
-loopback port (the embedded router: no external server) and every other
-process is a ``client`` of it with multicast scouting off. Across machines the
+loopback port (the embedded router: no external server) and the world, the
+observer and the orchestrator are ``client`` s of it with multicast scouting
+off. The world's session is a router too, linked to that one, and the robots
+are its clients: a Look or a Move crosses no process but the robot's and the
+world's (``world --robots-listen``, docs/protocol.md). Across machines the
 same flags point at Zenoh routers (see ``deploy/``).
 """
 
@@ -150,6 +153,14 @@ def free_loopback_endpoint(host: str = "127.0.0.1") -> str:
         s.bind((host, 0))
         port = s.getsockname()[1]
     return f"tcp/{host}:{port}"
+
+
+def fleet_settings(n_robots: int) -> dict[str, Any]:
+    """Router settings so that ``n_robots`` robot sessions (and the world's, the observer's) connect at once."""
+    return {
+        "transport/unicast/accept_pending": max(100, 2 * n_robots),
+        "transport/unicast/max_sessions": max(1000, 2 * n_robots + 10),
+    }
 
 
 def router_spec(listen: Sequence[str], **extra: Any) -> SessionSpec:

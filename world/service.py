@@ -26,6 +26,16 @@ own`` makes the process independent of its parent (started from a login
 shell, a container); ``parent`` (the default, for ``gather3d run``'s
 children) stops it when its parent dies, the run's end being ``orchestrator_lost``.
 
+``--robots-listen ENDPOINT`` makes the world's session the robots' router as
+well (``gather3d run`` does so on one machine): a router of the run listening
+on ``ENDPOINT`` and linked to ``--connect`` like any router of the run, its
+``--credentials`` the run's ``router`` login. With them it authenticates the
+robots against ``OUT/secrets`` and enforces the run's access control
+(:func:`transport.security.acl_settings`, the same table as every router of
+the run). A robot's Look and Move then cross no third process: measured at
+100 robots, a Look p50 0.80 ms against 1.16 ms through the run's router
+(docs/performance.md).
+
 Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on
 :attr:`WorldCore.wake` until the next move end, planned crash or state tick;
 the main thread only waits for a stop (a ``stop`` command, SIGINT, SIGTERM).
@@ -52,8 +62,8 @@ from gather3d.errors import ConfigError, Gather3dError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.keys import RunKeys
 from transport.lifecycle import StopEvent, add_lifetime_arg, stop_event
-from transport.security import RunSecrets
-from transport.session import add_session_args, open_session, spec_from_args
+from transport.security import SECRETS_DIR, RunSecrets, router_security_settings
+from transport.session import SessionSpec, add_session_args, fleet_settings, open_session, router_spec, spec_from_args
 from world.core import Respond, WorldCore
 from world.id_claims import ClaimDesk, config_reply, log_chunk
 from world.look_timing import timer_from_env
@@ -234,9 +244,44 @@ def build_parser() -> argparse.ArgumentParser:
         "log, which is appended to (docs/world.md, World restart)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0)
+    p.add_argument(
+        "--robots-listen",
+        default=None,
+        metavar="ENDPOINT",
+        help="be the robots' router too: listen on ENDPOINT for their sessions, linked to --connect as a router "
+        "of the run (with --credentials, the run's router.json: the robots log in with OUT/secrets and the "
+        "run's access control applies)",
+    )
     add_lifetime_arg(p)
     add_session_args(p)
     return p
+
+
+def session_spec(args: argparse.Namespace, config: RunConfig) -> SessionSpec:
+    """The world's session: as the Zenoh flags say, or, with ``--robots-listen``, a router of the run
+    that the robots connect to (ConfigError on flags that contradict it or on missing secrets)."""
+    spec = spec_from_args(args)
+    if args.robots_listen is None:
+        return spec
+    if spec.mode != "client" or spec.listen:
+        raise ConfigError("--robots-listen makes the world a router listening there: drop --zenoh-mode and --listen")
+    if not spec.connect:
+        raise ConfigError("--robots-listen needs --connect ENDPOINT: the run's router, which the world links to")
+    extra = fleet_settings(config.n_robots)
+    if spec.credentials is not None:  # a secured run: the robots log in here, and the run's table applies
+        secrets = RunSecrets(directory=args.out / SECRETS_DIR, n_robots=config.n_robots)
+        if not secrets.dictionary_file.exists():
+            raise ConfigError(f"--robots-listen with --credentials: {secrets.dictionary_file} does not exist")
+        extra.update(router_security_settings(secrets, RunKeys(config.run_id), config.n_robots))
+    router = router_spec([args.robots_listen], **extra)
+    return SessionSpec(
+        mode=router.mode,
+        connect=spec.connect,
+        listen=router.listen,
+        config_file=spec.config_file,
+        credentials=spec.credentials,
+        extra=router.extra,
+    )
 
 
 def _serve_fixed(answer: Callable[[bytes], tuple[bool, bytes]]) -> Callable[[bytes, Respond], None]:
@@ -367,7 +412,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"world: error: --out {args.out}: cannot create it ({exc.strerror})", file=sys.stderr)
             return 2
         keys = RunKeys(config.run_id)
-        session = open_session(spec_from_args(args))
+        session = open_session(session_spec(args, config))
     except (Gather3dError, OSError) as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return 2

@@ -3,9 +3,11 @@
 Run as its own process by the attack tests::
 
     python tests/integration/hostile_client.py RUN_DIR --as robot-3|observer|none --report FILE [--fuzz N]
+        [--entry connect|robots_connect]
 
-It reads ``RUN_DIR/zenoh.json`` (the router's endpoint, the run id, the
-credentials directory), opens a Zenoh client session as the given principal
+It reads ``RUN_DIR/zenoh.json`` (the run's router's endpoint, the world's router's where the robots
+connect, the run id, the credentials directory), opens a Zenoh client session, on the router
+``--entry`` names (default: the run's), as the given principal
 (``none``: no credentials at all) and writes a JSON report: one entry per
 attack with what came back (``no_reply`` when the router's access control
 dropped it, ``error:<code>`` when the world refused it, ``ok:<type>`` when it
@@ -256,15 +258,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--as", dest="who", required=True, help="robot-K, observer, or none")
     p.add_argument("--report", type=Path, required=True)
     p.add_argument("--fuzz", type=int, default=0)
+    p.add_argument("--entry", choices=("connect", "robots_connect"), default="connect", help="which router")
     args = p.parse_args(argv)
     attach = json.loads((args.run_dir / "zenoh.json").read_text())
     keys = RunKeys(attach["run_id"])
     n_robots = len(json.loads((args.run_dir / "config.json").read_text())["positions"])
     credentials = None if args.who == "none" else Path(attach["credentials_dir"]) / f"{args.who}.json"
     me = int(args.who.split("-")[1]) if args.who.startswith("robot-") else None
-    report: dict[str, Any] = {"as": args.who}
+    report: dict[str, Any] = {"as": args.who, "entry": args.entry}
     try:
-        session = open_session(SessionSpec(mode="client", connect=(attach["connect"],), credentials=credentials))
+        session = open_session(SessionSpec(mode="client", connect=(attach[args.entry],), credentials=credentials))
     except Exception as exc:
         report["session"] = f"refused: {exc}"
         args.report.write_text(json.dumps(report, indent=1))

@@ -1,7 +1,9 @@
 """A real hostile client against a real ``gather3d run`` with authentication and access control on.
 
 For each credential a hostile process may hold (none, robot 3's, the
-observer's), one run of six robots is attacked by ``hostile_client.py`` while
+observer's), one run of six robots is attacked by ``hostile_client.py`` on the
+run's router, and with none and robot 3's also on the world's router, where the
+robots connect (both enforce the run's one table), while
 it climbs (speed 0.3: the first climbs take several seconds, the attacks
 about five). Each attack below is a test: it is refused, by the router's
 access control (no reply, nothing delivered) or by the world (an ``error``
@@ -29,6 +31,8 @@ pytestmark = pytest.mark.integration
 N = 6
 RUN_ARGS = ["--robots", str(N), "--scenario", "unique-top", "--speed", "0.3", "--seed", "5", "--quiet"]
 WHO = ("none", "robot-3", "observer")
+ATTACKS = [(who, "connect") for who in WHO] + [("none", "robots_connect"), ("robot-3", "robots_connect")]
+"""(credentials, the router the attacker connects to: the run's, or the world's where robots connect)."""
 
 
 class Attacked:
@@ -41,7 +45,7 @@ class Attacked:
         return list(self.report.get("attacks", {}).get(attack, []))
 
 
-def _attack(tmp: Path, who: str) -> Iterator[Attacked]:
+def _attack(tmp: Path, who: str, entry: str) -> Iterator[Attacked]:
     out = tmp / "run"
     children: list[Child] = []
 
@@ -55,7 +59,8 @@ def _attack(tmp: Path, who: str) -> Iterator[Attacked]:
         run.wait_started()
         report_path = tmp / "report.json"
         script = str(Path(__file__).with_name("hostile_client.py"))
-        attacker = spawn([sys.executable, script, str(out), "--as", who, "--report", str(report_path)], "attacker")
+        argv = [sys.executable, script, str(out), "--as", who, "--entry", entry, "--report", str(report_path)]
+        attacker = spawn(argv, "attacker")
         assert attacker.proc.wait(timeout=60.0) == 0, attacker.output()
         run.wait()
         yield Attacked(run, json.loads(report_path.read_text()), attacker.output())
@@ -64,9 +69,10 @@ def _attack(tmp: Path, who: str) -> Iterator[Attacked]:
             stop_group(child)
 
 
-@pytest.fixture(scope="module", params=WHO)
+@pytest.fixture(scope="module", params=ATTACKS, ids=[f"{who}@{entry}" for who, entry in ATTACKS])
 def attacked(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Attacked]:
-    yield from _attack(tmp_path_factory.mktemp(f"attack-{request.param}"), request.param)
+    who, entry = request.param
+    yield from _attack(tmp_path_factory.mktemp(f"attack-{who}-{entry}"), who, entry)
 
 
 def _who(attacked: Attacked) -> str:
