@@ -1,7 +1,7 @@
 """The running swarm: Look round trips from robot processes, throughput, CPU, memory, readiness.
 
     .venv/bin/python bench/bench_swarm.py [--sizes 10 100 200] [--window 8] [--clock-scale 1] [--insecure]
-                                          [--probe-nice 0]
+                                          [--probe-nice 0] [--repeats 1]
 
 For each N it runs the real thing, ``gather3d run --robots N`` (the seeded
 ``ball`` scenario, a world and N robot processes on an embedded router, no
@@ -71,9 +71,13 @@ router's) CPU time, their waits for a core (``schedstat``: the mean wait each
 time one of their threads was given a core) and every robot's memory
 (resident, proportional share, private).
 
-Prints per N one table row, a line of the beside-the-world query, the held
-Look's p50, the stage p50s, router CPU, waits for a core and the load average,
-and one JSON line:
+Prints per run one table row, a line of the other queries, the held
+Look's p50, the stage p50s, router CPU, waits for a core and the load average;
+with ``--repeats K`` (K runs of each N, one after the other) a line of the
+medians over the K runs, each ratio the median of the runs' own ratios (the
+bare query's own p50 moves by a factor 1.5-2 from run to run on a machine
+that 100 robot processes load, so one run's ratio says little); and at the
+end one JSON line per run:
 Look p50/p99 as the robots measured them (this includes each robot's own wait
 for a core: with 100 Python robots on two cores they queue for the CPU), the
 prober's bare query and Look p50s and their ratio, swarm cycles per second
@@ -405,7 +409,10 @@ def main() -> int:
     ap.add_argument("--insecure", action="store_true", help="runs without authentication and access control")
     probe_help = f"the prober's CPU priority (default: the world's, %(default)s; {ROBOT_NICE}: the robots')"
     ap.add_argument("--probe-nice", type=int, default=0, help=probe_help)
+    ap.add_argument("--repeats", type=int, default=1, help="runs per N, then their medians (default: %(default)s)")
     args = ap.parse_args()
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1, got {args.repeats}")
     print(f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}; window {args.window} s; "
           f"clock scale {args.clock_scale}; {'insecure' if args.insecure else 'secured'} runs; "
           f"prober at nice {args.probe_nice}")  # fmt: skip
@@ -422,47 +429,78 @@ def main() -> int:
         open_session(router_spec([bare_endpoint])),  # the plain router of the bare-query baseline
     ):
         for n in args.sizes:
-            r = bench_one(n, window_s=args.window, clock_scale=args.clock_scale, insecure=args.insecure,
-                          probe_nice=args.probe_nice, bare_endpoint=bare_endpoint, tmp=Path(tmp))  # fmt: skip
-            rows.append(r)
-            g = f"{r['gathered_t_s']:.2f}s" if r["gathered"] else "no"
-            mem = " ".join(
-                f"{r[k]:>7.1f}" for k in ("robot_rss_mb_median", "robot_pss_mb_median", "robot_private_mb_median")
-            )
-            cells = [
-                f"{n}",
-                f"{r['look_p50_ms']:.2f}ms",
-                f"{r['look_p99_ms']:.1f}ms",
-                f"{r['bare_p50_ms']:.2f}ms",
-                f"{r['bare_p99_ms']:.1f}ms",
-                f"{r['probe_look_p50_ms']:.2f}ms",
-                f"{r['probe_look_over_bare_p50']:.2f}",
-                f"{r['cycles_per_s']:.0f}",
-                f"{100 * r['world_cpu_share']:.0f}%",
-                *mem.split(),
-                f"{r['ready_s']:.1f}",
-                g,
-            ]
-            print(" ".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=True)), flush=True)
-            split = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_p50_ms"].items())
-            print(
-                f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (to it {r['beside_to_echo_p50_ms']:.2f}, "
-                f"back {r['beside_back_p50_ms']:.2f}; bare: to {r['bare_to_echo_p50_ms']:.2f}, back "
-                f"{r['bare_back_p50_ms']:.2f}; look / it "
-                f"{r['look_over_beside_p50']:.2f}); one-hop echo p50 {r['direct_p50_ms']:.2f} ms (to it "
-                f"{r['direct_to_echo_p50_ms']:.2f}, back {r['direct_back_p50_ms']:.2f}; look / it "
-                f"{r['look_over_direct_p50']:.2f}); the look through the {r['look_hops']}; "
-                f"look held to its final p50 {r['held_look_p50_ms']:.2f} ms; "
-                f"look stage p50s (ms, {r['stages_matched']} looks): {split}; "
-                f"router cpu {100 * r['router_cpu_share']:.0f}%; wait for a core: world "
-                f"{r['world_core_wait_ms_per_slice']:.2f} ms, router "
-                f"{r['router_core_wait_ms_per_slice']:.2f} ms a time; "
-                f"load {r['load_average_end']:.1f}",
-                flush=True,
-            )
+            of_n = []
+            for repeat in range(args.repeats):
+                (Path(tmp) / f"repeat-{repeat}").mkdir(exist_ok=True)
+                r = bench_one(n, window_s=args.window, clock_scale=args.clock_scale, insecure=args.insecure,
+                              probe_nice=args.probe_nice, bare_endpoint=bare_endpoint,
+                              tmp=Path(tmp) / f"repeat-{repeat}")  # fmt: skip
+                print_row(r, widths)
+                of_n.append(r)
+            if args.repeats > 1:
+                print_medians(of_n)
+            rows.extend(of_n)
     for r in rows:
         print(json.dumps(r))
     return 0
+
+
+def print_medians(runs: list[dict[str, Any]]) -> None:
+    """One line: the medians over the runs of one N, each ratio the median of the runs' own ratios."""
+
+    def med(key: str) -> float:
+        return statistics.median(r[key] for r in runs)
+
+    ratios = ", ".join(f"{r['probe_look_over_bare_p50']:.2f}" for r in runs)
+
+    print(
+        f"  N={runs[0]['n']}, median of {len(runs)} runs: prober's look p50 {med('probe_look_p50_ms'):.2f} ms, "
+        f"bare {med('bare_p50_ms'):.2f} ms, look / bare {med('probe_look_over_bare_p50'):.2f} "
+        f"(runs {ratios}); one-hop echo "
+        f"{med('direct_p50_ms'):.2f} ms, look / it {med('look_over_direct_p50'):.2f}; robots' own look p50 "
+        f"{med('look_p50_ms'):.2f} ms; {med('cycles_per_s'):.0f} cycles/s; world cpu "
+        f"{100 * med('world_cpu_share'):.0f}%, run's router {100 * med('router_cpu_share'):.0f}%; robot private "
+        f"{med('robot_private_mb_median'):.2f} MB",
+        flush=True,
+    )
+
+
+def print_row(r: dict[str, Any], widths: list[int]) -> None:
+    """The table row of one run, and its line of the other queries, stages, CPU and waits."""
+    n = r["n"]
+    g = f"{r['gathered_t_s']:.2f}s" if r["gathered"] else "no"
+    mem = " ".join(f"{r[k]:>7.1f}" for k in ("robot_rss_mb_median", "robot_pss_mb_median", "robot_private_mb_median"))
+    cells = [
+        f"{n}",
+        f"{r['look_p50_ms']:.2f}ms",
+        f"{r['look_p99_ms']:.1f}ms",
+        f"{r['bare_p50_ms']:.2f}ms",
+        f"{r['bare_p99_ms']:.1f}ms",
+        f"{r['probe_look_p50_ms']:.2f}ms",
+        f"{r['probe_look_over_bare_p50']:.2f}",
+        f"{r['cycles_per_s']:.0f}",
+        f"{100 * r['world_cpu_share']:.0f}%",
+        *mem.split(),
+        f"{r['ready_s']:.1f}",
+        g,
+    ]
+    print(" ".join(f"{c:>{w}}" for c, w in zip(cells, widths, strict=True)), flush=True)
+    split = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_p50_ms"].items())
+    print(
+        f"     echo beside the world p50 {r['beside_p50_ms']:.2f} ms (to it {r['beside_to_echo_p50_ms']:.2f}, "
+        f"back {r['beside_back_p50_ms']:.2f}; bare: to {r['bare_to_echo_p50_ms']:.2f}, back "
+        f"{r['bare_back_p50_ms']:.2f}; look / it "
+        f"{r['look_over_beside_p50']:.2f}); one-hop echo p50 {r['direct_p50_ms']:.2f} ms (to it "
+        f"{r['direct_to_echo_p50_ms']:.2f}, back {r['direct_back_p50_ms']:.2f}; look / it "
+        f"{r['look_over_direct_p50']:.2f}); the look through the {r['look_hops']}; "
+        f"look held to its final p50 {r['held_look_p50_ms']:.2f} ms; "
+        f"look stage p50s (ms, {r['stages_matched']} looks): {split}; "
+        f"router cpu {100 * r['router_cpu_share']:.0f}%; wait for a core: world "
+        f"{r['world_core_wait_ms_per_slice']:.2f} ms, router "
+        f"{r['router_core_wait_ms_per_slice']:.2f} ms a time; "
+        f"load {r['load_average_end']:.1f}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ world stops, whichever comes first.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 from collections.abc import Callable
@@ -152,6 +153,9 @@ class WorldCore:
         self.lock = threading.Lock()
         self.wake = threading.Condition(self.lock)
         """Notified when something new may fall due (a move began, the run started) or the world stops."""
+        self._asleep_until = -math.inf
+        """Model time up to which the scheduler sleeps (set by :meth:`tick`): a Move whose end is due no
+        earlier needs no wake-up (a null move, ended at once, adds none: one thread switch less a cycle)."""
         self.rejected = 0
         """Refused requests (every ``error`` reply; each is also a ``rejected`` event)."""
         self.internal_errors = 0
@@ -347,7 +351,9 @@ class WorldCore:
         for due in (self.model.next_due_s(), self._next_unreachable()[0]):
             if due is not None:
                 wait = min(wait, due - now)
-        return max(wait, 0.0)
+        wait = max(wait, 0.0)
+        self._asleep_until = now + wait
+        return wait
 
     def resume_from(self, state: Rebuilt, *, torn_bytes: int) -> None:
         """Continue the run of a world that died, from ``state`` (:func:`world.resume.rebuild` of the
@@ -449,7 +455,9 @@ class WorldCore:
         self._emit(now, events.decision(start, look_msg_id=look_msg_id, case=case))
         self._emit(now, events.move_start(start))
         self._apply(self.model.complete_due(now))  # a null move ends at once
-        self.wake.notify_all()
+        due = self.model.next_due_s()
+        if due is not None and due < self._asleep_until:
+            self.wake.notify_all()
         return start
 
     def _control(self, command: str, reason: Any) -> dict[str, Any]:
