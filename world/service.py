@@ -33,8 +33,8 @@ on ``ENDPOINT`` and linked to ``--connect`` like any router of the run, its
 robots against ``OUT/secrets`` and enforces the run's access control
 (:func:`transport.security.acl_settings`, the same table as every router of
 the run). A robot's Look and Move then cross no third process: measured at
-100 robots, a Look p50 0.80 ms against 1.16 ms through the run's router
-(docs/performance.md).
+100 robots, a Look p50 0.65 ms against 1.31 ms through the run's router
+(with the scheduler's wake-ups cut too, docs/performance.md).
 
 Threads: Zenoh's threads run the callbacks; one scheduler thread sleeps on
 :attr:`WorldCore.wake` until the next move end, planned crash or state tick;
