@@ -70,13 +70,15 @@ def add_router_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def run_security(run_dir: Path, *, router_index: int | None = None) -> dict[str, Any]:
+def run_security(run_dir: Path, *, router_index: int | None = None, config: RunConfig | None = None) -> dict[str, Any]:
     """The router settings that authenticate the run in ``run_dir`` and enforce its access control
-    (and, with ``router_index``, give the router that one of the run's router ids)."""
-    config = RunConfig.load(run_dir / "config.json")
+    (and, with ``router_index``, give the router that one of the run's router ids). ``config``: the
+    run's configuration when the caller has it (else ``run_dir/config.json``)."""
+    if config is None:
+        config = RunConfig.load(run_dir / "config.json")
     secrets = RunSecrets(directory=run_dir / SECRETS_DIR, n_robots=config.n_robots)
     if not secrets.dictionary_file.exists():
-        raise ConfigError(f"--run-dir {run_dir}: no {secrets.dictionary_file} (gather3d credentials first)")
+        raise ConfigError(f"{run_dir}: no {secrets.dictionary_file} (gather3d credentials first)")
     settings = router_security_settings(secrets, RunKeys(config.run_id), n_robots=config.n_robots)
     if router_index is not None:
         ids = secrets.router_ids()

@@ -153,9 +153,10 @@ class WorldCore:
         self.lock = threading.Lock()
         self.wake = threading.Condition(self.lock)
         """Notified when something new may fall due (a move began, the run started) or the world stops."""
-        self._asleep_until = -math.inf
-        """Model time up to which the scheduler sleeps (set by :meth:`tick`): a Move whose end is due no
-        earlier needs no wake-up (a null move, ended at once, adds none: one thread switch less a cycle)."""
+        self._asleep_until = math.inf
+        """Model time up to which the scheduler sleeps (set by :meth:`tick`; until its first, every Move
+        wakes it): a Move whose end is due no earlier needs no wake-up (a null move, ended at once, adds
+        none: one thread switch less a cycle)."""
         self.rejected = 0
         """Refused requests (every ``error`` reply; each is also a ``rejected`` event)."""
         self.internal_errors = 0

@@ -45,6 +45,7 @@ Exit status 0 after a stop, 2 on a bad configuration or an unreachable router.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -62,7 +63,8 @@ from gather3d.errors import ConfigError, Gather3dError
 from gather3d.eventlog import EVENTS_FILE, has_log
 from gather3d.keys import RunKeys
 from transport.lifecycle import StopEvent, add_lifetime_arg, stop_event
-from transport.security import SECRETS_DIR, RunSecrets, router_security_settings
+from transport.router import run_security
+from transport.security import RunSecrets
 from transport.session import SessionSpec, add_session_args, fleet_settings, open_session, router_spec, spec_from_args
 from world.core import Respond, WorldCore
 from world.id_claims import ClaimDesk, config_reply, log_chunk
@@ -269,19 +271,9 @@ def session_spec(args: argparse.Namespace, config: RunConfig) -> SessionSpec:
         raise ConfigError("--robots-listen needs --connect ENDPOINT: the run's router, which the world links to")
     extra = fleet_settings(config.n_robots)
     if spec.credentials is not None:  # a secured run: the robots log in here, and the run's table applies
-        secrets = RunSecrets(directory=args.out / SECRETS_DIR, n_robots=config.n_robots)
-        if not secrets.dictionary_file.exists():
-            raise ConfigError(f"--robots-listen with --credentials: {secrets.dictionary_file} does not exist")
-        extra.update(router_security_settings(secrets, RunKeys(config.run_id), config.n_robots))
+        extra.update(run_security(args.out, config=config))
     router = router_spec([args.robots_listen], **extra)
-    return SessionSpec(
-        mode=router.mode,
-        connect=spec.connect,
-        listen=router.listen,
-        config_file=spec.config_file,
-        credentials=spec.credentials,
-        extra=router.extra,
-    )
+    return dataclasses.replace(spec, mode=router.mode, listen=router.listen, extra=router.extra)
 
 
 def _serve_fixed(answer: Callable[[bytes], tuple[bool, bytes]]) -> Callable[[bytes, Respond], None]:

@@ -81,19 +81,18 @@ def _world(tmp_path: Path, *flags: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.mark.parametrize(
-    ("flags", "says"),
+    ("flags", "linked", "says"),
     [
-        (["--zenoh-mode", "peer"], "drop --zenoh-mode and --listen"),
-        (["--listen", "tcp/127.0.0.1:1"], "drop --zenoh-mode and --listen"),
-        ([], "needs --connect ENDPOINT"),
-        (["--credentials", "{out}/secrets/router.json"], "router-users.txt does not exist"),
+        (["--zenoh-mode", "peer"], True, "drop --zenoh-mode and --listen"),
+        (["--listen", "tcp/127.0.0.1:1"], True, "drop --zenoh-mode and --listen"),
+        ([], False, "needs --connect ENDPOINT"),
+        (["--credentials", "{out}/secrets/router.json"], True, "router-users.txt (gather3d credentials first)"),
     ],
 )
-def test_robots_listen_refuses_contradicting_flags(tmp_path: Path, flags: list[str], says: str) -> None:
-    listen = free_loopback_endpoint()
-    connect = [] if says.startswith("needs") else ["--connect", free_loopback_endpoint()]
-    flags = [f.replace("{out}", str(tmp_path / "out")) for f in flags]
-    done = _world(tmp_path, "--robots-listen", listen, *connect, *flags)
+def test_robots_listen_refuses_contradicting_flags(tmp_path: Path, flags: list[str], linked: bool, says: str) -> None:
+    connect = ["--connect", free_loopback_endpoint()] if linked else []
+    flags = [f.replace("{out}", str(tmp_path / "out")) for f in flags]  # a run directory without secrets
+    done = _world(tmp_path, "--robots-listen", free_loopback_endpoint(), *connect, *flags)
     assert done.returncode == 2, done.stderr
     assert says in done.stderr
     assert "Traceback" not in done.stderr
